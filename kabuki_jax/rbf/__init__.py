@@ -1,0 +1,1 @@
+"""The multilevel radial basis function (MRBF) engine. Knows nothing about faces."""
