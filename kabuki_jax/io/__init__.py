@@ -1,0 +1,26 @@
+"""Files at the edges: feature points, images, JSON and atomic output.
+
+Everything a user passes in is checked here; a problem raises `KabukiInputError` (a
+``ValueError``) with a one-line message that starts with the offending file. Everything
+written goes through a temporary file and an atomic rename, and a run's outputs can be staged
+so that a failure leaves the output directory as it was.
+"""
+
+from ._atomic import StagedOutputs as StagedOutputs
+from ._atomic import atomic_path as atomic_path
+from ._atomic import atomic_write_bytes as atomic_write_bytes
+from ._atomic import atomic_write_text as atomic_write_text
+from ._atomic import prepare_output_dir as prepare_output_dir
+from ._atomic import staged_outputs as staged_outputs
+from ._errors import KabukiInputError as KabukiInputError
+from ._errors import MissingInputError as MissingInputError
+from ._errors import OutputExistsError as OutputExistsError
+from ._images import read_image as read_image
+from ._images import write_image as write_image
+from ._json import write_json as write_json
+from ._points import VIEWS as VIEWS
+from ._points import ExtraPoint as ExtraPoint
+from ._points import FeaturePoints as FeaturePoints
+from ._points import check_degenerate as check_degenerate
+from ._points import read_points as read_points
+from ._points import write_points as write_points
