@@ -1,0 +1,183 @@
+"""Radial kernels h(r; ρ) for the RBF networks.
+
+Each kernel is a function of the distance ``r`` between a point and a centre and of that
+centre's radius ``ρ`` (the paper's per-centre radius r_j, §3.1). Global kernels use ρ as their
+width; compactly supported kernels vanish for r ≥ ρ.
+
+A kernel is an :class:`equinox.Module`, so its fields (shape parameters) are ordinary JAX
+arrays that ``jax.grad`` can differentiate. A user kernel is a few lines::
+
+    class GeneralisedCauchy(kabuki_jax.rbf.AbstractKernel):
+        beta: jax.Array
+
+        def __call__(self, r, radius):
+            return (1.0 + (r / radius) ** 2) ** (-self.beta)
+
+A plain function ``fn(r, radius)`` is also accepted wherever a kernel is, and is wrapped in
+:class:`FunctionKernel`.
+"""
+
+from __future__ import annotations
+
+import abc
+from collections.abc import Callable
+from typing import ClassVar
+
+import equinox as eqx
+import jax.numpy as jnp
+from jaxtyping import Array, ArrayLike, Float
+
+__all__ = [
+    "KERNELS",
+    "AbstractKernel",
+    "Cauchy",
+    "FunctionKernel",
+    "Gaussian",
+    "InverseMultiquadric",
+    "Multiquadric",
+    "WendlandC0",
+    "WendlandC2",
+    "WendlandC4",
+    "resolve_kernel",
+]
+
+
+class AbstractKernel(eqx.Module):
+    """A radial kernel h(r; ρ): distance ``r`` ≥ 0 and radius ``ρ`` > 0 → value.
+
+    Subclasses implement ``__call__``; it must broadcast over arrays of ``r`` and ``radius``.
+    ``compact`` says whether h vanishes for r ≥ ρ (used only for documentation and
+    reporting, never to branch on values).
+    """
+
+    compact: ClassVar[bool] = False
+
+    @abc.abstractmethod
+    def __call__(
+        self, r: Float[Array, "*shape"], radius: Float[Array, "*shape"]
+    ) -> Float[Array, "*shape"]:
+        raise NotImplementedError
+
+
+class Gaussian(AbstractKernel):
+    """h = exp(−r²/ρ²)."""
+
+    compact: ClassVar[bool] = False
+
+    def __call__(self, r, radius):
+        q = r / radius
+        return jnp.exp(-q * q)
+
+
+class Cauchy(AbstractKernel):
+    """h = 1 / (1 + r²/ρ²), the kernel of the paper's figure 4."""
+
+    compact: ClassVar[bool] = False
+
+    def __call__(self, r, radius):
+        q = r / radius
+        return 1.0 / (1.0 + q * q)
+
+
+class Multiquadric(AbstractKernel):
+    """h = sqrt(1 + r²/ρ²) (Hardy). Not positive definite; the ridge term keeps it solvable."""
+
+    compact: ClassVar[bool] = False
+
+    def __call__(self, r, radius):
+        q = r / radius
+        return jnp.sqrt(1.0 + q * q)
+
+
+class InverseMultiquadric(AbstractKernel):
+    """h = 1 / sqrt(1 + r²/ρ²)."""
+
+    compact: ClassVar[bool] = False
+
+    def __call__(self, r, radius):
+        q = r / radius
+        return 1.0 / jnp.sqrt(1.0 + q * q)
+
+
+def _plus(q: Array) -> Array:
+    return jnp.maximum(1.0 - q, 0.0)
+
+
+class WendlandC0(AbstractKernel):
+    """Wendland ψ₃,₀: h = (1 − r/ρ)₊², positive definite in d ≤ 3 (Wendland 1995)."""
+
+    compact: ClassVar[bool] = True
+
+    def __call__(self, r, radius):
+        t = _plus(r / radius)
+        return t * t
+
+
+class WendlandC2(AbstractKernel):
+    """Wendland ψ₃,₁: h = (1 − q)₊⁴ (4q + 1), q = r/ρ; C² and positive definite in d ≤ 3."""
+
+    compact: ClassVar[bool] = True
+
+    def __call__(self, r, radius):
+        q = r / radius
+        t = _plus(q)
+        t2 = t * t
+        return t2 * t2 * (4.0 * q + 1.0)
+
+
+class WendlandC4(AbstractKernel):
+    """Wendland ψ₃,₂: h = (1 − q)₊⁶ (35q² + 18q + 3)/3, q = r/ρ; C⁴, positive definite in d ≤ 3."""
+
+    compact: ClassVar[bool] = True
+
+    def __call__(self, r, radius):
+        q = r / radius
+        t = _plus(q)
+        t3 = t * t * t
+        return t3 * t3 * ((35.0 * q + 18.0) * q + 3.0) / 3.0
+
+
+class FunctionKernel(AbstractKernel):
+    """Wraps a plain function ``fn(r, radius)`` as a kernel. ``params`` is passed on as a
+    third argument when given, so that it can be differentiated: ``fn(r, radius, params)``."""
+
+    fn: Callable = eqx.field(static=True)
+    params: ArrayLike | None = None
+    compact: ClassVar[bool] = False
+
+    def __call__(self, r, radius):
+        if self.params is None:
+            return self.fn(r, radius)
+        return self.fn(r, radius, self.params)
+
+
+KERNELS: dict[str, type[AbstractKernel]] = {
+    "gaussian": Gaussian,
+    "cauchy": Cauchy,
+    "multiquadric": Multiquadric,
+    "inverse_multiquadric": InverseMultiquadric,
+    "wendland_c0": WendlandC0,
+    "wendland_c2": WendlandC2,
+    "wendland_c4": WendlandC4,
+}
+"""Built-in kernels by name, as accepted by ``kernel="..."``."""
+
+
+def resolve_kernel(kernel: AbstractKernel | str | Callable) -> AbstractKernel:
+    """Turn a name, a kernel instance or a function ``fn(r, radius)`` into a kernel."""
+    if isinstance(kernel, AbstractKernel):
+        return kernel
+    if isinstance(kernel, str):
+        try:
+            return KERNELS[kernel.lower()]()
+        except KeyError:
+            raise ValueError(
+                f"unknown `kernel={kernel!r}`; expected one of {sorted(KERNELS)}, "
+                "an AbstractKernel instance or a function fn(r, radius)"
+            ) from None
+    if callable(kernel):
+        return FunctionKernel(kernel)
+    raise ValueError(
+        f"`kernel` should be a kernel name, an AbstractKernel or a function fn(r, radius), "
+        f"not {type(kernel).__name__}"
+    )

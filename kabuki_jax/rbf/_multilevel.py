@@ -1,0 +1,456 @@
+"""The multilevel RBF network of the paper (§3.2, steps 1–8) and its evaluation.
+
+y(x) = Σ_l Σ_j w_lj h(‖x − c_j‖; ρ_j a^l): every level has a kernel at each data point; its
+radii are the previous level's times the shrink factor a ∈ (0, 1). Level l is a ridge fit (λ by
+GCV) to what the levels before it left at the data points. The first levels are wide and
+smooth and the ridge term keeps them from interpolating; later, narrower levels make local
+corrections until the summed error at the data points falls below ``tol``.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+from jaxtyping import Array, ArrayLike, Bool, Float, Int
+
+from ._kernels import AbstractKernel, resolve_kernel
+from ._ridge import RIDGE_METHODS, RidgeMethod, design_matrix, pairwise_distances, ridge_solve
+
+__all__ = ["MultilevelRBF", "fit_multilevel", "fit_ridge", "initial_radii"]
+
+# Elements (query rows × centres) per evaluation chunk: 2²¹ is 16 MiB in float64.
+_CHUNK_ELEMENTS = 2**21
+
+
+class MultilevelRBF(eqx.Module):
+    """A fitted (multilevel) RBF network; call it on query points: ``model(xq) -> (m, k)``.
+
+    Immutable; every per-level quantity is kept for inspection and convergence plots.
+    Levels after convergence are kept with zero weights (``active`` False) so that the
+    shapes do not depend on the data, which keeps the fit jit- and vmap-safe.
+
+    Attributes
+    ----------
+    kernel : the kernel, with its parameters.
+    centres : (n, d) data points (the kernel centres).
+    mask : (n,) which points were valid.
+    radii : (L, n) radius of every centre at every level.
+    weights : (L, n, k) weights of every level.
+    lam : (L,) ridge λ of every level.
+    score : (L,) GCV (or LOOCV) score of every level at its λ.
+    gamma : (L,) effective number of parameters of every level.
+    residual_sum : (L,) summed error Σ_i ‖y_i − ŷ_i‖ at the valid data points after each level.
+    residual_max : (L,) the largest ‖y_i − ŷ_i‖ after each level.
+    active : (L,) which levels were fitted (the rest are past convergence).
+    n_levels : number of fitted levels.
+    converged : whether the summed error fell below ``tol``.
+    x_shift, y_shift : the centring of inputs (for conditioning) and outputs (the network fits
+        y − mean(y)).
+    """
+
+    kernel: AbstractKernel
+    centres: Float[Array, "n d"]
+    mask: Bool[Array, " n"]
+    radii: Float[Array, "L n"]
+    weights: Float[Array, "L n k"]
+    lam: Float[Array, " L"]
+    score: Float[Array, " L"]
+    gamma: Float[Array, " L"]
+    residual_sum: Float[Array, " L"]
+    residual_max: Float[Array, " L"]
+    active: Bool[Array, " L"]
+    n_levels: Int[Array, ""]
+    converged: Bool[Array, ""]
+    x_shift: Float[Array, " d"]
+    y_shift: Float[Array, " k"]
+    tol: Float[Array, ""]
+
+    def __call__(
+        self, xq: Float[ArrayLike, "m d"], *, chunk_size: int | None = None
+    ) -> Float[Array, "m k"]:
+        """Evaluate the network at query points ``xq`` (m, d) → (m, k).
+
+        Evaluation runs in chunks of ``chunk_size`` rows (default: about 2²¹ kernel values per
+        chunk), so memory stays bounded for m up to every pixel of an image. Under ``vmap`` the
+        chunk memory is multiplied by the batch size: pass a smaller ``chunk_size`` there.
+        """
+        return evaluate(self, xq, chunk_size=chunk_size)
+
+    @property
+    def num_levels(self) -> int:
+        """The number of fitted levels as a Python int (not under jit)."""
+        return int(self.n_levels)
+
+
+def evaluate(
+    model: MultilevelRBF, xq: Float[ArrayLike, "m d"], *, chunk_size: int | None = None
+) -> Float[Array, "m k"]:
+    """Chunked evaluation of a :class:`MultilevelRBF`; see ``MultilevelRBF.__call__``."""
+    d = model.centres.shape[1]
+    xq = jnp.asarray(xq)
+    if xq.ndim == 1 and d == 1:
+        xq = xq[:, None]
+    if xq.ndim != 2 or xq.shape[1] != d:
+        raise ValueError(f"`xq` should have shape (m, {d}), got {tuple(xq.shape)}")
+    if not jnp.issubdtype(xq.dtype, jnp.floating):
+        xq = xq.astype(model.centres.dtype)
+    xq = xq.astype(jnp.result_type(xq.dtype, model.centres.dtype))
+    if chunk_size is not None and (not isinstance(chunk_size, int) or chunk_size < 1):
+        raise ValueError(f"`chunk_size` should be a positive int, got {chunk_size!r}")
+    return _evaluate(model, xq, chunk_size)
+
+
+@eqx.filter_jit
+def _evaluate(model: MultilevelRBF, xq, chunk_size):
+    xq = eqx.error_if(xq, ~jnp.all(jnp.isfinite(xq)), "`xq` contains NaN or inf")
+    m = xq.shape[0]
+    n = model.centres.shape[0]
+    rows = chunk_size or max(256, _CHUNK_ELEMENTS // max(n, 1))
+    rows = min(rows, m) if m > 0 else 1
+    z = xq - model.x_shift
+    centres = model.centres - model.x_shift
+    weights = jnp.where(model.mask[None, :, None], model.weights, 0.0).astype(z.dtype)
+
+    def one_chunk(zc):
+        r = pairwise_distances(zc, centres.astype(z.dtype))
+
+        def level(acc, lv):
+            radii, w, active = lv
+            contrib = jax.lax.cond(
+                active,
+                lambda: model.kernel(r, radii[None, :]).astype(z.dtype) @ w,
+                lambda: jnp.zeros((zc.shape[0], w.shape[1]), z.dtype),
+            )
+            return acc + contrib, None
+
+        acc0 = jnp.zeros((zc.shape[0], weights.shape[2]), z.dtype)
+        out, _ = jax.lax.scan(level, acc0, (model.radii.astype(z.dtype), weights, model.active))
+        return out
+
+    if m <= rows:
+        out = one_chunk(z)
+    else:
+        n_chunks = -(-m // rows)
+        pad = n_chunks * rows - m
+        zp = jnp.concatenate([z, jnp.zeros((pad, z.shape[1]), z.dtype)], axis=0)
+        out = jax.lax.map(one_chunk, zp.reshape(n_chunks, rows, z.shape[1]))
+        out = out.reshape(n_chunks * rows, -1)[:m]
+    return out + model.y_shift.astype(z.dtype)
+
+
+def initial_radii(
+    x: Float[Array, "n d"], mask: Bool[Array, " n"] | None = None
+) -> Float[Array, " n"]:
+    """Step 2 of the paper's algorithm: each point's radius is half its largest distance to
+    the other (valid) points."""
+    x = jnp.asarray(x)
+    if mask is None:
+        mask = jnp.ones(x.shape[0], dtype=bool)
+    D = pairwise_distances(x, x)
+    D = jnp.where(mask[None, :] & mask[:, None], D, 0.0)
+    r = 0.5 * jnp.max(D, axis=1)
+    return jnp.where(mask & (r > 0), r, 1.0)
+
+
+# ----------------------------------------------------------------------------- validation
+
+
+def _is_traced(a) -> bool:
+    return isinstance(a, jax.core.Tracer)
+
+
+def _float_array(a, name):
+    try:
+        arr = jnp.asarray(a)
+    except (TypeError, ValueError) as e:
+        raise ValueError(f"`{name}` should be a numeric array: {e}") from None
+    if arr.dtype == bool or not (
+        jnp.issubdtype(arr.dtype, jnp.floating) or jnp.issubdtype(arr.dtype, jnp.integer)
+    ):
+        raise ValueError(f"`{name}` should be a real numeric array, got dtype {arr.dtype}")
+    if jnp.issubdtype(arr.dtype, jnp.integer):
+        arr = arr.astype(jnp.result_type(float))
+    return arr
+
+
+def _check_inputs(x, y, mask, shrink, tol, max_levels, ridge, radii):
+    """Trace-time and (when concrete) value checks; each error names the argument."""
+    x = _float_array(x, "x")
+    y = _float_array(y, "y")
+    if x.ndim == 1:
+        x = x[:, None]
+    if y.ndim == 1:
+        y = y[:, None]
+    if x.ndim != 2:
+        raise ValueError(f"`x` should have shape (n, d), got {tuple(x.shape)}")
+    if y.ndim != 2:
+        raise ValueError(f"`y` should have shape (n, k), got {tuple(y.shape)}")
+    n, d = x.shape
+    if d == 0:
+        raise ValueError("`x` has d = 0 input dimensions; it should have shape (n, d), d ≥ 1")
+    if y.shape[1] == 0:
+        raise ValueError("`y` has k = 0 output columns; it should have shape (n, k), k ≥ 1")
+    if y.shape[0] != n:
+        raise ValueError(
+            f"`x` and `y` should have the same number of points, got {n} and {y.shape[0]}"
+        )
+    if n < 2:
+        raise ValueError(f"`x` should hold at least 2 points, got {n}")
+    dtype = jnp.result_type(x.dtype, y.dtype)
+    x, y = x.astype(dtype), y.astype(dtype)
+    if mask is None:
+        mask = jnp.ones((n,), dtype=bool)
+    else:
+        mask = jnp.asarray(mask)
+        if mask.shape != (n,) or mask.dtype != bool:
+            raise ValueError(
+                f"`mask` should be a boolean array of shape ({n},), "
+                f"got {mask.dtype} {tuple(mask.shape)}"
+            )
+    if not isinstance(max_levels, int | np.integer) or isinstance(max_levels, bool):
+        raise ValueError(f"`max_levels` should be an int ≥ 1, got {max_levels!r}")
+    if max_levels < 1:
+        raise ValueError(f"`max_levels` should be ≥ 1, got {max_levels}")
+    if isinstance(ridge, str):
+        if ridge not in RIDGE_METHODS:
+            raise ValueError(
+                f"unknown ridge method `ridge={ridge!r}`; expected one of {RIDGE_METHODS} "
+                "or a float λ ≥ 0"
+            )
+    elif isinstance(ridge, bool) or not isinstance(ridge, int | float | np.number | jax.Array):
+        raise ValueError(f"`ridge` should be a method name or a float λ ≥ 0, got {ridge!r}")
+    elif not _is_traced(ridge) and not (np.isfinite(float(ridge)) and float(ridge) >= 0):
+        raise ValueError(f"`ridge` as a fixed λ should be finite and ≥ 0, got {float(ridge)}")
+    if not _is_traced(shrink) and not (0.0 < float(shrink) < 1.0):
+        raise ValueError(f"`shrink` should lie in (0, 1), got {float(shrink)}")
+    if tol is not None and not _is_traced(tol) and not float(tol) >= 0.0:
+        raise ValueError(f"`tol` should be ≥ 0, got {float(tol)}")
+    if radii is not None:
+        radii = _float_array(radii, "radii").astype(dtype)
+        if radii.shape != (n,):
+            raise ValueError(f"`radii` should have shape ({n},), got {tuple(radii.shape)}")
+
+    if not any(_is_traced(a) for a in (x, y, mask)):
+        xn, yn, mn = np.asarray(x), np.asarray(y), np.asarray(mask)
+        if mn.sum() < 2:
+            raise ValueError(f"`mask` leaves {int(mn.sum())} valid point(s); at least 2 needed")
+        for name, arr in (("x", xn), ("y", yn)):
+            bad = ~np.all(np.isfinite(arr), axis=1) & mn
+            if bad.any():
+                raise ValueError(
+                    f"`{name}` contains NaN or inf at (valid) index/indices "
+                    f"{np.flatnonzero(bad)[:10].tolist()}"
+                )
+        xv = np.where(mn[:, None], xn, 0.0)
+        D = np.sqrt(((xv[:, None, :] - xv[None, :, :]) ** 2).sum(-1))
+        same = (D == 0) & mn[:, None] & mn[None, :] & ~np.eye(n, dtype=bool)
+        if same.any():
+            i, j = np.argwhere(np.triu(same))[0]
+            raise ValueError(
+                f"`x` has duplicate centres at indices {int(i)} and {int(j)} "
+                f"({int(np.triu(same).sum())} duplicate pair(s)); the design matrix would be "
+                "singular. Remove or merge repeated points."
+            )
+    if radii is not None and not _is_traced(radii):
+        rn = np.asarray(radii)
+        if not (np.all(np.isfinite(rn)) and np.all(rn > 0)):
+            raise ValueError("`radii` should be finite and > 0")
+    return x, y, mask, radii
+
+
+# ----------------------------------------------------------------------------- fitting
+
+
+def _default_tol(y, mask):
+    """Summed-error threshold: 100·eps per point, relative to the data's scale."""
+    dtype = y.dtype
+    scale = jnp.max(jnp.where(mask[:, None], jnp.abs(y - jnp.mean(y, axis=0)), 0.0))
+    scale = jnp.where(scale > 0, scale, 1.0)
+    return 100.0 * jnp.finfo(dtype).eps * jnp.sum(mask) * scale
+
+
+@eqx.filter_jit
+def _fit_core(kernel, x, y, mask, radii0, shrink, tol, max_levels, ridge, lambda_floor):
+    dtype = x.dtype
+    n = x.shape[0]
+    # Hidden points (mask False) may hold NaN in a batch; they must not reach any arithmetic.
+    x = jnp.where(mask[:, None], x, 0.0)
+    y = jnp.where(mask[:, None], y, 0.0)
+    x = eqx.error_if(x, ~jnp.all(jnp.isfinite(x)), "`x` contains NaN or inf")
+    y = eqx.error_if(y, ~jnp.all(jnp.isfinite(y)), "`y` contains NaN or inf")
+    D = pairwise_distances(x, x)
+    pair = mask[:, None] & mask[None, :] & ~jnp.eye(n, dtype=bool)
+    x = eqx.error_if(
+        x, jnp.any(pair & (D == 0)), "`x` has duplicate centres; the design matrix is singular"
+    )
+    x = eqx.error_if(x, jnp.sum(mask) < 2, "`mask` leaves fewer than 2 valid points")
+    shrink = jnp.asarray(shrink, dtype)
+    shrink = eqx.error_if(shrink, (shrink <= 0) | (shrink >= 1), "`shrink` must lie in (0, 1)")
+
+    n_valid = jnp.sum(mask)
+    x_shift = jnp.sum(x, axis=0) / n_valid
+    y_shift = jnp.sum(y, axis=0) / n_valid
+    xc = jnp.where(mask[:, None], x - x_shift, 0.0)
+    target = jnp.where(mask[:, None], y - y_shift, 0.0)
+    if tol is None:
+        tol = _default_tol(y, mask)
+    tol = jnp.asarray(tol, dtype)
+    tol = eqx.error_if(tol, tol < 0, "`tol` must be ≥ 0")
+    if radii0 is None:
+        radii0 = initial_radii(xc, mask)
+    radii0 = jnp.where(mask, radii0, 1.0)
+    pair_mask = mask[:, None] & mask[None, :]
+    eye = jnp.eye(n, dtype=dtype)
+    k = y.shape[1]
+    zero_level = (
+        jnp.zeros((n, k), dtype),
+        jnp.zeros((), dtype),
+        jnp.zeros((), dtype),
+        jnp.zeros((), dtype),
+    )
+
+    def fit_level(radii, residual):
+        H = design_matrix(kernel, xc, xc, radii).astype(dtype)
+        # Masked points become decoupled identity rows with zero targets, so one fixed-shape
+        # problem holds any number of valid points (ridge_solve removes them from p and γ).
+        H = jnp.where(pair_mask, H, 0.0) + jnp.where(mask[:, None], 0.0, eye)
+        sol = ridge_solve(H, residual, ridge=ridge, valid=mask, lambda_floor=lambda_floor)
+        return sol.weights, sol.lam, sol.score, sol.gamma
+
+    def step(carry, level_index):
+        residual, done = carry
+        radii = radii0 * shrink**level_index
+        w, lam, score, gamma = jax.lax.cond(
+            done, lambda r, res: zero_level, fit_level, radii, residual
+        )
+        w = jnp.where(mask[:, None], w, 0.0)
+        H = design_matrix(kernel, xc, xc, radii).astype(dtype)
+        new_residual = residual - jnp.where(pair_mask, H, 0.0) @ w
+        new_residual = jnp.where(mask[:, None], new_residual, 0.0)
+        err = jnp.linalg.norm(new_residual, axis=1)
+        esum, emax = jnp.sum(err), jnp.max(err)
+        out = (radii, w, lam, score, gamma, esum, emax, ~done)
+        return (new_residual, done | (esum < tol)), out
+
+    levels = jnp.arange(max_levels, dtype=dtype)
+    (_, done), outs = jax.lax.scan(step, (target, jnp.zeros((), bool)), levels)
+    radii, w, lam, score, gamma, esum, emax, active = outs
+    w = eqx.error_if(w, ~jnp.all(jnp.isfinite(w)), "the RBF fit produced non-finite weights")
+    # After convergence the residual is carried unchanged; report it as it stands.
+    return MultilevelRBF(
+        kernel=kernel,
+        centres=x,
+        mask=mask,
+        radii=radii,
+        weights=w,
+        lam=lam,
+        score=score,
+        gamma=gamma,
+        residual_sum=esum,
+        residual_max=emax,
+        active=active,
+        n_levels=jnp.sum(active).astype(jnp.int32),
+        converged=done,
+        x_shift=x_shift,
+        y_shift=y_shift,
+        tol=tol,
+    )
+
+
+def fit_multilevel(
+    x: Float[ArrayLike, "n d"],
+    y: Float[ArrayLike, "n k"],
+    *,
+    kernel: AbstractKernel | str | Callable = "gaussian",
+    shrink: float | Float[Array, ""] = 0.6,
+    tol: float | Float[Array, ""] | None = None,
+    max_levels: int = 16,
+    ridge: RidgeMethod = "gcv",
+    mask: Bool[ArrayLike, " n"] | None = None,
+    radii: Float[ArrayLike, " n"] | None = None,
+    lambda_floor: float | None = None,
+) -> MultilevelRBF:
+    """Fit the paper's multilevel RBF network (§3.2, steps 1–8) to data ``y`` at ``x``.
+
+    Parameters
+    ----------
+    x : (n, d) data points, which are also the kernel centres (any d ≥ 1).
+    y : (n, k) values at the data points (any k ≥ 1). 1-D ``x``/``y`` mean d = 1 / k = 1.
+    kernel : a name from ``KERNELS``, an :class:`AbstractKernel`, or ``fn(r, radius)``.
+    shrink : the factor a ∈ (0, 1) by which every radius shrinks from one level to the next
+        (step 7). Differentiable.
+    tol : stop when the summed error Σ_i ‖y_i − ŷ_i‖ at the valid data points is below ``tol``
+        (step 6). Default: 100·eps·n·scale(y), i.e. exact to working precision.
+    max_levels : the most levels fitted (a static shape: the model always holds this many,
+        unused ones inactive with zero weights).
+    ridge : λ of every level — "gcv" (default), "global_ridge", "loocv" or a fixed float.
+    mask : (n,) bool, which points are valid. Lets one batch hold problems with different
+        numbers of points under ``jax.vmap``; invalid rows may contain anything, even NaN.
+    radii : (n,) the level-0 radii; default: half each point's largest distance to the other
+        valid points (step 2).
+    lambda_floor : smallest λ relative to s_max² (default eps^¾ of the dtype).
+
+    Returns
+    -------
+    MultilevelRBF
+        A callable, immutable model holding every level's radii, weights, λ, score and
+        residual.
+
+    Raises
+    ------
+    ValueError
+        For mismatched shapes, d or k of zero, NaN/inf in valid data, fewer than two points,
+        duplicate centres (naming the indices), ``shrink`` outside (0, 1), ``tol`` < 0,
+        ``max_levels`` < 1 and unknown ridge methods. Under ``jax.jit`` the value checks
+        raise through ``equinox.error_if`` instead.
+
+    Notes
+    -----
+    The input dtype is kept (float32 or float64; integers become the default float dtype).
+    Inputs are centred before fitting (and the model undoes it), which makes the fit
+    translation invariant and keeps distances well conditioned; outputs are fitted about
+    their mean. Derivatives treat each level's automatically chosen λ as fixed (see
+    :func:`ridge_solve`).
+    """
+    x, y, mask, radii = _check_inputs(x, y, mask, shrink, tol, max_levels, ridge, radii)
+    kernel = resolve_kernel(kernel)
+    if not _is_traced(shrink):
+        shrink = jnp.asarray(shrink, x.dtype)
+    if tol is not None and not _is_traced(tol):
+        tol = jnp.asarray(tol, x.dtype)
+    if not isinstance(ridge, str) and not _is_traced(ridge):
+        ridge = jnp.asarray(ridge, x.dtype)
+    return _fit_core(kernel, x, y, mask, radii, shrink, tol, int(max_levels), ridge, lambda_floor)
+
+
+def fit_ridge(
+    x: Float[ArrayLike, "n d"],
+    y: Float[ArrayLike, "n k"],
+    *,
+    kernel: AbstractKernel | str | Callable = "gaussian",
+    radii: Float[ArrayLike, " n"] | None = None,
+    ridge: RidgeMethod = "gcv",
+    mask: Bool[ArrayLike, " n"] | None = None,
+    lambda_floor: float | None = None,
+) -> MultilevelRBF:
+    """A single-level ridge RBF network (§3.1): centres at the data points, one radius per
+    centre (default: the paper's initial radii), λ chosen by ``ridge``.
+
+    The result is a one-level :class:`MultilevelRBF`; its ``lam[0]`` and ``score[0]`` are the
+    chosen λ and its criterion value. See :func:`fit_multilevel` for the parameters.
+    """
+    return fit_multilevel(
+        x,
+        y,
+        kernel=kernel,
+        max_levels=1,
+        ridge=ridge,
+        mask=mask,
+        radii=radii,
+        lambda_floor=lambda_floor,
+        tol=0.0,
+    )

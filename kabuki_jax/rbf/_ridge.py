@@ -1,0 +1,312 @@
+"""Single-level ridge RBF fit through the SVD of the design matrix, with λ selection.
+
+Implements the ridge regression of the paper's §3.1 — minimise ‖Y − HW‖² + λ‖W‖² with the
+design matrix H_ij = h_j(x_i) — and the λ criteria of M. Orr, *Introduction to Radial Basis
+Function Networks* (1996), §5–6: generalised cross-validation (Golub, Heath & Wahba 1979),
+Orr's global-ridge re-estimation and leave-one-out cross-validation.
+
+Why the SVD: the normal equations (HᵀH + λI)W = HᵀY have cond(HᵀH) = cond(H)², which for wide
+kernels is far beyond float64. With H = U S Vᵀ the weights are W = V diag(s/(s² + λ)) UᵀY,
+and every criterion is a cheap O(p) function of λ once the SVD is known, so λ can be searched
+on a grid and refined without refactorising.
+"""
+
+from __future__ import annotations
+
+from typing import Literal, NamedTuple
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+from jaxtyping import Array, Bool, Float
+
+from ._kernels import AbstractKernel
+
+__all__ = [
+    "RIDGE_METHODS",
+    "RidgeSolution",
+    "design_matrix",
+    "gcv_score",
+    "loocv_score",
+    "pairwise_distances",
+    "ridge_solve",
+]
+
+RIDGE_METHODS = ("gcv", "global_ridge", "loocv")
+RidgeMethod = Literal["gcv", "global_ridge", "loocv"] | float
+
+_GRID_SIZE = 48
+_GOLDEN_STEPS = 48
+_FIXED_POINT_STEPS = 400
+_LAMBDA_HI = 1e2  # upper end of the λ search, relative to s_max²
+
+
+def lambda_floor_rel(dtype) -> float:
+    """The smallest λ allowed, relative to s_max².
+
+    On noise-free data GCV drives λ towards 0 (λ ≈ 1e-29 was seen at N = 289), where the solve
+    is as ill-conditioned as H itself. The floor bounds the gain s/(s² + λ) ≤ 1/(2√λ); eps^¾
+    gives ≈ 2e-12 in float64 and ≈ 6e-6 in float32.
+    """
+    return float(jnp.finfo(dtype).eps) ** 0.75
+
+
+def pairwise_distances(
+    a: Float[Array, "m d"], b: Float[Array, "n d"]
+) -> Float[Array, "m n"]:
+    """Euclidean distances between the rows of ``a`` and ``b``.
+
+    Differences are formed explicitly rather than as |a|² + |b|² − 2a·b: d is at most a few,
+    so this costs no more, and a point that coincides with a centre gets an exact 0 (the
+    matmul form leaves ~eps·|a|² there, which spoils exactness at the data points). The square
+    root has a zero derivative at 0 instead of a NaN, so gradients pass through centres.
+    """
+    diff = a[:, None, :] - b[None, :, :]
+    r2 = jnp.sum(diff * diff, axis=-1)
+    positive = r2 > 0
+    return jnp.where(positive, jnp.sqrt(jnp.where(positive, r2, 1.0)), 0.0)
+
+
+def design_matrix(
+    kernel: AbstractKernel,
+    x: Float[Array, "p d"],
+    centres: Float[Array, "m d"],
+    radii: Float[Array, " m"],
+) -> Float[Array, "p m"]:
+    """H_ij = h(‖x_i − c_j‖; ρ_j): one column per centre, each with its own radius (§3.1)."""
+    return kernel(pairwise_distances(x, centres), radii[None, :])
+
+
+class RidgeSolution(eqx.Module):
+    """The result of one ridge solve.
+
+    Attributes
+    ----------
+    weights : (m, k) output weights W.
+    lam : the λ used (after the floor).
+    score : the value of the selection criterion at ``lam`` (GCV, or LOOCV for "loocv"; GCV
+        for "global_ridge" and a fixed λ).
+    gcv, loocv : both criteria at ``lam``.
+    gamma : the effective number of parameters γ = p − tr(P) (Orr eq. 4.10).
+    residual : (p, k) Y − HW at the data points.
+    """
+
+    weights: Float[Array, "m k"]
+    lam: Float[Array, ""]
+    score: Float[Array, ""]
+    gcv: Float[Array, ""]
+    loocv: Float[Array, ""]
+    gamma: Float[Array, ""]
+    residual: Float[Array, "p k"]
+
+
+class _Spectrum(NamedTuple):
+    mu: Array  # (m,) squared singular values
+    yhat: Array  # (m,) ‖u_iᵀY‖²
+    yhat_out: Array  # ‖Y‖² outside range(U)
+    n: Array  # number of valid data points
+    n_identity: Array  # decoupled identity rows standing in for masked points (μ = 1)
+
+
+def _sse(sp: _Spectrum, lam):
+    return jnp.sum(lam * lam * sp.yhat / (lam + sp.mu) ** 2) + sp.yhat_out
+
+
+def _gamma(sp: _Spectrum, lam):
+    return jnp.sum(sp.mu / (lam + sp.mu)) - sp.n_identity / (1.0 + lam)
+
+
+def _gcv_spectral(sp: _Spectrum, lam):
+    """GCV(λ) = p · sse / (p − γ)² on the SVD (Orr eq. 5.2 with eq. 4.10)."""
+    return sp.n * _sse(sp, lam) / (sp.n - _gamma(sp, lam)) ** 2
+
+
+def _loocv_spectral(U, sp: _Spectrum, UtY, Y, valid, lam):
+    """LOOCV(λ) = mean_i ‖(PY)_i / P_ii‖² with P = I − U diag(μ/(μ + λ)) Uᵀ."""
+    f = sp.mu / (sp.mu + lam)
+    py = Y - U @ (f[:, None] * UtY)
+    pii = 1.0 - jnp.sum(U * U * f[None, :], axis=1)
+    pii = jnp.where(valid, pii, 1.0)
+    e = py / pii[:, None]
+    return jnp.sum(jnp.where(valid[:, None], e * e, 0.0)) / sp.n
+
+
+def _golden_min(f, lo, hi, steps):
+    """Golden-section minimisation of a scalar function on [lo, hi] (a fixed step count keeps
+    it vmap-safe)."""
+    g = (jnp.sqrt(5.0) - 1.0) / 2.0
+
+    def body(_, state):
+        a, b = state
+        c = b - g * (b - a)
+        d = a + g * (b - a)
+        left = f(c) < f(d)
+        return jnp.where(left, a, c), jnp.where(left, d, b)
+
+    a, b = jax.lax.fori_loop(0, steps, body, (lo, hi))
+    return 0.5 * (a + b)
+
+
+def _grid_then_golden(f, log_lo, log_hi, dtype):
+    grid = jnp.linspace(log_lo, log_hi, _GRID_SIZE, dtype=dtype)
+    values = jax.vmap(f)(grid)
+    values = jnp.where(jnp.isfinite(values), values, jnp.inf)
+    i = jnp.argmin(values)
+    step = grid[1] - grid[0]
+    best = _golden_min(f, grid[i] - step, grid[i] + step, _GOLDEN_STEPS)
+    best = jnp.clip(best, log_lo, log_hi)
+    # The bracket may straddle the range ends; keep the grid point if refinement got worse.
+    return jnp.where(f(best) <= values[i], best, grid[i])
+
+
+def _global_ridge(sp: _Spectrum, log_lo, log_hi, log_start, dtype):
+    """Orr's global-ridge re-estimation: the fixed point of dGCV/dλ = 0,
+    λ ← sse · Σ μ/(λ+μ)² / [(p − γ) · Σ μ ŷ/(λ+μ)³]   (Orr 1996, eq. 6.4),
+    iterated in log λ. After a few plain steps each update is the geometric mean of the last
+    two values, which damps the two-cycles seen on noise-free data."""
+    tol = 10.0 * jnp.finfo(dtype).eps ** 0.5
+
+    def update(log_lam):
+        lam = jnp.exp(log_lam)
+        num = _sse(sp, lam) * jnp.sum(sp.mu / (lam + sp.mu) ** 2)
+        den = (sp.n - _gamma(sp, lam)) * jnp.sum(sp.mu * sp.yhat / (lam + sp.mu) ** 3)
+        new = jnp.log(jnp.maximum(num, 0.0)) - jnp.log(jnp.maximum(den, 0.0))
+        new = jnp.where(jnp.isfinite(new), new, log_lo)
+        return jnp.clip(new, log_lo, log_hi)
+
+    def cond(state):
+        i, _, delta = state
+        return (i < _FIXED_POINT_STEPS) & (delta > tol)
+
+    def body(state):
+        i, log_lam, _ = state
+        new = update(log_lam)
+        new = jnp.where(i < 8, new, 0.5 * (new + log_lam))
+        return i + 1, new, jnp.abs(new - log_lam)
+
+    init = (jnp.asarray(0), log_start, jnp.asarray(jnp.inf, dtype))
+    _, log_lam, _ = jax.lax.while_loop(cond, body, init)
+    return log_lam
+
+
+@jax.custom_jvp
+def _ridge_operator(H, lam, U, s, Vt):
+    """B = (HᵀH + λI)⁻¹ Hᵀ = V diag(s/(s² + λ)) Uᵀ, from the SVD of H.
+
+    The derivative is taken from the normal equations, dB = A⁻¹[dHᵀ(I − HB) − Hᵀ dH B − dλ B],
+    with A⁻¹ = V diag(1/(s² + λ)) Vᵀ. Differentiating the SVD factors instead would divide by
+    s_i² − s_j², which is infinite for the repeated singular values that symmetric point sets
+    (grids, mirrored faces) produce. U, s, Vt are treated as constants.
+    """
+    return (Vt.T * (s / (s * s + lam))[None, :]) @ U.T
+
+
+@_ridge_operator.defjvp
+def _ridge_operator_jvp(primals, tangents):
+    H, lam, U, s, Vt = primals
+    dH, dlam, *_ = tangents
+    B = _ridge_operator(H, lam, U, s, Vt)
+
+    def a_inv(Z):
+        return Vt.T @ ((Vt @ Z) / (s * s + lam)[:, None])
+
+    p = H.shape[0]
+    inner = dH.T @ (jnp.eye(p, dtype=H.dtype) - H @ B) - H.T @ (dH @ B) - dlam * B
+    return B, a_inv(inner)
+
+
+def ridge_solve(
+    H: Float[Array, "p m"],
+    Y: Float[Array, "p k"],
+    *,
+    ridge: RidgeMethod = "gcv",
+    valid: Bool[Array, " p"] | None = None,
+    lambda_floor: float | None = None,
+) -> RidgeSolution:
+    """Solve (HᵀH + λI)W = HᵀY through the SVD of H, choosing λ by ``ridge``.
+
+    Parameters
+    ----------
+    H : (p, m) design matrix, p ≥ m.
+    Y : (p, k) targets.
+    ridge : "gcv" (grid over log λ, then golden-section refinement), "global_ridge" (Orr's
+        fixed point), "loocv", or a fixed λ ≥ 0.
+    valid : (p,) mask. Rows that are not valid must have been decoupled by the caller as
+        identity rows and columns with zero targets (see ``fit_multilevel``); they are
+        removed from p and γ exactly.
+    lambda_floor : smallest λ relative to s_max² (default eps^¾ of the dtype).
+
+    Notes
+    -----
+    The selected λ is held constant under differentiation (``stop_gradient``). At a minimum
+    of the criterion this is exact for the criterion's own value (envelope theorem), so
+    ``jax.grad`` of ``score`` is the true gradient of the optimal GCV/LOOCV; derivatives of
+    the weights treat λ as fixed. A fixed float λ is differentiated normally.
+    """
+    p, m = H.shape
+    dtype = H.dtype
+    if valid is None:
+        valid = jnp.ones((p,), dtype=bool)
+    n = jnp.sum(valid).astype(dtype)
+    n_identity = p - n
+    rel_floor = lambda_floor_rel(dtype) if lambda_floor is None else lambda_floor
+
+    Hs, Ys = jax.lax.stop_gradient(H), jax.lax.stop_gradient(Y)
+    U, s, Vt = jnp.linalg.svd(Hs, full_matrices=False)
+    UtY = U.T @ Ys
+    yhat = jnp.sum(UtY * UtY, axis=1)
+    yhat_out = jnp.maximum(jnp.sum(Ys * Ys) - jnp.sum(yhat), 0.0)
+    mu = s * s
+    sp = _Spectrum(mu, yhat, yhat_out, n, n_identity)
+    s_max2 = mu[0]
+    floor = rel_floor * s_max2
+    log_lo = jnp.log(floor)
+    log_hi = jnp.log(_LAMBDA_HI * s_max2)
+
+    gcv_log = lambda t: _gcv_spectral(sp, jnp.exp(t))
+    if isinstance(ridge, str):
+        if ridge == "gcv":
+            lam = jnp.exp(_grid_then_golden(gcv_log, log_lo, log_hi, dtype))
+        elif ridge == "global_ridge":
+            coarse = jnp.linspace(log_lo, log_hi, 16, dtype=dtype)
+            start = coarse[jnp.argmin(jax.vmap(gcv_log)(coarse))]
+            lam = jnp.exp(_global_ridge(sp, log_lo, log_hi, start, dtype))
+        elif ridge == "loocv":
+            loo_log = lambda t: _loocv_spectral(U, sp, UtY, Ys, valid, jnp.exp(t))
+            lam = jnp.exp(_grid_then_golden(loo_log, log_lo, log_hi, dtype))
+        else:
+            raise ValueError(
+                f"unknown `ridge={ridge!r}`; expected one of {RIDGE_METHODS} or a float λ ≥ 0"
+            )
+        lam = jax.lax.stop_gradient(lam)
+    else:
+        lam = jnp.maximum(jnp.asarray(ridge, dtype=dtype), jax.lax.stop_gradient(floor))
+
+    B = _ridge_operator(H, lam, U, s, Vt)
+    W = B @ Y
+    R = Y - H @ W
+    hb_diag = jnp.sum(H * B.T, axis=1)
+    gamma = jnp.sum(hb_diag) - n_identity / (1.0 + lam)
+    sse = jnp.sum(jnp.where(valid[:, None], R * R, 0.0))
+    gcv = n * sse / (n - gamma) ** 2
+    pii = jnp.where(valid, 1.0 - hb_diag, 1.0)
+    e = R / pii[:, None]
+    loocv = jnp.sum(jnp.where(valid[:, None], e * e, 0.0)) / n
+    score = loocv if (isinstance(ridge, str) and ridge == "loocv") else gcv
+    return RidgeSolution(
+        weights=W, lam=lam, score=score, gcv=gcv, loocv=loocv, gamma=gamma, residual=R
+    )
+
+
+def gcv_score(
+    H: Float[Array, "p m"], Y: Float[Array, "p k"], lam: float | Float[Array, ""]
+) -> Float[Array, ""]:
+    """GCV(λ) = p · ‖PY‖² / (tr P)² for the ridge fit of Y on H at a given λ (no floor)."""
+    return ridge_solve(H, Y, ridge=lam, lambda_floor=0.0).gcv
+
+
+def loocv_score(
+    H: Float[Array, "p m"], Y: Float[Array, "p k"], lam: float | Float[Array, ""]
+) -> Float[Array, ""]:
+    """LOOCV(λ) = (1/p) Σ_i ‖(PY)_i / P_ii‖² at a given λ (Orr 1996, eq. 5.1)."""
+    return ridge_solve(H, Y, ridge=lam, lambda_floor=0.0).loocv
