@@ -17,8 +17,8 @@ from types import MappingProxyType
 
 __all__ = [
     "FDP_TABLE",
-    "FDPInfo",
     "IBUG68_TO_MPEG4",
+    "FDPInfo",
     "fdp_group",
     "fdp_names",
     "mirror_name",

@@ -243,7 +243,7 @@ def ridge_solve(
     ``jax.grad`` of ``score`` is the true gradient of the optimal GCV/LOOCV; derivatives of
     the weights treat λ as fixed. A fixed float λ is differentiated normally.
     """
-    p, m = H.shape
+    p = H.shape[0]
     dtype = H.dtype
     if valid is None:
         valid = jnp.ones((p,), dtype=bool)
