@@ -467,10 +467,13 @@ def _read_pts(path: Path, text: str) -> tuple[list[str], list[tuple[float, float
                 continue
             key, sep, value = line.partition(":")
             key = key.strip()
-            if not sep or key not in ("version", "n_points") or key in header:
+            if sep and key in header:
+                raise _fail(path, f"{where}: {key!r} is given twice")
+            if not sep or key not in ("version", "n_points"):
                 raise _fail(
                     path,
-                    f"{where}: expected 'version: 1', 'n_points: 68' or '{{', got {line[:40]!r}",
+                    f"{where}: expected 'version: 1', 'n_points: 68' or the '{{' before the "
+                    f"points, got {line[:40]!r}",
                 )
             header[key] = value.strip()
         elif state == "body":
