@@ -178,7 +178,7 @@ def ibug_rows() -> np.ndarray:
 
 
 def test_pts_maps_the_crosswalk_landmarks(tmp_path, ibug_rows):
-    path = _write(tmp_path, "face.pts", _pts_text(ibug_rows))
+    path = _write(tmp_path, "face.pts", _pts_text(ibug_rows).replace("\n", "\r\n"))
     fp = read_points(path, image_size=(480, 480))
     assert len(fp.names) == len(IBUG68_TO_MPEG4)
     # Facts of the iBUG-68 layout (1-based): 9 chin, 31 nose tip, 37 outer corner of the
@@ -290,8 +290,8 @@ def test_unknown_suffix(tmp_path, suffix):
         ({"points": [[1, 2]]}, "'points' must be an object"),
         ({"points": {**FACE, "3.99": [1, 2]}}, r"unknown MPEG-4 feature point '3\.99'"),
         ({"points": {**FACE, " 2.1": [1, 2]}}, r"unknown MPEG-4 feature point ' 2\.1'"),
-        ({"points": FACE, "view": "frontal"}, "unknown view a string 'frontal'; expected one of"),
-        ({"points": FACE, "view": 1}, "unknown view"),
+        ({"points": FACE, "view": "frontal"}, "'view' must be one of 'auto', .*, not 'frontal'"),
+        ({"points": FACE, "view": 1}, "'view' must be one of .*, not 1$"),
         ({"points": FACE, "extra": {"name": "a"}}, "'extra' must be a list"),
         ({"points": FACE, "extra": [3]}, r"extra\[0\] must be an object"),
     ],
@@ -673,6 +673,11 @@ def test_staged_outputs_failure_leaves_directory_as_it_was(tmp_path):
         st.path("face.glb").write_bytes(b"new mesh")
         raise ZeroDivisionError("the run fails before writing fit.json")
     assert _listing(out) == before
+    # Directories made for a failed run are taken back.
+    with pytest.raises(ZeroDivisionError), staged_outputs(tmp_path / "a" / "b", OUTPUTS) as st:
+        st.path("fit.json").write_text("{}")
+        raise ZeroDivisionError
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["out"]
 
 
 def test_existing_outputs_need_overwrite(tmp_path):

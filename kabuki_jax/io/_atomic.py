@@ -274,7 +274,8 @@ def staged_outputs(
     Checks and creates ``out`` with `prepare_output_dir`, then yields a `StagedOutputs` whose
     ``path(name)`` points into a hidden staging directory inside ``out``. When the block ends
     without an exception, every declared file must have been written (and nothing else); each
-    is then renamed into ``out``. On an exception nothing in ``out`` changes. The staging
+    is then renamed into ``out``. On an exception nothing in ``out`` changes, and directories
+    created for it are removed again if they are still empty. The staging
     directory is removed either way (a process killed outright can leave a
     ``.kabuki-staging-*`` directory behind, which is safe to delete)::
 
@@ -293,16 +294,40 @@ def staged_outputs(
     RuntimeError
         If, at the end of the block, a declared file is missing or an undeclared one is present.
     """
+    created = _absent_dirs(Path(out))
     out = prepare_output_dir(out, files, overwrite=overwrite)
     names = _output_names(files)
     try:
         staging = Path(tempfile.mkdtemp(prefix=_STAGING_PREFIX, dir=out))
     except OSError as err:
+        _remove_empty(created)
         raise KabukiInputError(
             f"{out}: cannot write into the output directory: {err.strerror or err}"
         ) from err
+    done = False
     try:
         yield StagedOutputs(out, staging, names)
         _commit(out, staging, names, overwrite)
+        done = True
     finally:
         shutil.rmtree(staging, ignore_errors=True)
+        if not done:
+            _remove_empty(created)
+
+
+def _absent_dirs(out: Path) -> list[Path]:
+    """``out`` and those of its parents that do not exist yet, deepest first."""
+    absent = []
+    while not os.path.lexists(out) and out.parent != out:
+        absent.append(out)
+        out = out.parent
+    return absent
+
+
+def _remove_empty(dirs: list[Path]) -> None:
+    # A failed run takes back the directories it created, as long as nobody else wrote there.
+    for d in dirs:
+        try:
+            os.rmdir(d)
+        except OSError:
+            return

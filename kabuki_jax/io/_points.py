@@ -239,8 +239,7 @@ class FeaturePoints:
         if not isinstance(view, str) or view not in VIEWS:
             raise _fail(
                 source,
-                f"unknown view {_describe(view)}; expected one of "
-                + ", ".join(repr(v) for v in VIEWS),
+                "'view' must be one of " + ", ".join(repr(v) for v in VIEWS) + f", not {view!r}",
             )
         return _checked(names, xy, extra, view, source, image_size, min_points)
 
