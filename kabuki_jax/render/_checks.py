@@ -65,5 +65,5 @@ def colors_to_unit(name: str, arr: np.ndarray) -> np.ndarray:
         raise ValueError(f"`{name}` should be float in [0, 1] or uint8, got dtype {arr.dtype}")
     out = arr.astype(np.float64)
     if not np.all(np.isfinite(out)) or out.min(initial=0.0) < 0.0 or out.max(initial=0.0) > 1.0:
-        raise ValueError(f"`{name}` given as floats should lie in [0, 1]")
+        raise ValueError(f"`{name}` should lie in [0, 1] (or be uint8 in [0, 255])")
     return out
