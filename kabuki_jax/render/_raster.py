@@ -1,10 +1,10 @@
 """A vectorised z-buffer rasteriser for triangle meshes (NumPy, no GL).
 
-Every triangle's pixel bounding box is expanded into a flat list of candidate pixels, a chunk of
-candidates at a time; the barycentric edge functions decide coverage at pixel centres and a
-``np.minimum.at`` z-buffer keeps the nearest surface. The winning triangle per pixel is then
-re-evaluated once to get exact depth and perspective-correct barycentric coordinates, which is
-what texture baking and visibility tests need.
+On every pixel row of a triangle's bounding box the barycentric edge functions give, in closed
+form, the span of pixel centres inside the triangle; the spans are expanded into flat pixel
+lists a chunk at a time and a ``np.minimum.at`` z-buffer keeps the nearest surface. The winning
+triangle per pixel is then re-evaluated once for exact depth and perspective-correct barycentric
+coordinates, which is what texture baking and visibility tests need.
 """
 
 from __future__ import annotations
@@ -18,8 +18,8 @@ from ._checks import as_faces, as_vertices
 
 __all__ = ["Raster", "rasterize", "screen_triangles"]
 
-# Candidate pixels handled at once: large enough to amortise NumPy call overheads, small enough
-# that the dozen temporary arrays per chunk stay in the tens of megabytes.
+# Covered pixels handled at once: large enough to amortise NumPy call overheads, small enough
+# that the temporary arrays per chunk stay in the tens of megabytes.
 _CHUNK = 1 << 20
 # Pixel centres exactly on a shared edge must be covered by at least one of the two triangles,
 # so the inside test is inclusive with a small slack against rounding.
@@ -151,56 +151,55 @@ def _result_dtype(vertices) -> np.dtype:
 
 
 def _scan(st: ScreenTriangles, ids: np.ndarray, camera: Camera, key_buf, tri_buf) -> None:
-    """Fill the key and face-id buffers (flat, row-major) with the faces ``ids``."""
+    """Fill the key and face-id buffers (flat, row-major) with the faces ``ids``.
+
+    Scanline form: on each pixel row of a face's bounding box the three inside conditions
+    λ_i(x) = α_i + a_i x >= 0 cut out one span of columns, found in closed form, so only
+    covered pixels are ever generated.
+    """
     width, height = camera.size
     tri_pix = st.pixels[ids]
     lo = np.ceil(tri_pix.min(axis=1)).astype(np.int64)
     hi = np.floor(tri_pix.max(axis=1)).astype(np.int64)
-    x0 = np.maximum(lo[:, 0], 0)
-    y0 = np.maximum(lo[:, 1], 0)
-    bw = np.minimum(hi[:, 0], width - 1) - x0 + 1
-    bh = np.minimum(hi[:, 1], height - 1) - y0 + 1
-    inside = (bw > 0) & (bh > 0)
-    ids, tri_pix, x0, y0, bw, bh = (a[inside] for a in (ids, tri_pix, x0, y0, bw, bh))
+    x0, x1 = np.maximum(lo[:, 0], 0), np.minimum(hi[:, 0], width - 1)
+    y0, y1 = np.maximum(lo[:, 1], 0), np.minimum(hi[:, 1], height - 1)
+    inside = (x1 >= x0) & (y1 >= y0)
+    ids, x0, x1, y0, y1 = (arr[inside] for arr in (ids, x0, x1, y0, y1))
     if ids.size == 0:
         return
-    # A face whose box alone exceeds a chunk is cut into strips of rows, so every work item
-    # (face, first row, rows) fits in one chunk.
-    rows = np.maximum(1, _CHUNK // bw)
-    n_strips = -(-bh // rows)
-    item = np.repeat(np.arange(ids.size), n_strips)
-    strip = np.arange(item.size) - np.repeat(np.cumsum(n_strips) - n_strips, n_strips)
-    item_y0 = y0[item] + strip * rows[item]
-    item_h = np.minimum(rows[item], y0[item] + bh[item] - item_y0)
-    item_x0, item_w = x0[item], bw[item]
+    n_rows = y1 - y0 + 1
+    tri = np.repeat(np.arange(ids.size), n_rows)
+    y = np.repeat(y0 - (np.cumsum(n_rows) - n_rows), n_rows) + np.arange(tri.size)
+    fy = y.astype(np.float64)
 
     planes = _planes(st, ids, camera.kind)
-    # Each plane (three barycentrics, then the depth key) evaluated at the item's top-left
-    # pixel, so that per candidate only small integer offsets enter: p = p0 + a dx + b dy.
-    fx, fy = item_x0.astype(np.float64), item_y0.astype(np.float64)
-    pa, pb = planes[0][:, item], planes[1][:, item]
-    p0 = planes[2][:, item] + pa * fx + pb * fy
-    face_of_item = ids[item]
-
-    count = item_w * item_h
+    lower = np.full(tri.size, -np.inf)
+    upper = np.full(tri.size, np.inf)
+    for i in range(3):
+        a = planes[0, i][tri]
+        alpha = planes[1, i][tri] * fy + planes[2, i][tri] + _EDGE_EPS
+        with np.errstate(divide="ignore", invalid="ignore"):
+            bound = -alpha / a
+        # a > 0: the condition holds right of the bound; a < 0: left of it; a = 0: everywhere
+        # on the row or nowhere.
+        lower = np.where(a > 0, np.maximum(lower, bound), lower)
+        upper = np.where(a < 0, np.minimum(upper, bound), upper)
+        upper = np.where((a == 0) & (alpha < 0), -np.inf, upper)
+    xs = np.maximum(np.ceil(np.clip(lower, -1, width)).astype(np.int64), x0[tri])
+    xe = np.minimum(np.floor(np.clip(upper, -1, width)).astype(np.int64), x1[tri])
+    count = np.maximum(xe - xs + 1, 0)
+    spans = np.flatnonzero(count)
+    tri, y, xs, count = tri[spans], y[spans], xs[spans], count[spans]
+    # The depth key along each span: key = k0 + ka x.
+    ka = planes[0, 3][tri]
+    k0 = planes[1, 3][tri] * y + planes[2, 3][tri]
+    face = ids[tri]
     ends = np.cumsum(count)
     start = 0
-    while start < item.size:
+    while start < tri.size:
         stop = int(np.searchsorted(ends, ends[start] - count[start] + _CHUNK, side="right"))
         sl = slice(start, max(stop, start + 1))
-        _scan_chunk(
-            count[sl],
-            item_x0[sl],
-            item_y0[sl],
-            item_w[sl],
-            p0[:, sl],
-            pa[:, sl],
-            pb[:, sl],
-            face_of_item[sl],
-            width,
-            key_buf,
-            tri_buf,
-        )
+        _scan_spans(count[sl], xs[sl], y[sl], k0[sl], ka[sl], face[sl], width, key_buf, tri_buf)
         start = sl.stop
 
 
@@ -220,33 +219,18 @@ def _planes(st: ScreenTriangles, ids: np.ndarray, kind: str) -> np.ndarray:
     return out
 
 
-def _scan_chunk(cnt, x0, y0, w, p0, pa, pb, face, width, key_buf, tri_buf) -> None:
-    """Test the candidate pixels of one chunk of work items and update the buffers."""
-    offsets = np.cumsum(cnt) - cnt
-    local = np.arange(int(cnt.sum())) - np.repeat(offsets, cnt)
-    w_rep = np.repeat(w, cnt)
-    dy = local // w_rep
-    dx = local - dy * w_rep
-    fdx, fdy = dx.astype(np.float64), dy.astype(np.float64)
-    covered = None
-    for i in range(3):
-        lam = np.repeat(p0[i], cnt)
-        lam += np.repeat(pa[i], cnt) * fdx
-        lam += np.repeat(pb[i], cnt) * fdy
-        inside = lam >= -_EDGE_EPS
-        covered = inside if covered is None else covered & inside
-    sel = np.flatnonzero(covered)
-    if sel.size == 0:
-        return
-    item = np.repeat(np.arange(cnt.size), cnt)[sel]
-    fdx, fdy = fdx[sel], fdy[sel]
-    key = p0[3][item] + pa[3][item] * fdx + pb[3][item] * fdy
-    pix = (y0[item] + dy[sel]) * width + x0[item] + dx[sel]
+def _scan_spans(count, xs, y, k0, ka, face, width, key_buf, tri_buf) -> None:
+    """Write one chunk of row spans into the z-buffer (smaller key = nearer)."""
+    offsets = np.cumsum(count) - count
+    span = np.repeat(np.arange(count.size), count)
+    x = np.arange(span.size) - np.repeat(offsets - xs, count)
+    key = k0[span] + ka[span] * x
+    pix = y[span] * width + x
     np.minimum.at(key_buf, pix, key)
     # Candidates equal to the buffer after this chunk are the nearest so far; a later chunk can
     # only overwrite them with a strictly nearer (or equally near) face.
     win = key == key_buf[pix]
-    tri_buf[pix[win]] = face[item[win]]
+    tri_buf[pix[win]] = face[span[win]]
 
 
 class Fragments(eqx.Module):
@@ -266,20 +250,26 @@ def _resolve(st: ScreenTriangles, tri_buf: np.ndarray, camera: Camera) -> Fragme
     planes = _planes(st, np.arange(st.area2.size), camera.kind)
     col = (flat % width).astype(np.float64)
     row = (flat // width).astype(np.float64)
-    lam = np.empty((face.size, 3))
-    for i in range(3):
-        lam[:, i] = planes[0, i][face] * col + planes[1, i][face] * row + planes[2, i][face]
+    # Column by column: 1-D passes are several times faster than axis reductions over (n, 3).
+    lam = [planes[0, i][face] * col + planes[1, i][face] * row + planes[2, i][face] for i in (0, 1)]
+    lam.append(1.0 - lam[0] - lam[1])
     # Pixels accepted by the inclusive edge test may sit a rounding error outside the face.
-    np.clip(lam, 0.0, None, out=lam)
-    total = lam.sum(axis=1, keepdims=True)
-    z = st.depth[face]
+    for li in lam:
+        np.maximum(li, 0.0, out=li)
+    z = [st.depth[:, i][face] for i in range(3)]
     if camera.kind == "perspective":
         # λ interpolates 1/z in screen space; the model-space weights are λ_i / z_i renormalised.
-        lam /= z
-        total = lam.sum(axis=1, keepdims=True)
-        return Fragments(flat, face, lam / total, 1.0 / total[:, 0])
-    lam /= total
-    return Fragments(flat, face, lam, np.einsum("ni,ni->n", lam, z))
+        for li, zi in zip(lam, z, strict=True):
+            li /= zi
+    total = lam[0] + lam[1] + lam[2]
+    bary = np.empty((face.size, 3))
+    for i in range(3):
+        np.divide(lam[i], total, out=bary[:, i])
+    if camera.kind == "perspective":
+        depth = 1.0 / total
+    else:
+        depth = bary[:, 0] * z[0] + bary[:, 1] * z[1] + bary[:, 2] * z[2]
+    return Fragments(flat, face, bary, depth)
 
 
 def fragments(
