@@ -454,9 +454,9 @@ def place_fdps(g: Geometry) -> dict[str, int]:
     fold = g.argbest(fold_zone, -z, "labiomental fold")
     fdp["2.10"] = g.argbest(mid & outer & (y < p[fold][1]), z, "2.10")
     fdp["8.2"] = g.argbest(mid & outer & (y < at("2.3")[1]) & (y > p[fold][1]), z, "8.2")
-    # 2.1 chin bottom (gnathion): the plane vertex below 2.10 that lies farthest along the
-    # downward-forward diagonal (0, -1, 1)/√2, i.e. where the chin turns into its underside.
-    fdp["2.1"] = g.argbest(mid & outer & (y < at("2.10")[1]), z - y, "2.1")
+    # 2.1 chin bottom (menton): the lowest plane vertex of the chin, i.e. within 1.5 cm
+    # behind the chin boss (further back the underside turns into the throat).
+    fdp["2.1"] = g.argbest(mid & outer & (z > at("2.10")[2] - 0.015), -y, "2.1")
     # 8.3 outer lip corner: the outer-skin neighbour of 2.4 with the largest x (one edge out).
     # Edge rings are counted out from the inner contour inside the lip zone (below the nose,
     # above the chin boss, within 1 cm beyond the corners).
@@ -655,7 +655,7 @@ def make_regions(g: Geometry, fdp: dict[str, int], z_front: float) -> dict[str, 
     ex = 0.5 * (at("3.7")[0] + at("3.11")[0])
     ea = 0.5 * (at("3.7")[0] - at("3.11")[0]) + 0.006
     ey = at("3.5")[1]
-    eb = np.where(y > ey, 0.5 * (at("4.3")[1] - ey), ey - at("3.3")[1] + 0.008)
+    eb = np.where(y > ey, 0.65 * (at("4.3")[1] - ey), ey - at("3.3")[1] + 0.008)
     eyes = (front & (((ax - ex) / ea) ** 2 + ((y - ey) / eb) ** 2 < 1.0)) | g.cavity["eye_cavity"]
     eyes |= g.parts["eyes"]
     # Mouth: an ellipse around the lips, up to just under the nose.
@@ -669,9 +669,9 @@ def make_regions(g: Geometry, fdp: dict[str, int], z_front: float) -> dict[str, 
     t = np.clip((top - y) / (top - tip), 0.0, 1.0)
     width = at("9.7")[0] + 0.003 + t * (at("9.1")[0] - at("9.7")[0])
     nose = front & (ax < width) & (y < top) & (y > at("9.15")[1] - 0.002)
-    # Brows: within 8 mm of the polyline 4.1–4.3–4.5 (front view).
+    # Brows: within 7 mm of the polyline 4.1–4.3–4.5 (front view).
     brow_line = np.stack([at("4.1"), at("4.3"), at("4.5")])[:, :2]
-    brows = front & (_polyline_distance(np.stack([ax, y], 1), brow_line) < 0.008)
+    brows = front & (_polyline_distance(np.stack([ax, y], 1), brow_line) < 0.007)
     # Forehead: the front above the brows, up to 1 cm over the hairline, no wider than 1 cm
     # beyond the hairline's side points (11.2/11.3).
     forehead = front & (y > at("4.3")[1]) & (y < at("11.1")[1] + 0.01) & (ax < at("11.3")[0] + 0.01)

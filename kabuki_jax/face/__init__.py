@@ -1,5 +1,7 @@
 """The generic MPEG-4 head model and its feature-point table."""
 
+from ._model import FaceModel as FaceModel
+from ._model import load_head as load_head
 from .fdp import FDP_TABLE as FDP_TABLE
 from .fdp import IBUG68_TO_MPEG4 as IBUG68_TO_MPEG4
 from .fdp import FDPInfo as FDPInfo
