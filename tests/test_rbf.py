@@ -1,0 +1,437 @@
+"""Tests of the multilevel RBF engine against small independent NumPy references and the
+properties the paper's maths promises (§3)."""
+
+import equinox as eqx
+import hypothesis.extra.numpy as hnp
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from kabuki_jax import rbf
+
+# ----------------------------------------------------------------------------- references
+
+
+def franke(x, y):
+    return (
+        0.75 * np.exp(-((9 * x - 2) ** 2 + (9 * y - 2) ** 2) / 4)
+        + 0.75 * np.exp(-((9 * x + 1) ** 2) / 49 - (9 * y + 1) / 10)
+        + 0.5 * np.exp(-((9 * x - 7) ** 2 + (9 * y - 3) ** 2) / 4)
+        - 0.2 * np.exp(-((9 * x - 4) ** 2) - (9 * y - 7) ** 2)
+    )
+
+
+def grid(n):
+    t = np.linspace(0.0, 1.0, n)
+    X, Y = np.meshgrid(t, t)
+    return np.c_[X.ravel(), Y.ravel()]
+
+
+NP_KERNELS = {
+    "gaussian": lambda q: np.exp(-(q**2)),
+    "cauchy": lambda q: 1 / (1 + q**2),
+    "multiquadric": lambda q: np.sqrt(1 + q**2),
+    "inverse_multiquadric": lambda q: 1 / np.sqrt(1 + q**2),
+    "wendland_c0": lambda q: np.clip(1 - q, 0, None) ** 2,
+    "wendland_c2": lambda q: np.clip(1 - q, 0, None) ** 4 * (4 * q + 1),
+    "wendland_c4": lambda q: np.clip(1 - q, 0, None) ** 6 * (35 * q**2 + 18 * q + 3) / 3,
+}
+
+
+def np_design(name, x, c, radii):
+    r = np.sqrt(((x[:, None, :] - c[None, :, :]) ** 2).sum(-1))
+    return NP_KERNELS[name](r / radii[None, :])
+
+
+def np_ridge(H, Y, lam):
+    m = H.shape[1]
+    return np.linalg.solve(H.T @ H + lam * np.eye(m), H.T @ Y)
+
+
+def np_projection(H, lam):
+    m = H.shape[1]
+    return np.eye(H.shape[0]) - H @ np.linalg.solve(H.T @ H + lam * np.eye(m), H.T)
+
+
+def np_gcv(H, Y, lam):
+    P = np_projection(H, lam)
+    return H.shape[0] * np.sum((P @ Y) ** 2) / np.trace(P) ** 2
+
+
+def np_loocv_brute(H, Y, lam):
+    """Leave each row out, refit, predict it: the definition, not the shortcut formula."""
+    errs = []
+    for i in range(H.shape[0]):
+        keep = np.arange(H.shape[0]) != i
+        W = np_ridge(H[keep], Y[keep], lam)
+        errs.append(np.sum((Y[i] - H[i] @ W) ** 2))
+    return np.mean(errs)
+
+
+@pytest.fixture(scope="module")
+def noisy():
+    rng = np.random.default_rng(3)
+    x = rng.uniform(size=(30, 2))
+    y = np.c_[np.sin(3 * x[:, 0]) + x[:, 1], np.cos(2 * x[:, 1])] + 0.05 * rng.normal(size=(30, 2))
+    return x, y
+
+
+@pytest.fixture(scope="module")
+def franke289():
+    x = grid(17)
+    return x, franke(x[:, 0], x[:, 1])[:, None]
+
+
+# ----------------------------------------------------------------------------- references
+
+
+@pytest.mark.parametrize("name", sorted(NP_KERNELS))
+def test_design_matrix_matches_numpy(name, noisy):
+    x = noisy[0]
+    radii = np.linspace(0.2, 0.9, len(x))
+    H = rbf.design_matrix(rbf.resolve_kernel(name), jnp.asarray(x), jnp.asarray(x), radii)
+    np.testing.assert_allclose(np.asarray(H), np_design(name, x, x, radii), rtol=1e-12, atol=1e-14)
+
+
+def test_ridge_weights_gcv_and_loocv_match_numpy(noisy):
+    x, y = noisy
+    radii = np.full(len(x), 0.3)
+    H = np_design("gaussian", x, x, radii)
+    lam = 1e-3
+    sol = rbf.ridge_solve(jnp.asarray(H), jnp.asarray(y), ridge=lam)
+    np.testing.assert_allclose(np.asarray(sol.weights), np_ridge(H, y, lam), rtol=1e-8)
+    np.testing.assert_allclose(float(sol.lam), lam)
+    np.testing.assert_allclose(float(rbf.gcv_score(H, y, lam)), np_gcv(H, y, lam), rtol=1e-9)
+    np.testing.assert_allclose(
+        float(rbf.loocv_score(H, y, lam)), np_loocv_brute(H, y, lam), rtol=1e-8
+    )
+    P = np_projection(H, lam)
+    np.testing.assert_allclose(float(sol.gamma), H.shape[0] - np.trace(P), rtol=1e-10)
+
+
+def test_gcv_minimiser_is_global_ridge_fixed_point_and_grid_minimum(noisy):
+    x, y = noisy
+    H = jnp.asarray(np_design("gaussian", x, x, np.full(len(x), 0.3)))
+    Y = jnp.asarray(y)
+    by_gcv = rbf.ridge_solve(H, Y, ridge="gcv")
+    by_orr = rbf.ridge_solve(H, Y, ridge="global_ridge")
+    np.testing.assert_allclose(float(by_orr.lam), float(by_gcv.lam), rtol=1e-5)
+    # It is an interior minimum of the independent NumPy GCV on a fine grid.
+    lams = np.exp(np.linspace(np.log(float(by_gcv.lam)) - 3, np.log(float(by_gcv.lam)) + 3, 61))
+    scores = [np_gcv(np.asarray(H), y, lam) for lam in lams]
+    assert 0 < int(np.argmin(scores)) < len(lams) - 1
+    assert float(by_gcv.score) <= min(scores) * (1 + 1e-9)
+    assert 1e-8 < float(by_gcv.lam) < 10.0
+
+
+def test_loocv_selection_minimises_brute_force_loocv(noisy):
+    x, y = noisy
+    H = np_design("gaussian", x, x, np.full(len(x), 0.3))
+    sol = rbf.ridge_solve(jnp.asarray(H), jnp.asarray(y), ridge="loocv")
+    lam = float(sol.lam)
+    best = np_loocv_brute(H, y, lam)
+    np.testing.assert_allclose(float(sol.score), best, rtol=1e-8)
+    for f in (0.5, 2.0):
+        assert np_loocv_brute(H, y, lam * f) >= best
+
+
+def test_lambda_floor_on_noise_free_data(franke289):
+    x, y = franke289
+    H = jnp.asarray(np_design("gaussian", x, x, np.full(len(x), 0.3)))
+    sol = rbf.ridge_solve(H, jnp.asarray(y), ridge="gcv")
+    s_max = np.linalg.svd(np.asarray(H), compute_uv=False)[0]
+    assert float(sol.lam) >= 0.99 * np.finfo(np.float64).eps ** 0.75 * s_max**2
+    assert np.all(np.isfinite(np.asarray(sol.weights)))
+
+
+# ----------------------------------------------------------------------------- properties
+
+
+def test_multilevel_is_exact_on_franke_and_single_level_is_not(franke289):
+    x, y = franke289
+    scale = np.max(np.abs(y - y.mean()))
+    model = rbf.fit_multilevel(x, y)
+    assert bool(model.converged)
+    err = np.abs(np.asarray(model(x)) - y).max()
+    assert err <= 1e-8 * scale
+    single = rbf.fit_ridge(x, y)
+    err1 = np.abs(np.asarray(single(x)) - y).max()
+    assert err1 > 1e3 * err and err1 > 1e-6 * scale
+    # and between the points it is a good interpolant (scipy's TPS: 3.9e-4 RMS at N = 289)
+    xq = grid(40)
+    rms = np.linalg.norm(np.asarray(model(xq))[:, 0] - franke(xq[:, 0], xq[:, 1])) / 40
+    assert rms < 3e-4
+
+
+def test_convergence_by_level(franke289):
+    x, y = franke289
+    model = rbf.fit_multilevel(x, y)
+    n = model.num_levels
+    assert 2 < n < model.radii.shape[0]
+    esum = np.asarray(model.residual_sum)[:n]
+    assert np.all(np.diff(esum) < 0)
+    assert esum[-1] < float(model.tol) <= esum[-2]
+    np.testing.assert_allclose(
+        np.asarray(model.radii)[1:n], np.asarray(model.radii)[: n - 1] * 0.6, rtol=1e-12
+    )
+    assert not np.asarray(model.active)[n:].any()
+    assert np.all(np.asarray(model.weights)[n:] == 0)
+    # level 0 radii follow step 2: half the largest distance to the other points
+    D = np.sqrt(((x[:, None] - x[None]) ** 2).sum(-1))
+    np.testing.assert_allclose(np.asarray(model.radii)[0], 0.5 * D.max(1), rtol=1e-12)
+
+
+def test_translation_and_scale_invariance(noisy):
+    x, y = noisy
+    xq = np.random.default_rng(0).uniform(size=(50, 2))
+    base = np.asarray(rbf.fit_multilevel(x, y, max_levels=6)(xq))
+    a, b = 37.0, np.array([1e3, -250.0])
+    moved = np.asarray(rbf.fit_multilevel(a * x + b, y, max_levels=6)(a * xq + b))
+    np.testing.assert_allclose(moved, base, rtol=1e-7, atol=1e-8)
+    # outputs: affine in y as well
+    scaled = np.asarray(rbf.fit_multilevel(x, 5.0 * y - 3.0, max_levels=6)(xq))
+    np.testing.assert_allclose(scaled, 5.0 * base - 3.0, rtol=1e-7, atol=1e-7)
+
+
+def test_jit_equals_eager(noisy):
+    x, y = noisy
+    xq = x[:7] + 0.01
+    eager = rbf.fit_multilevel(x, y, max_levels=6)(xq)
+    jitted = jax.jit(lambda a, b, q: rbf.fit_multilevel(a, b, max_levels=6)(q))(x, y, xq)
+    # Same maths, different XLA fusion: agreement to rounding amplified by cond(H).
+    np.testing.assert_allclose(np.asarray(jitted), np.asarray(eager), rtol=1e-7, atol=1e-9)
+
+
+@pytest.mark.parametrize(("ridge", "atol"), [(1e-6, 1e-12), ("gcv", 1e-6)])
+def test_vmap_with_masks_equals_loop(ridge, atol):
+    rng = np.random.default_rng(7)
+    B, n = 4, 14
+    x = rng.uniform(size=(B, n, 2))
+    y = np.stack([np.sin(3 * x[..., 0]) * x[..., 1], np.cos(2 * x[..., 1])], axis=-1)
+    counts = [14, 11, 8, 5]
+    mask = np.arange(n)[None, :] < np.array(counts)[:, None]
+    x_nan = np.where(mask[..., None], x, np.nan)  # hidden points may hold anything
+    xq = rng.uniform(size=(9, 2))
+
+    def one(xb, yb, mb):
+        return rbf.fit_multilevel(xb, yb, mask=mb, max_levels=5, ridge=ridge)(xq)
+
+    batched = np.asarray(jax.jit(jax.vmap(one))(x_nan, y, mask))
+    for b, c in enumerate(counts):
+        single = rbf.fit_multilevel(x[b, :c], y[b, :c], max_levels=5, ridge=ridge)(xq)
+        # With a fixed λ the two agree to rounding. With GCV, a flat criterion (5 points) can
+        # put λ elsewhere under different rounding, which moves the output by ~1e-7 only.
+        np.testing.assert_allclose(batched[b], np.asarray(single), rtol=0, atol=atol)
+
+
+def test_chunked_evaluation_equals_whole(noisy):
+    x, y = noisy
+    model = rbf.fit_multilevel(x, y, max_levels=6)
+    xq = np.random.default_rng(1).uniform(size=(1000, 2))
+    whole = np.asarray(model(xq))
+    chunked = np.asarray(model(xq, chunk_size=96))  # 1000 is not a multiple: padding path
+    np.testing.assert_allclose(chunked, whole, rtol=1e-13, atol=1e-14)
+
+
+def test_float32_keeps_dtype_and_fits():
+    x = grid(9).astype(np.float32)
+    y = franke(x[:, 0], x[:, 1]).astype(np.float32)
+    model = rbf.fit_multilevel(x, y)
+    out = model(x)
+    assert out.dtype == jnp.float32 and model.weights.dtype == jnp.float32
+    assert np.abs(np.asarray(out)[:, 0] - y).max() < 1e-5
+    assert int(model.n_levels) > 1
+
+
+# ----------------------------------------------------------------------------- gradients
+
+
+class PowerCauchy(rbf.AbstractKernel):
+    """A user kernel with a differentiable shape parameter."""
+
+    beta: jax.Array
+
+    def __call__(self, r, radius):
+        return (1.0 + (r / radius) ** 2) ** (-self.beta)
+
+
+def _fd(f, v, h):
+    return (f(v + h) - f(v - h)) / (2 * h)
+
+
+def test_grad_matches_finite_differences(noisy):
+    x, y = noisy
+    xq = jnp.asarray(x[:4] + 0.013)
+    fit = lambda xx, yy, q, s, beta: rbf.fit_multilevel(
+        xx, yy, kernel=PowerCauchy(beta), shrink=s, ridge=1e-3, max_levels=3
+    )(q)
+    loss = lambda *a: jnp.sum(fit(*a) ** 2)
+    args = (jnp.asarray(x), jnp.asarray(y), xq, jnp.asarray(0.6), jnp.asarray(1.3))
+    grads = jax.grad(loss, argnums=(0, 1, 2, 3, 4))(*args)
+    assert all(np.all(np.isfinite(np.asarray(g))) for g in grads)
+    # directional derivatives for the array arguments, scalars directly
+    rng = np.random.default_rng(2)
+    for i in range(3):
+        direction = jnp.asarray(rng.normal(size=args[i].shape))
+
+        def along(t, i=i, direction=direction):
+            a = list(args)
+            a[i] = a[i] + t * direction
+            return loss(*a)
+
+        np.testing.assert_allclose(
+            float(jnp.sum(grads[i] * direction)), float(_fd(along, 0.0, 1e-6)), rtol=1e-5
+        )
+    for i in (3, 4):
+
+        def along(t, i=i):
+            a = list(args)
+            a[i] = t
+            return loss(*a)
+
+        np.testing.assert_allclose(float(grads[i]), float(_fd(along, args[i], 1e-6)), rtol=1e-5)
+
+
+def test_grad_of_optimal_gcv_is_the_envelope_derivative(noisy):
+    """With λ chosen by GCV inside, d(min_λ GCV)/dβ equals the finite difference of the whole
+    selection, because ∂GCV/∂λ = 0 at the chosen λ."""
+    x, y = noisy
+    score = lambda beta: rbf.fit_ridge(x, y, kernel=PowerCauchy(beta), ridge="gcv").score[0]
+    g = float(jax.grad(score)(jnp.asarray(1.3)))
+    np.testing.assert_allclose(g, float(_fd(score, 1.3, 1e-4)), rtol=1e-3)
+
+
+def test_grad_is_finite_on_symmetric_grid_with_repeated_singular_values():
+    x = grid(5)  # a square grid: many equal singular values
+    y = np.sin(x[:, :1] * 3)
+    g = jax.grad(lambda yy: jnp.sum(rbf.fit_multilevel(x, yy, max_levels=4)(x + 0.1)))(y)
+    assert np.all(np.isfinite(np.asarray(g)))
+
+
+def test_tune_kernel_lowers_gcv_and_loocv(noisy):
+    x, y = noisy
+    for criterion in ("gcv", "loocv"):
+        tuned = rbf.tune_kernel(x, y, kernel=PowerCauchy(jnp.asarray(1.0)), criterion=criterion)
+        assert tuned.succeeded
+        assert float(tuned.score) < float(tuned.initial_score)
+        # the tuned parameters are a stationary point of the criterion
+        again = rbf.fit_ridge(x, y, kernel=tuned.kernel, radii=tuned.radii, ridge=criterion)
+        np.testing.assert_allclose(float(again.score[0]), float(tuned.score), rtol=1e-6)
+
+
+# ----------------------------------------------------------------------------- hypothesis
+
+
+@settings(max_examples=15, deadline=None)
+@given(
+    pts=hnp.arrays(np.float64, (8, 2), elements=st.floats(-10, 10)),
+    vals=hnp.arrays(np.float64, (8, 1), elements=st.floats(-100, 100)),
+)
+def test_property_exact_at_data_points(pts, vals):
+    D = np.sqrt(((pts[:, None] - pts[None]) ** 2).sum(-1)) + np.eye(8) * 1e9
+    if D.min() < 1e-2 * max(np.ptp(pts), 1e-12) or np.ptp(pts) < 1e-3:
+        return  # (near-)duplicate centres are rejected by design; tested separately
+    model = rbf.fit_multilevel(pts, vals, max_levels=16)
+    out = np.asarray(model(pts))
+    assert np.all(np.isfinite(out))
+    scale = max(np.abs(vals - vals.mean()).max(), 1e-300)
+    if bool(model.converged):
+        assert np.abs(out - vals).max() <= 1e-8 * scale + 1e-12
+    else:  # rare, tightly clustered sets: still far better than the first level
+        assert float(model.residual_max[-1]) < 1e-3 * scale
+
+
+# ----------------------------------------------------------------------------- errors
+
+
+@pytest.mark.parametrize(
+    ("kwargs", "match"),
+    [
+        (dict(y=np.zeros((5, 1))), "same number of points"),
+        (dict(x=np.zeros((6, 0))), "d = 0"),
+        (dict(y=np.zeros((6, 0))), "k = 0"),
+        (dict(x=np.zeros((6, 2, 2))), r"shape \(n, d\)"),
+        (dict(x=np.zeros((1, 2)), y=np.zeros((1, 1))), "at least 2 points"),
+        (dict(shrink=1.0), "shrink"),
+        (dict(shrink=0.0), "shrink"),
+        (dict(tol=-1.0), "tol"),
+        (dict(max_levels=0), "max_levels"),
+        (dict(max_levels=2.5), "max_levels"),
+        (dict(ridge="gvc"), "unknown ridge method"),
+        (dict(ridge=-1.0), "ridge"),
+        (dict(kernel="gauss"), "unknown `kernel"),
+        (dict(mask=np.ones(4, bool)), "mask"),
+        (dict(mask=np.eye(6, dtype=bool)[0]), "valid point"),
+        (dict(radii=np.ones(3)), "radii"),
+        (dict(radii=-np.ones(6)), "radii"),
+    ],
+)
+def test_fit_errors(kwargs, match):
+    args = dict(x=np.random.default_rng(0).uniform(size=(6, 2)), y=np.ones((6, 1)))
+    args.update(kwargs)
+    x, y = args.pop("x"), args.pop("y")
+    with pytest.raises(ValueError, match=match):
+        rbf.fit_multilevel(x, y, **args)
+
+
+def test_nan_and_inf_are_named():
+    x = np.random.default_rng(0).uniform(size=(6, 2))
+    bad = x.copy()
+    bad[3, 1] = np.nan
+    with pytest.raises(ValueError, match=r"`x` contains NaN or inf .*\[3\]"):
+        rbf.fit_multilevel(bad, np.ones(6))
+    with pytest.raises(ValueError, match="`y` contains NaN or inf"):
+        rbf.fit_multilevel(x, np.r_[np.ones(5), np.inf])
+
+
+def test_duplicate_centres_name_the_indices():
+    x = np.random.default_rng(0).uniform(size=(6, 2))
+    x[4] = x[1]
+    with pytest.raises(ValueError, match="duplicate centres at indices 1 and 4"):
+        rbf.fit_multilevel(x, np.arange(6.0))
+
+
+def test_errors_under_jit_use_error_if():
+    x = np.random.default_rng(0).uniform(size=(6, 2))
+    f = eqx.filter_jit(lambda a, b: rbf.fit_multilevel(a, b, max_levels=2).weights)
+    bad = x.copy()
+    bad[2] = np.nan
+    with pytest.raises(eqx.EquinoxRuntimeError, match="NaN or inf"):
+        jax.block_until_ready(f(bad, np.ones(6)))
+    dup = x.copy()
+    dup[5] = dup[0]
+    with pytest.raises(eqx.EquinoxRuntimeError, match="duplicate centres"):
+        jax.block_until_ready(f(dup, np.ones(6)))
+    g = jax.jit(lambda s: rbf.fit_multilevel(x, np.ones(6), shrink=s, max_levels=2).weights)
+    with pytest.raises(jax.errors.JaxRuntimeError, match="shrink"):  # plain jax.jit works too
+        jax.block_until_ready(g(1.5))
+
+
+def test_query_errors(noisy):
+    x, y = noisy
+    model = rbf.fit_multilevel(x, y, max_levels=2)
+    with pytest.raises(ValueError, match=r"`xq` should have shape \(m, 2\)"):
+        model(np.zeros((3, 3)))
+    with pytest.raises(ValueError, match="chunk_size"):
+        model(np.zeros((3, 2)), chunk_size=0)
+    with pytest.raises(eqx.EquinoxRuntimeError, match="`xq` contains NaN"):
+        jax.block_until_ready(model(np.full((3, 2), np.nan)))
+
+
+def test_tune_kernel_errors(noisy):
+    x, y = noisy
+    with pytest.raises(ValueError, match="criterion"):
+        rbf.tune_kernel(x, y, criterion="aic")
+    with pytest.raises(ValueError, match="nothing to tune"):
+        rbf.tune_kernel(x, y, kernel="gaussian", tune_radius=False)
+
+
+def test_kernel_resolution():
+    assert isinstance(rbf.resolve_kernel("Wendland_C2"), rbf.WendlandC2)
+    k = rbf.resolve_kernel(lambda r, rho: jnp.exp(-r / rho))
+    np.testing.assert_allclose(float(k(jnp.asarray(1.0), jnp.asarray(2.0))), np.exp(-0.5))
+    with pytest.raises(ValueError, match="kernel"):
+        rbf.resolve_kernel(3)
