@@ -556,3 +556,28 @@ def test_label_and_visibility_errors():
     small = kr.rasterize(verts, faces, front_camera(size=(8, 8)))
     with pytest.raises(ValueError, match="`raster` was drawn at size"):
         kr.visible_vertices(verts, faces, cam, raster=small)
+
+
+def test_vertex_normals_of_a_sphere_are_radial():
+    sphere = trimesh.creation.icosphere(subdivisions=3, radius=2.0)
+    n = kr.vertex_normals(sphere.vertices, sphere.faces)
+    radial = sphere.vertices / np.linalg.norm(sphere.vertices, axis=1, keepdims=True)
+    assert np.min(np.sum(n * radial, axis=1)) > 0.999
+    np.testing.assert_allclose(np.linalg.norm(n, axis=1), 1.0)
+
+
+def test_points_visible_against_a_depth_buffer():
+    verts, faces = quad(half=2.0)
+    cam = front_camera()
+    ras = kr.rasterize(verts, faces, cam)
+    pts = [[0.0, 0, 0.5], [0, 0, -0.5], [0, 0, -0.05], [50, 0, 0], [0.0, 0, 20.0]]
+    vis = kr.points_visible(pts, ras.depth, cam, tol=0.1)
+    # in front; behind the quad; behind within tolerance; outside the image; behind the camera
+    np.testing.assert_array_equal(vis, [True, False, True, False, False])
+
+
+def test_package_docstring_example_runs():
+    import doctest
+
+    result = doctest.testmod(kr, verbose=False)
+    assert result.attempted >= 3 and result.failed == 0

@@ -17,6 +17,10 @@ from ._visibility import default_tolerance
 __all__ = ["render", "vertex_normals"]
 
 _DEFAULT_ALBEDO = (0.8, 0.8, 0.8)
+# Labelled points often sit in creases (eye corners, lip corners) overhung by skin a few
+# millimetres nearer; labels only need to vanish behind the far side of the head, so their depth
+# tolerance is 3x the default one of visible_vertices.
+_LABEL_TOL_FACTOR = 3.0
 
 
 def vertex_normals(
@@ -88,8 +92,8 @@ def render(
     label_color
         RGB of the labels.
     hide_occluded_labels
-        Leave out labels whose point is hidden behind the surface (1% of the mesh's
-        bounding-box diagonal tolerance).
+        Leave out labels whose point is hidden behind the surface by more than 3% of the
+        mesh's bounding-box diagonal.
     supersample
         Render ``supersample`` times larger in each direction and box-filter down
         (anti-aliasing).
@@ -156,7 +160,7 @@ def render(
             color=label_color,
             depth=depth,
             depth_camera=hi_cam,
-            tol=default_tolerance(verts),
+            tol=_LABEL_TOL_FACTOR * default_tolerance(verts),
         )
     return out
 
