@@ -52,9 +52,11 @@ from __future__ import annotations
 import argparse
 import collections
 import gzip
+import io
 import itertools
 import json
 import pathlib
+import zipfile
 
 import numpy as np
 from PIL import Image
@@ -776,6 +778,19 @@ def sparse(targets: dict[str, np.ndarray], prefix: str) -> dict[str, np.ndarray]
     }
 
 
+def save_npz(path: pathlib.Path, arrays: dict[str, np.ndarray]) -> None:
+    """``np.savez_compressed`` with fixed zip timestamps, so equal data gives equal bytes."""
+    tmp = path.with_suffix(".tmp")
+    with zipfile.ZipFile(tmp, "w", compression=zipfile.ZIP_DEFLATED) as zf:
+        for name, value in arrays.items():
+            info = zipfile.ZipInfo(f"{name}.npy", date_time=(1980, 1, 1, 0, 0, 0))
+            info.compress_type = zipfile.ZIP_DEFLATED
+            buf = io.BytesIO()
+            np.lib.format.write_array(buf, np.asanyarray(value), allow_pickle=False)
+            zf.writestr(info, buf.getvalue())
+    tmp.replace(path)
+
+
 def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument(
@@ -853,7 +868,7 @@ def main(argv: list[str] | None = None) -> None:
         **sparse(shapes, "shape"),
     )
     args.out.parent.mkdir(parents=True, exist_ok=True)
-    np.savez_compressed(args.out, **arrays)
+    save_npz(args.out, arrays)
     print(f"{args.out}: {len(p32)} vertices, {len(mesh['faces'])} faces, {len(fdp)} FDPs")
     print(f"  size {args.out.stat().st_size / 1e6:.2f} MB; origin (HM08 dm) {origin / SCALE}")
     for k, v in fapu(p32, fdp).items():

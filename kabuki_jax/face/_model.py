@@ -57,7 +57,8 @@ class FaceModel:
         position on a seam appears as several vertices.
     weld : (V,) int32
         The source (HM08) position index of each vertex; seam copies share it, so
-        ``np.unique(weld, return_inverse=True)`` welds the mesh.
+        ``np.unique(weld, return_inverse=True)`` welds the mesh. The two pupil-centre
+        vertices added by the build have the indices 19158 (left) and 19159 (right).
     parts : Mapping[str, (V,) bool]
         ``"skin"``, ``"eyes"``, ``"teeth"``, ``"tongue"``; a partition of the vertices.
     fdp : Mapping[str, int]
