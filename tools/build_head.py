@@ -481,15 +481,15 @@ def place_fdps(g: Geometry) -> dict[str, int]:
     # 3 cm above it.
     nasion = g.argbest(mid & outer & (y > at("3.11")[1]) & (y < at("3.11")[1] + 0.03), -z, "nasion")
     nose_zone = outer & left & (y < at("3.11")[1]) & (y > at("9.15")[1] - 0.002)
-    # 9.1 nostril border (alare): the widest point of the nose wing — the largest x among
-    # vertices in front of the cheek (z above the cheek's depth at the same height, taken as
-    # that of the pupil column).
+    # The nose wing: the lower half of the nose that stands at least 6 mm in front of the
+    # cheek (the cheek's depth taken on the pupil's column at the subnasale's height).
     cheek_z = p[g.nearest(g.front() & left, [at("3.5")[0], at("9.15")[1], 0], "cheek depth")][2]
     wing = nose_zone & (z > cheek_z + 0.006) & (y < 0.5 * (at("9.3")[1] + at("3.11")[1]))
     # 9.5 bottom edge of the nose: the lowest wing vertex outside the columella (x beyond 60 %
     # of the wing's largest x).
     fdp["9.5"] = g.argbest(wing & (x > 0.6 * x[g.candidates(wing)].max()), -y, "9.5")
-    # 9.1: the widest wing vertex at least 4 mm above 9.5 (the nostril's side, not its floor).
+    # 9.1 nostril border (alare): the widest wing vertex at least 4 mm above 9.5 (the
+    # nostril's side, not its floor).
     fdp["9.1"] = g.argbest(wing & (y > at("9.5")[1] + 0.004), x, "9.1")
     # 9.12 nose bump (rhinion): plane vertex nearest the point 45 % of the way from nasion to
     # the tip, measured in height.
