@@ -90,8 +90,19 @@ def test_orbit_yaw_90_looks_from_subject_left_and_three_quarter_between():
     np.testing.assert_allclose(side.forward, [-1, 0, 0], atol=1e-12)
     tq = kr.view_camera("three_quarter", (0, 0, 0), 2.0)
     np.testing.assert_allclose(tq.forward, [-(0.5**0.5), 0, -(0.5**0.5)], atol=1e-12)
-    above = kr.orbit_camera(0, 30, center=(0, 0, 0), extent=2.0)
-    assert above.eye[1] > 0 and above.forward[1] < 0
+    chin_up = kr.orbit_camera(0, 30, center=(0, 0, 0), extent=2.0)  # seen from below
+    assert chin_up.eye[1] < 0 and chin_up.forward[1] > 0
+
+
+def test_orbit_camera_shows_the_pose_convention_of_kabuki_camera():
+    from kabuki_jax.camera import euler_to_matrix
+
+    rng = np.random.default_rng(5)
+    for yaw, pitch, roll in rng.uniform(-80, 80, size=(5, 3)):
+        cam = kr.orbit_camera(yaw, pitch, roll_deg=roll, center=(0, 0, 0), extent=1.0)
+        # kabuki_jax.camera's frame has y up and z towards the viewer; ours y down, z forward.
+        pose = np.diag([1.0, -1.0, -1.0]) @ np.asarray(euler_to_matrix(yaw, pitch, roll))
+        np.testing.assert_allclose(cam.rotation, pose, atol=1e-9)
 
 
 @pytest.mark.parametrize("kind", ["ortho", "perspective"])
@@ -471,8 +482,8 @@ def test_camera_errors():
         kr.orbit_camera(0, center=(0, 0, 0), extent=(1.0, 2.0))
     with pytest.raises(ValueError, match="`center` should have shape"):
         kr.orbit_camera(0, center=(0, 0), extent=1.0)
-    with pytest.raises(ValueError, match="`pitch_deg` should lie"):
-        kr.orbit_camera(0, 90, center=(0, 0, 0), extent=1.0)
+    with pytest.raises(ValueError, match="`yaw_deg, pitch_deg, roll_deg` contains NaN"):
+        kr.orbit_camera(0, float("nan"), center=(0, 0, 0), extent=1.0)
     with pytest.raises(ValueError, match="`fov_deg` should lie"):
         kr.orbit_camera(0, center=(0, 0, 0), extent=1.0, kind="perspective", fov_deg=0)
     with pytest.raises(ValueError, match="`margin` should lie"):

@@ -34,8 +34,8 @@ __all__ = ["VIEWS", "Camera", "orbit_camera", "view_camera"]
 
 CameraKind = Literal["ortho", "perspective"]
 
-#: Named views and their (yaw, pitch) in degrees. Yaw turns the camera about the model's y axis
-#: towards the subject's left (+x): ``"three_quarter"`` shows the subject's left cheek.
+#: Named views and their (yaw, pitch) in degrees (see :func:`orbit_camera`): positive yaw
+#: shows the subject's left (+x) side, so ``"three_quarter"`` shows the left cheek.
 VIEWS: Mapping[str, tuple[float, float]] = MappingProxyType(
     {"front": (0.0, 0.0), "three_quarter": (45.0, 0.0), "side": (90.0, 0.0)}
 )
@@ -186,6 +186,20 @@ class Camera(eqx.Module):
         )
 
 
+def _pose_rotation(yaw_deg: float, pitch_deg: float, roll_deg: float) -> np.ndarray:
+    """Model-to-camera rotation (rows: right, down, forward) of a head posed by the angles.
+
+    The angles follow :mod:`kabuki_jax.camera`: the head is turned by ``R_y(-yaw) R_x(-pitch)
+    R_z(roll)`` in a frame with x right, y up, z towards the viewer; flipping y and z turns that
+    frame into this module's camera axes (y down, z forward).
+    """
+    ay, ax, az = (math.radians(-yaw_deg), math.radians(-pitch_deg), math.radians(roll_deg))
+    ry = np.array([[math.cos(ay), 0, math.sin(ay)], [0, 1, 0], [-math.sin(ay), 0, math.cos(ay)]])
+    rx = np.array([[1, 0, 0], [0, math.cos(ax), -math.sin(ax)], [0, math.sin(ax), math.cos(ax)]])
+    rz = np.array([[math.cos(az), -math.sin(az), 0], [math.sin(az), math.cos(az), 0], [0, 0, 1]])
+    return np.diag([1.0, -1.0, -1.0]) @ ry @ rx @ rz
+
+
 def orbit_camera(
     yaw_deg: float,
     pitch_deg: float = 0.0,
@@ -196,18 +210,21 @@ def orbit_camera(
     kind: CameraKind = "ortho",
     fov_deg: float = 30.0,
     margin: float = 0.05,
+    roll_deg: float = 0.0,
 ) -> Camera:
-    """A camera on a sphere around ``center`` that frames a box so that it fills the image.
+    """A camera around ``center`` that frames a box so that it fills the image.
 
-    The camera looks at ``center`` from the direction
-    ``(cos(pitch) sin(yaw), sin(pitch), cos(pitch) cos(yaw))``: yaw 0 is a front view (from +z),
-    yaw +90 looks at the subject's left side (from +x), pitch +30 looks down from above. Image up
-    is the model's +y tilted with the pitch.
+    The view is the one of a head posed with the same yaw, pitch and roll in
+    :mod:`kabuki_jax.camera`: yaw 0, pitch 0 is the front view (camera on +z); yaw +90 looks at
+    the subject's left side (camera on +x, the face towards the image's left); yaw +45 is a
+    three-quarter view of the left cheek; pitch +30 shows the head chin-up, i.e. the camera
+    looks from below. The camera direction is ``(sin yaw, -sin pitch cos yaw,
+    cos pitch cos yaw)`` from the centre.
 
     Parameters
     ----------
-    yaw_deg, pitch_deg
-        Viewing direction in degrees; ``|pitch_deg| < 90``.
+    yaw_deg, pitch_deg, roll_deg
+        Pose angles in degrees.
     center
         (3,) centre of the box to frame.
     extent
@@ -228,48 +245,36 @@ def orbit_camera(
     ext = as_float_array("extent", extent, (3,))
     if np.any(ext < 0) or not np.any(ext > 0):
         raise ValueError(f"`extent` should be non-negative with one side > 0, got {ext}")
-    if not abs(pitch_deg) < 90.0:
-        raise ValueError(f"`pitch_deg` should lie in (-90, 90), got {pitch_deg}")
+    angles = as_float_array("yaw_deg, pitch_deg, roll_deg", [yaw_deg, pitch_deg, roll_deg], (3,))
     if not 0.0 < fov_deg < 180.0:
         raise ValueError(f"`fov_deg` should lie in (0, 180), got {fov_deg}")
     if not 0.0 <= margin < 1.0:
         raise ValueError(f"`margin` should lie in [0, 1), got {margin}")
-    yaw, pitch = math.radians(yaw_deg), math.radians(pitch_deg)
-    direction = np.array(
-        [math.cos(pitch) * math.sin(yaw), math.sin(pitch), math.cos(pitch) * math.cos(yaw)]
-    )
-    # Any distance works for an orthographic view; one box diagonal keeps every depth positive.
-    radius = 0.5 * float(np.linalg.norm(ext))
-    probe = Camera.look_at(
-        center_ + 2.0 * radius * direction, center_, kind=kind, scale=1.0, size=size
-    )
-    corners = (
-        0.5
-        * ext
-        * np.array(
-            [[sx, sy, sz] for sx in (-1, 1) for sy in (-1, 1) for sz in (-1, 1)], dtype=np.float64
-        )
-    )
-    local = corners @ probe.rotation.T  # box corners in camera axes, relative to the centre
+    rot = _pose_rotation(*(float(a) for a in angles))
+    probe = Camera(rot, np.zeros(3), kind=kind, scale=1.0, size=size)
+    corners = 0.5 * ext * np.array([[x, y, z] for x in (-1, 1) for y in (-1, 1) for z in (-1, 1)])
+    local = corners @ rot.T  # box corners in camera axes, relative to the centre
     half_w = 0.5 * probe.width * (1.0 - margin)
     half_h = 0.5 * probe.height * (1.0 - margin)
+    radius = 0.5 * float(np.linalg.norm(ext))
     if kind == "ortho":
         span_x, span_y = np.abs(local[:, 0]).max(), np.abs(local[:, 1]).max()
         # A box seen edge-on (zero span on one axis) is framed by the other axis alone.
         scale = min(
             half_w / span_x if span_x > 0 else np.inf, half_h / span_y if span_y > 0 else np.inf
         )
-        return Camera(probe.rotation, probe.translation, kind="ortho", scale=scale, size=size)
-    focal = probe.height / 2.0 / math.tan(math.radians(fov_deg) / 2.0)
-    # Each corner needs focal * |x| / (d + z) <= half_w (and likewise in y): solve for d.
-    dist = max(
-        float(np.max(focal * np.abs(local[:, 0]) / half_w - local[:, 2])),
-        float(np.max(focal * np.abs(local[:, 1]) / half_h - local[:, 2])),
-        float(np.max(-local[:, 2])) + 1e-6 * radius,
-    )
-    return Camera.look_at(
-        center_ + dist * direction, center_, kind="perspective", scale=focal, size=size
-    )
+        # Any distance works for an orthographic view; one box diagonal keeps depths positive.
+        dist = 2.0 * radius
+    else:
+        scale = probe.height / 2.0 / math.tan(math.radians(fov_deg) / 2.0)
+        # Each corner needs scale * |x| / (d + z) <= half_w (and likewise in y): solve for d.
+        dist = max(
+            float(np.max(scale * np.abs(local[:, 0]) / half_w - local[:, 2])),
+            float(np.max(scale * np.abs(local[:, 1]) / half_h - local[:, 2])),
+            float(np.max(-local[:, 2])) + 1e-6 * radius,
+        )
+    eye = center_ - dist * rot[2]
+    return Camera(rot, -rot @ eye, kind=kind, scale=scale, size=size)
 
 
 def view_camera(

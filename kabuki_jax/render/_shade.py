@@ -62,8 +62,11 @@ def render(
 ) -> UInt8[np.ndarray, "h w 3"]:
     """Render a triangle mesh to an RGB image with Lambert shading.
 
-    Each covered pixel gets ``albedo * (ambient + (1 - ambient) * max(0, n · l))`` with ``n``
-    the surface normal at the pixel and ``l`` the unit direction towards the light.
+    Colour is ``albedo * (ambient + (1 - ambient) * max(0, n · l))`` with ``n`` the unit
+    surface normal and ``l`` the unit direction towards a directional light. With
+    ``smooth=True`` the Lambert term is evaluated at the vertices (area-weighted vertex normals)
+    and interpolated across each face (Gouraud); with ``smooth=False`` it is constant per face.
+    Albedo is interpolated (vertex colours) or looked up (texture) per pixel.
 
     Parameters
     ----------
