@@ -1,9 +1,22 @@
 """kabuki_jax: 3D faces from ukiyo-e Kabuki drawings, on a multilevel RBF engine in JAX.
 
-Follows Xu, Akama & Tanaka, "3D Face Modeling from Ancient Kabuki Drawings".
+Follows Xu, Akama & Tanaka, "3D Face Modeling from Ancient Kabuki Drawings": register a
+generic MPEG-4 head to feature points clicked on a drawing, deform it with a multilevel RBF
+network until the points are met exactly, and map the drawing and Kumadori make-up onto it.
 """
 
+from . import camera as camera
 from . import face as face
+from . import io as io
 from . import rbf as rbf
+from . import register as register
+from . import render as render
+from .deform import Deformation as Deformation
+from .deform import deform_arrays as deform_arrays
+from .face import load_head as load_head
+from .pipeline import FaceFit as FaceFit
+from .pipeline import KumadoriInput as KumadoriInput
+from .pipeline import fit_drawing as fit_drawing
 
 __version__ = "0.1.0"
+from .export import export_fit as export_fit

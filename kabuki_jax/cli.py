@@ -1,0 +1,235 @@
+"""The ``kabuki-jax`` command: fit a drawing, or run the embedded demo."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+from collections.abc import Sequence
+from pathlib import Path
+
+POINTS_HELP = """\
+points file format (JSON; pixel coordinates, origin top-left, x right, y down):
+
+  {"points": {"3.12": [412.0, 380.5], "3.7": [520.0, 377.0], "9.3": [468.0, 452.0],
+              "8.4": [430.0, 520.0], "8.3": [505.0, 518.0], "2.1": [466.0, 610.0]},
+   "extra":  [{"name": "mole", "vertex": 1234, "xy": [480.0, 500.0]}],
+   "view":   "auto"}
+
+  - keys of "points" are MPEG-4 facial feature points (FDPs): 2.1 chin, 3.12/3.7 right/left
+    outer eye corners, 9.3 nose tip, 8.4/8.3 right/left mouth corners, ... Left and right are
+    the subject's own (the subject's left is on the viewer's right in a frontal drawing);
+  - "extra" (optional) pins any head vertex by index to a pixel;
+  - "view" (optional): "auto", "front", "left" or "right" (the side of the subject shown);
+  - iBUG-68 .pts files are read too (19 of their landmarks map to FDPs);
+  - at least 4 points, not all on one line; a profile showing one eye is fine.
+"""
+
+
+class _Progress:
+    """Stage messages on stderr with elapsed time, for stages that take more than a second."""
+
+    def __init__(self, quiet: bool):
+        self.quiet = quiet
+        self.t0 = time.perf_counter()
+
+    def __call__(self, message: str) -> None:
+        if not self.quiet:
+            print(f"[{time.perf_counter() - self.t0:6.1f}s] {message}", file=sys.stderr, flush=True)
+
+
+def _add_fit_options(p: argparse.ArgumentParser) -> None:
+    g = p.add_argument_group("fitting")
+    g.add_argument("--camera", choices=("ortho", "perspective"), default="ortho")
+    g.add_argument("--focal", type=float, default=None, help="focal length, pixels (perspective)")
+    g.add_argument("--method", choices=("lm", "cg"), default="lm", help="pose solver")
+    g.add_argument("--loss", choices=("l2", "huber", "cauchy"), default="l2")
+    g.add_argument("--rigid", action="store_true", help="registration only, no deformation")
+    g.add_argument("--max-levels", type=int, default=16, help="RBF levels (1: single level)")
+    g.add_argument("--kernel", default="gaussian", help="RBF kernel name (default gaussian)")
+    g.add_argument("--shrink", type=float, default=0.6, help="radius shrink per level, (0, 1)")
+    g.add_argument("--no-symmetry", action="store_true", help="do not mirror hidden points")
+    g.add_argument("--texture-size", type=int, default=1024, help="texture side, texels")
+    g.add_argument("--overwrite", action="store_true", help="replace existing outputs")
+    g.add_argument("--quiet", action="store_true", help="no progress messages")
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="kabuki-jax",
+        description="3D faces from ukiyo-e Kabuki drawings with a multilevel RBF network.",
+        epilog=POINTS_HELP,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    sub = parser.add_subparsers(dest="command", required=True)
+    fit = sub.add_parser(
+        "fit",
+        help="fit the head to a drawing and its feature points",
+        description="Register, deform and texture the generic MPEG-4 head from a drawing.",
+        epilog=POINTS_HELP,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    fit.add_argument("image", type=Path, help="the drawing (PNG, JPEG, TIFF, ...)")
+    fit.add_argument("--points", type=Path, required=True, help="feature points (.json/.pts)")
+    fit.add_argument("--out", type=Path, required=True, help="output directory")
+    fit.add_argument("--kumadori", type=Path, help="a Kumadori make-up image")
+    fit.add_argument("--kumadori-points", type=Path, help="the make-up image's feature points")
+    fit.add_argument(
+        "--kumadori-projection",
+        choices=("frontal", "cylindrical"),
+        default="frontal",
+        help="face parameterisation for the make-up (cylindrical: oshiguma prints)",
+    )
+    _add_fit_options(fit)
+    demo = sub.add_parser(
+        "demo",
+        help="run the whole pipeline on drawings the program makes itself",
+        description=(
+            "Draws a Kabuki-style face (front and profile) and a Kumadori pattern with known "
+            "feature points, fits both views and writes the outputs."
+        ),
+    )
+    demo.add_argument("--out", type=Path, required=True, help="output directory")
+    _add_fit_options(demo)
+    return parser
+
+
+def _fit_kwargs(args: argparse.Namespace) -> dict:
+    from .io import KabukiInputError
+
+    if not 0 < args.shrink < 1:
+        raise KabukiInputError(f"--shrink should lie in (0, 1), got {args.shrink}")
+    if args.max_levels < 1:
+        raise KabukiInputError(f"--max-levels should be ≥ 1, got {args.max_levels}")
+    if args.texture_size < 0:
+        raise KabukiInputError(f"--texture-size should be ≥ 0, got {args.texture_size}")
+    from .rbf import KERNELS
+
+    if args.kernel.lower() not in KERNELS:
+        raise KabukiInputError(f"unknown --kernel {args.kernel!r}; choose from {sorted(KERNELS)}")
+    if args.camera == "perspective" and args.focal is None:
+        raise KabukiInputError("--camera perspective needs --focal (pixels)")
+    if args.focal is not None and not args.focal > 0:
+        raise KabukiInputError(f"--focal should be > 0, got {args.focal}")
+    return dict(
+        camera=args.camera,
+        focal=args.focal,
+        method=args.method,
+        loss=args.loss,
+        rigid=args.rigid,
+        symmetric=not args.no_symmetry,
+        kernel=args.kernel.lower(),
+        shrink=args.shrink,
+        max_levels=args.max_levels,
+        texture_size=args.texture_size,
+    )
+
+
+def _report(fit, out: Path, elapsed: float) -> None:
+    errs = fit.point_errors_px()
+    reg = fit.registration
+    yaw, pitch, roll = (float(a) for a in fit.pose.yaw_pitch_roll_deg())
+    print(f"wrote {out}/ (face.glb, face.obj, texture.png, fit.json, previews)")
+    print(
+        f"  pose: yaw {yaw:.1f}°, pitch {pitch:.1f}°, roll {roll:.1f}°, scale {float(fit.pose.scale):.1f} px/m"
+    )
+    print(f"  registration (rigid) RMS error: {float(reg.rms):.2f} px over {len(fit.names)} points")
+    worst = max(errs, key=errs.get)
+    print(f"  after deformation: max error {errs[worst]:.2e} px (at {worst})")
+    if fit.deformation is not None:
+        print(f"  RBF levels: {int(fit.deformation.rbf.n_levels)}")
+    print(f"  time: {elapsed:.1f} s")
+
+
+def _run_fit(args: argparse.Namespace, say: _Progress) -> None:
+    from .export import OUTPUT_FILES, export_fit
+    from .io import KabukiInputError, prepare_output_dir, read_image, read_points
+    from .pipeline import KumadoriInput, fit_drawing
+
+    kwargs = _fit_kwargs(args)
+    # Fail on an existing output before any work is done.
+    if not args.overwrite:
+        prepare_output_dir(args.out, OUTPUT_FILES, overwrite=False)
+    image = read_image(args.image)
+    points = read_points(args.points, image_size=(image.shape[1], image.shape[0]))
+    kumadori = None
+    if (args.kumadori is None) != (args.kumadori_points is None):
+        raise KabukiInputError("--kumadori and --kumadori-points go together")
+    if args.kumadori is not None:
+        kimg = read_image(args.kumadori)
+        kpts = read_points(args.kumadori_points, image_size=(kimg.shape[1], kimg.shape[0]))
+        kumadori = KumadoriInput(kimg, kpts, parameterisation=args.kumadori_projection)
+    t0 = time.perf_counter()
+    fit = fit_drawing(image, points, kumadori=kumadori, progress=say, **kwargs)
+    export_fit(fit, args.out, overwrite=args.overwrite, progress=say)
+    _report(fit, args.out, time.perf_counter() - t0)
+
+
+def _run_demo(args: argparse.Namespace, say: _Progress) -> None:
+    from .demo import draw_kabuki, draw_kumadori
+    from .export import OUTPUT_FILES, export_fit
+    from .io import prepare_output_dir, staged_outputs, write_image, write_points
+    from .pipeline import KumadoriInput, fit_drawing
+
+    kwargs = _fit_kwargs(args)
+    out = Path(args.out)
+    inputs = (
+        "input_front.png",
+        "input_front.points.json",
+        "input_profile.png",
+        "input_profile.points.json",
+        "input_kumadori.png",
+        "input_kumadori.points.json",
+    )
+    if not args.overwrite:
+        prepare_output_dir(out, (*OUTPUT_FILES, *inputs), overwrite=False)
+        prepare_output_dir(out / "profile", OUTPUT_FILES, overwrite=False)
+    say("drawing the demo inputs (front, profile, Kumadori)")
+    front = draw_kabuki("front")
+    profile = draw_kabuki("profile")
+    makeup = draw_kumadori()
+    with staged_outputs(out, inputs, overwrite=args.overwrite) as st:
+        for name, d in (("front", front), ("profile", profile), ("kumadori", makeup)):
+            write_image(st.path(f"input_{name}.png"), d.image)
+            write_points(st.path(f"input_{name}.points.json"), d.points)
+    t0 = time.perf_counter()
+    say("fitting the front drawing with its Kumadori")
+    fit = fit_drawing(
+        front.image,
+        front.points,
+        kumadori=KumadoriInput(makeup.image, makeup.points),
+        progress=say,
+        **kwargs,
+    )
+    export_fit(fit, out, overwrite=args.overwrite, progress=say)
+    _report(fit, out, time.perf_counter() - t0)
+    t0 = time.perf_counter()
+    say("fitting the profile drawing")
+    fit_p = fit_drawing(profile.image, profile.points, progress=say, **kwargs)
+    export_fit(fit_p, out / "profile", overwrite=args.overwrite, progress=say)
+    _report(fit_p, out / "profile", time.perf_counter() - t0)
+    print("the demo inputs were drawn by kabuki_jax itself (see input_*.png)")
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    say = _Progress(args.quiet)
+    from .io import KabukiInputError
+
+    try:
+        if args.command == "fit":
+            _run_fit(args, say)
+        else:
+            _run_demo(args, say)
+    except (KabukiInputError, FileNotFoundError, FileExistsError) as e:
+        print(f"kabuki-jax: error: {e}", file=sys.stderr)
+        return 2
+    except ValueError as e:  # registration/engine checks on values the files passed on
+        print(f"kabuki-jax: error: {str(e).splitlines()[0]}", file=sys.stderr)
+        return 2
+    return 0
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(main())

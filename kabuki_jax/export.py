@@ -1,0 +1,102 @@
+"""Writing a fitted face: textured GLB, OBJ + MTL + PNG, fit.json and preview renders.
+
+Every file is staged and moved into place only when all of them have been written
+(:func:`kabuki_jax.io.staged_outputs`), so a failed or interrupted run never leaves half an
+output, and existing outputs are kept unless ``overwrite`` is given.
+"""
+
+from __future__ import annotations
+
+import io as _io
+from collections.abc import Callable
+from pathlib import Path
+
+import numpy as np
+import trimesh
+
+from .io import atomic_path, staged_outputs, write_image, write_json
+from .pipeline import FaceFit
+from .render import render, view_camera
+
+__all__ = ["OUTPUT_FILES", "PREVIEW_VIEWS", "export_fit", "preview", "to_trimesh", "write_obj"]
+
+PREVIEW_VIEWS = ("front", "three_quarter", "side")
+OUTPUT_FILES = (
+    "face.glb",
+    "face.obj",
+    "face.mtl",
+    "texture.png",
+    "fit.json",
+    *(f"preview_{v}.png" for v in PREVIEW_VIEWS),
+)
+
+
+def _texture_or_grey(fit: FaceFit) -> np.ndarray:
+    if fit.texture is not None:
+        return np.ascontiguousarray(fit.texture)
+    return np.full((8, 8, 3), 200, np.uint8)
+
+
+def to_trimesh(fit: FaceFit) -> trimesh.Trimesh:
+    """The reconstructed head as a textured trimesh (model frame: y up, face towards +z)."""
+    return fit.head.to_trimesh(fit.vertices.astype(np.float32), texture=_texture_or_grey(fit))
+
+
+def write_obj(path_obj: Path, path_mtl: Path, fit: FaceFit, texture_name: str) -> None:
+    """Wavefront OBJ with one material whose diffuse map is ``texture_name``.
+
+    Written by hand rather than through trimesh so that the file names of the material and
+    the texture are exactly the ones promised (trimesh invents its own).
+    """
+    v = np.asarray(fit.vertices, np.float64)
+    uv = np.asarray(fit.head.uvs, np.float64)
+    f = np.asarray(fit.head.faces, np.int64) + 1
+    buf = _io.StringIO()
+    buf.write("# kabuki_jax reconstructed head: metres, y up, face towards +z\n")
+    buf.write(f"mtllib {path_mtl.name}\nusemtl face\n")
+    np.savetxt(buf, v, fmt="v %.7f %.7f %.7f")
+    np.savetxt(buf, uv, fmt="vt %.7f %.7f")
+    np.savetxt(buf, np.repeat(f, 2, axis=1), fmt="f %d/%d %d/%d %d/%d")
+    with atomic_path(path_obj) as tmp:
+        Path(tmp).write_text(buf.getvalue(), encoding="utf-8")
+    mtl = (
+        "newmtl face\nKa 1.000 1.000 1.000\nKd 1.000 1.000 1.000\nKs 0.000 0.000 0.000\n"
+        f"illum 1\nmap_Kd {texture_name}\n"
+    )
+    with atomic_path(path_mtl) as tmp:
+        Path(tmp).write_text(mtl, encoding="utf-8")
+
+
+def preview(fit: FaceFit, view: str, size: int = 768) -> np.ndarray:
+    """A textured, shaded render of the reconstructed head from a named view."""
+    v = np.asarray(fit.vertices, np.float64)
+    lo, hi = v.min(0), v.max(0)
+    cam = view_camera(view, (lo + hi) / 2, hi - lo, (size, size))
+    return render(
+        v, fit.head.faces, cam, uvs=fit.head.uvs, texture=_texture_or_grey(fit), ambient=0.45
+    )
+
+
+def export_fit(
+    fit: FaceFit,
+    out: str | Path,
+    *,
+    overwrite: bool = False,
+    preview_size: int = 768,
+    progress: Callable[[str], None] | None = None,
+) -> dict[str, Path]:
+    """Write every output of a fit into ``out`` (see ``OUTPUT_FILES``); returns their paths."""
+    say = progress or (lambda _m: None)
+    out = Path(out)
+    with staged_outputs(out, OUTPUT_FILES, overwrite=overwrite) as st:
+        say("writing face.glb, face.obj and texture.png")
+        tex = _texture_or_grey(fit)
+        write_image(st.path("texture.png"), tex)
+        with atomic_path(st.path("face.glb")) as tmp:
+            to_trimesh(fit).export(str(tmp), file_type="glb")
+        write_obj(st.path("face.obj"), st.path("face.mtl"), fit, "texture.png")
+        write_json(st.path("fit.json"), fit.summary())
+        say("rendering previews")
+        for view in PREVIEW_VIEWS:
+            write_image(st.path(f"preview_{view}.png"), preview(fit, view, preview_size))
+    return {name: out / name for name in OUTPUT_FILES}
