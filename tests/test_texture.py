@@ -1,0 +1,564 @@
+"""Tests of kabuki_jax.texture (drawing texture, Kumadori mapping) and render.camera_from_pose."""
+
+from __future__ import annotations
+
+import io
+import os
+import pathlib
+
+import cv2
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+import trimesh
+from PIL import Image
+
+from kabuki_jax.camera import Pose, project, view_depth
+from kabuki_jax.face import load_head
+from kabuki_jax.io import ExtraPoint, FeaturePoints
+from kabuki_jax.render import camera_from_pose, render
+from kabuki_jax.texture import (
+    OSHIROI,
+    SKIN_COLOR,
+    DrawingTexture,
+    KumadoriMap,
+    bake_drawing_texture,
+    bake_kumadori,
+    cylindrical_parameterisation,
+    map_kumadori,
+    texel_surface,
+)
+
+SIZE = 256
+DRAWING = (400, 400)
+SEEN_DIR = pathlib.Path(os.environ.get("KABUKI_TEST_IMAGES", "/tmp/kabuki_texture_tests"))
+
+
+def _save(name: str, image: np.ndarray) -> None:
+    """Keep what the tests bake, to look at."""
+    SEEN_DIR.mkdir(parents=True, exist_ok=True)
+    cv2.imwrite(str(SEEN_DIR / f"{name}.png"), np.ascontiguousarray(image[..., ::-1]))
+
+
+@pytest.fixture(scope="module")
+def head():
+    return load_head()
+
+
+@pytest.fixture(scope="module")
+def verts(head):
+    return head.vertices.astype(np.float64)
+
+
+# --- bridge --------------------------------------------------------------------------------
+
+
+@pytest.mark.parametrize("focal", [np.inf, 900.0])
+@pytest.mark.parametrize("angles", [(0.0, 0.0, 0.0), (35.0, -12.0, 8.0), (-90.0, 20.0, -30.0)])
+def test_camera_from_pose_projects_like_pose(focal, angles):
+    rng = np.random.default_rng(1)
+    points = rng.normal(size=(64, 3)) * 0.08
+    pose = Pose.from_yaw_pitch_roll(
+        *angles, t=(210.0, 170.0), scale=1800.0, focal=focal, principal_point=(190.0, 205.0)
+    )
+    camera = camera_from_pose(pose, (400, 360))
+    pixels, depth = camera.project(points)
+    assert camera.kind == ("ortho" if np.isinf(focal) else "perspective")
+    np.testing.assert_allclose(pixels, np.asarray(project(pose, points)), rtol=0, atol=1e-9)
+    # Depth is view_depth plus one constant: f/s for the pinhole, the stand-off otherwise.
+    offset = depth - np.asarray(view_depth(pose, points))
+    np.testing.assert_allclose(offset, offset[0], atol=1e-12)
+    if np.isfinite(focal):
+        np.testing.assert_allclose(offset[0], focal / 1800.0, rtol=1e-12)
+    assert np.all(depth > 0)
+
+
+def test_camera_from_pose_errors():
+    pose = Pose.from_yaw_pitch_roll(0.0, scale=100.0)
+    with pytest.raises(ValueError, match=r"`pose` should be a kabuki_jax\.camera\.Pose"):
+        camera_from_pose("front", (10, 10))
+    with pytest.raises(ValueError, match=r"`depth_offset` should be a number > 0"):
+        camera_from_pose(pose, (10, 10), depth_offset=-1.0)
+    with pytest.raises(ValueError, match="`size` should be"):
+        camera_from_pose(pose, (10, 10, 3))
+    batched = jax.vmap(lambda r: Pose(r, (0.0, 0.0), 100.0))(jnp.zeros((2, 3)))
+    with pytest.raises(ValueError, match="single pose"):
+        camera_from_pose(batched, (10, 10))
+
+
+# --- texture space ---------------------------------------------------------------------------
+
+
+@pytest.fixture(scope="module")
+def texels(head):
+    return texel_surface(head.faces, head.uvs, SIZE)
+
+
+def test_texel_layout_row_zero_is_v_one(head, texels):
+    """Every covered texel's interpolated UV is its centre ((j + ½)/S, 1 − (i + ½)/S)."""
+    uv = texels.interpolate(head.uvs.astype(np.float64), head.faces)
+    row, col = np.divmod(texels.flat, SIZE)
+    np.testing.assert_allclose(uv[:, 0], (col + 0.5) / SIZE, atol=1e-9)
+    np.testing.assert_allclose(uv[:, 1], 1.0 - (row + 0.5) / SIZE, atol=1e-9)
+    np.testing.assert_allclose(texels.bary.sum(axis=1), 1.0, atol=1e-12)
+    assert np.all(texels.bary >= -1e-12)
+
+
+def _colour_of(points: np.ndarray, symmetric: bool = True) -> np.ndarray:
+    """A smooth colour field, symmetric in x (which the mirror fill must reproduce) or not."""
+    x = np.abs(points[:, 0]) if symmetric else points[:, 0] + 0.03
+    q = np.stack([x, points[:, 1], points[:, 2]], axis=1)
+    return 127.5 + 110.0 * np.sin(q * np.array([60.0, 45.0, 50.0]))
+
+
+@pytest.fixture(scope="module")
+def known_texture(verts, head, texels):
+    colour = _colour_of(texels.interpolate(verts, head.faces))
+    return texels.scatter(np.rint(colour).astype(np.uint8), 0)
+
+
+def _drawing(verts, head, texture, yaw):
+    """A synthetic drawing: the head rendered unlit with a known texture in a known pose."""
+    pose = Pose.from_yaw_pitch_roll(yaw, 0.0, 0.0, t=(200.0, 220.0), scale=1500.0)
+    image = render(
+        verts, head.faces, camera_from_pose(pose, DRAWING), uvs=head.uvs, texture=texture,
+        ambient=1.0,
+    )  # fmt: skip
+    return pose, image
+
+
+@pytest.fixture(scope="module")
+def front_bake(verts, head, known_texture):
+    pose, image = _drawing(verts, head, known_texture, 0.0)
+    baked = bake_drawing_texture(verts, head.faces, head.uvs, pose, image, size=SIZE)
+    _save("drawing_front", image)
+    _save("baked_front", baked.texture)
+    return pose, image, baked
+
+
+@pytest.fixture(scope="module")
+def profile_drawing(verts, head, known_texture):
+    return _drawing(verts, head, known_texture, 90.0)
+
+
+def test_drawing_round_trip_front(front_bake, known_texture, texels):
+    _, _, baked = front_bake
+    assert isinstance(baked, DrawingTexture)
+    assert baked.texture.shape == (SIZE, SIZE, 3) and baked.texture.dtype == np.uint8
+    seen = baked.coverage
+    assert seen.sum() > 0.25 * texels.flat.size
+    err = np.abs(baked.texture.astype(float) - known_texture)[seen]
+    assert err.mean() < 4.0
+    # The masks partition the UV layout; the front view shows no mirror images of anything
+    # hidden (what it hides — the back — is hidden on both sides).
+    mask = texels.mask
+    assert not np.any(baked.coverage & baked.filled)
+    np.testing.assert_array_equal(baked.coverage | baked.filled, mask)
+    assert not np.any(baked.mirrored & ~baked.filled)
+
+
+def test_mirror_fill_matches_hidden_side_of_profile(verts, head, known_texture, profile_drawing):
+    pose, image = profile_drawing
+    mirrored = bake_drawing_texture(verts, head.faces, head.uvs, pose, image, size=SIZE)
+    skin = bake_drawing_texture(verts, head.faces, head.uvs, pose, image, size=SIZE, fill="skin")
+    _save("drawing_profile", image)
+    _save("baked_profile_mirror", mirrored.texture)
+    _save("baked_profile_skin", skin.texture)
+    m = mirrored.mirrored
+    assert m.sum() > 0.5 * mirrored.coverage.sum()
+    err = np.abs(mirrored.texture.astype(float) - known_texture)[m]
+    assert err.mean() < 5.0
+    # Without the mirror the same texels (away from the bled island edges) are plain skin.
+    np.testing.assert_array_equal(skin.coverage, mirrored.coverage)
+    interior = m & (cv2.erode(m.astype(np.uint8), np.ones((11, 11))) > 0)
+    assert interior.sum() > 100
+    assert np.all(skin.texture[interior] == np.array(SKIN_COLOR, np.uint8))
+    # Seen from the subject's left (+x), the mirrored texels all lie on the right (x < 0).
+    pts = texels_points(verts, head, m)
+    assert np.all(pts[:, 0] < 1e-9)
+
+
+def texels_points(verts, head, mask):
+    surface = texel_surface(head.faces, head.uvs, SIZE)
+    pts = surface.interpolate(verts, head.faces)
+    return pts[mask.ravel()[surface.flat]]
+
+
+def test_background_and_seam_bleeding(front_bake, texels):
+    _, _, baked = front_bake
+    mask = texels.mask
+    dist = cv2.distanceTransform((~mask).astype(np.uint8), cv2.DIST_C, 3)
+    far = dist > 5
+    assert np.all(baked.texture[far] == np.array(SKIN_COLOR, np.uint8))
+    # The first ring outside the islands carries the mean of its neighbours inside, not the
+    # background: near the coloured face island it differs from skin colour.
+    ring = (dist == 1) & ~mask
+    near_seen = cv2.dilate(baked.coverage.astype(np.uint8), np.ones((3, 3))) > 0
+    band = ring & near_seen
+    assert band.sum() > 20
+    differs = np.any(baked.texture[band] != np.array(SKIN_COLOR, np.uint8), axis=1)
+    assert differs.mean() > 0.9
+    none = bake_drawing_texture(*front_bake_inputs(front_bake), size=SIZE, dilate=0)
+    assert np.all(none.texture[ring] == np.array(SKIN_COLOR, np.uint8))
+
+
+def front_bake_inputs(front_bake):
+    pose, image, _ = front_bake
+    head = load_head()
+    return head.vertices.astype(np.float64), head.faces, head.uvs, pose, image
+
+
+def test_visible_vertices_of_front_view_face_the_camera(verts, head, front_bake):
+    _, _, baked = front_bake
+    corner = verts[head.faces]
+    normal_z = np.cross(corner[:, 1] - corner[:, 0], corner[:, 2] - corner[:, 0])[:, 2]
+    has_front = np.zeros(len(verts), bool)
+    has_front[head.faces[normal_z > 0].ravel()] = True
+    assert baked.visible.sum() > 500
+    assert np.all(has_front[baked.visible])
+    # The nose tip is seen; the back of the head, behind the face, is not.
+    assert baked.visible[head.fdp["9.3"]]
+    behind = (np.abs(verts[:, 0]) < 0.04) & (verts[:, 2] < -0.03)
+    assert behind.sum() > 100 and not np.any(baked.visible[behind])
+
+
+def test_glb_round_trip_keeps_the_texture_convention(verts, head, texels, front_bake):
+    """trimesh reads row 0 as v = 1 (glTF): the GLB's colour at a vertex is the drawing's."""
+    pose, _, _ = front_bake
+    # The head's face island is symmetric about v = ½, so the check needs an asymmetric face.
+    colour = _colour_of(texels.interpolate(verts, head.faces), symmetric=False)
+    texture = texels.scatter(np.rint(colour).astype(np.uint8), 0)
+    drawing = render(
+        verts, head.faces, camera_from_pose(pose, DRAWING), uvs=head.uvs, texture=texture,
+        ambient=1.0,
+    )  # fmt: skip
+    baked = bake_drawing_texture(verts, head.faces, head.uvs, pose, drawing, size=SIZE)
+    mesh = trimesh.Trimesh(verts, head.faces, process=False)
+    mesh.visual = trimesh.visual.TextureVisuals(uv=head.uvs, image=Image.fromarray(baked.texture))
+    data = mesh.export(file_type="glb")
+    loaded = trimesh.load(io.BytesIO(data), file_type="glb", force="mesh", process=False)
+    tex_image = loaded.visual.material.baseColorTexture
+    image = np.asarray(tex_image.convert("RGB"))
+    np.testing.assert_array_equal(image, baked.texture)
+    np.testing.assert_allclose(loaded.visual.uv, head.uvs, atol=1e-6)
+    # Vertices whose own texel (and its neighbours) the drawing shows directly.
+    uv = head.uvs.astype(np.float64)
+    row = np.clip(((1.0 - uv[:, 1]) * SIZE).astype(int), 0, SIZE - 1)
+    col = np.clip((uv[:, 0] * SIZE).astype(int), 0, SIZE - 1)
+    inner = cv2.erode(baked.coverage.astype(np.uint8), np.ones((3, 3))) > 0
+    vis = baked.visible & inner[row, col]
+    assert vis.sum() > 500
+    colour = trimesh.visual.color.uv_to_color(loaded.visual.uv[vis], tex_image)
+    expected = _colour_of(verts[vis], symmetric=False)
+    error = np.abs(colour[:, :3] - expected).mean()
+    assert error < 8.0
+    # Flipping v would put the colours elsewhere.
+    flipped = trimesh.visual.color.uv_to_color(loaded.visual.uv[vis] * [1, -1] + [0, 1], tex_image)
+    assert np.abs(flipped[:, :3] - expected).mean() > 3.0 * error
+
+
+def test_drawing_texture_errors(verts, head, front_bake):
+    pose, image, _ = front_bake
+    f, uv = head.faces, head.uvs
+    with pytest.raises(ValueError, match="`image` should be an"):
+        bake_drawing_texture(verts, f, uv, pose, image[..., 0], size=SIZE)
+    with pytest.raises(ValueError, match="`image` should have dtype uint8"):
+        bake_drawing_texture(verts, f, uv, pose, image.astype(np.float32), size=SIZE)
+    with pytest.raises(ValueError, match="`uvs` should have shape"):
+        bake_drawing_texture(verts, f, uv[:-1], pose, image, size=SIZE)
+    with pytest.raises(ValueError, match="`faces` should index"):
+        bake_drawing_texture(verts[:10], f, uv[:10], pose, image, size=SIZE)
+    with pytest.raises(ValueError, match="`vertices` contains NaN"):
+        bake_drawing_texture(np.full_like(verts, np.nan), f, uv, pose, image, size=SIZE)
+    with pytest.raises(ValueError, match="`fill` should be"):
+        bake_drawing_texture(verts, f, uv, pose, image, size=SIZE, fill="paper")
+    with pytest.raises(ValueError, match="`mirror` should be"):
+        bake_drawing_texture(verts, f, uv, pose, image, size=SIZE, mirror=np.zeros(3, int))
+    with pytest.raises(ValueError, match="`mirror` should index"):
+        bake_drawing_texture(verts, f, uv, pose, image, size=SIZE, mirror=head.mirror + 10**6)
+    with pytest.raises(ValueError, match="`size` should be an integer"):
+        bake_drawing_texture(verts, f, uv, pose, image, size=1.5)
+    with pytest.raises(ValueError, match="`skin_color` should be"):
+        bake_drawing_texture(verts, f, uv, pose, image, size=SIZE, skin_color=(300, 0, 0))
+    with pytest.raises(ValueError, match="`occlusion_tol` should be"):
+        bake_drawing_texture(verts, f, uv, pose, image, size=SIZE, occlusion_tol=-1.0)
+    with pytest.raises(ValueError, match="`dilate` should be"):
+        bake_drawing_texture(verts, f, uv, pose, image, size=SIZE, dilate=-2)
+    with pytest.raises(ValueError, match="`pose` should be"):
+        bake_drawing_texture(verts, f, uv, None, image, size=SIZE)
+    tet = np.array([[0, 0, 0], [1, 0, 0], [0, 1, 0], [0, 0, 1]], float)
+    tet_faces = np.array([[0, 2, 1], [0, 1, 3], [0, 3, 2], [1, 2, 3]])
+    with pytest.raises(ValueError, match="`mirror` is needed"):
+        bake_drawing_texture(tet, tet_faces, tet[:, :2], pose, image, size=SIZE)
+
+
+# --- Kumadori -------------------------------------------------------------------------------
+
+NAMES = (
+    "11.1", "11.2", "11.3", "2.1", "2.11", "2.12", "2.13", "2.14", "5.1", "5.2", "5.3", "5.4",
+    "9.3", "4.1", "4.2", "4.5", "4.6", "3.12", "3.7", "3.8", "3.11", "8.3", "8.4", "9.15",
+    "9.1", "9.2", "8.1", "8.2", "10.7", "10.8", "10.9", "10.10",
+)  # fmt: skip
+
+
+def _warp(points: np.ndarray) -> np.ndarray:
+    """The make-up artist's known, non-linear map from the face to the make-up image."""
+    x, y = points[:, 0], points[:, 1]
+    return np.stack(
+        [250.0 + 2600.0 * x + 40.0 * np.sin(30.0 * y), 230.0 - 2600.0 * y + 9000.0 * x * x], axis=1
+    )
+
+
+def _points(head, warp, param=None) -> FeaturePoints:
+    ids = [head.fdp[n] for n in NAMES]
+    src = head.vertices.astype(np.float64)[ids] if param is None else param[ids]
+    return FeaturePoints(NAMES, warp(src))
+
+
+@pytest.fixture(scope="module")
+def kumadori_points(head):
+    return _points(head, _warp)
+
+
+@pytest.fixture(scope="module")
+def multilevel(verts, head, kumadori_points):
+    return map_kumadori(verts, head.fdp, kumadori_points)
+
+
+def test_multilevel_map_hits_the_feature_points(verts, head, kumadori_points, multilevel):
+    km = multilevel
+    assert isinstance(km, KumadoriMap)
+    region = head.regions["face_part"]
+    ids = np.array([head.fdp[n] for n in NAMES])
+    # The ear points (10.x) steer the map from outside the face part, where it is not kept.
+    inner = region[ids]
+    assert 0 < (~inner).sum() < 8
+    err = np.linalg.norm(np.asarray(km.uv_makeup)[ids[inner]] - kumadori_points.xy[inner], axis=1)
+    assert err.max() < 1e-3
+    np.testing.assert_allclose(np.asarray(km.fdp_error)[inner], err, atol=1e-9)
+    assert float(np.max(np.asarray(km.fdp_error))) < 1e-3
+    uv = np.asarray(km.uv_makeup)
+    assert np.all(np.isfinite(uv[region])) and np.all(np.isnan(uv[~region]))
+    np.testing.assert_allclose(np.asarray(km.param), verts[:, :2])
+    # Between the points the map follows the artist's warp (a few pixels of a ~250 px face).
+    assert np.abs(uv[region] - _warp(verts[region])).mean() < 3.0
+
+
+def test_single_level_misses_the_points(verts, head, kumadori_points, multilevel):
+    single = map_kumadori(verts, head.fdp, kumadori_points, max_levels=1)
+    assert int(single.rbf.n_levels) == 1
+    e1 = float(np.max(np.asarray(single.fdp_error)))
+    e16 = float(np.max(np.asarray(multilevel.fdp_error)))
+    assert e1 > 0.02 and e1 > 1000 * e16
+
+
+def test_float32_is_kept(head, kumadori_points):
+    km = map_kumadori(head.vertices, head.fdp, kumadori_points)
+    assert km.uv_makeup.dtype == jnp.float32 and km.param.dtype == jnp.float32
+    assert float(np.max(np.asarray(km.fdp_error))) < 0.05
+
+
+def _cylinder_points(rng, n, centre, axis, radius):
+    axis = np.asarray(axis) / np.linalg.norm(axis)
+    ref = np.array([0.0, 0.0, 1.0]) - axis[2] * axis
+    ref /= np.linalg.norm(ref)
+    side = np.cross(axis, ref)
+    theta = rng.uniform(-2.0, 2.0, n)
+    h = rng.uniform(-0.1, 0.1, n)
+    pts = centre + radius * (np.cos(theta)[:, None] * ref + np.sin(theta)[:, None] * side)
+    return pts + h[:, None] * axis, theta, h
+
+
+@pytest.mark.parametrize("axis", [(0.0, 1.0, 0.0), (0.3, 1.0, -0.2)])
+def test_cylindrical_coordinates_are_arc_length(axis):
+    rng = np.random.default_rng(3)
+    centre, radius = np.array([0.01, -0.02, 0.03]), 0.07
+    pts, theta, h = _cylinder_points(rng, 200, centre, axis, radius)
+    cyl = cylindrical_parameterisation(pts, axis=axis)
+    # Kåsa's fit is exact on a circle: it finds the axis and the radius.
+    offset = np.asarray(cyl.centre) - centre
+    a = np.asarray(axis) / np.linalg.norm(axis)
+    np.testing.assert_allclose(offset - (offset @ a) * a, 0.0, atol=1e-12)
+    np.testing.assert_allclose(float(cyl.radius), radius, rtol=1e-12)
+    # A helix on the cylinder: its 3-D length equals the straight distance of its ends in the
+    # parameter plane (the unrolling is an isometry).
+    t = np.linspace(0.0, 1.0, 20001)
+    th = theta[0] + t * (theta[1] - theta[0])
+    hh = h[0] + t * (h[1] - h[0])
+    ref = np.asarray(cyl.reference)
+    side = np.cross(a, ref)
+    helix = centre + radius * (np.cos(th)[:, None] * ref + np.sin(th)[:, None] * side)
+    helix = helix + hh[:, None] * a
+    np.testing.assert_allclose(helix[[0, -1]], pts[:2], atol=1e-12)
+    length = np.sum(np.linalg.norm(np.diff(helix, axis=0), axis=1))
+    uv = np.asarray(cyl(pts[:2]))
+    np.testing.assert_allclose(np.linalg.norm(uv[1] - uv[0]), length, rtol=1e-6)
+    np.testing.assert_allclose(uv[:, 0], radius * theta[:2], rtol=1e-12)
+
+
+def test_cylindrical_map_fits_an_unrolled_print_better(verts, head, multilevel):
+    """An oshiguma print is the face unrolled from a cylinder: the cylindrical parameterisation
+    reproduces it between the feature points far better than the frontal one."""
+    region = head.regions["face_part"]
+    cyl = cylindrical_parameterisation(verts[region])
+    param = np.asarray(cyl(verts))
+
+    def printed(uv):
+        return np.stack([260.0 + 2500.0 * uv[:, 0], 240.0 - 2500.0 * uv[:, 1]], axis=1)
+
+    points = _points(head, printed, param)
+    truth = printed(param[region])
+    errors = {}
+    for kind in ("cylindrical", "frontal"):
+        km = map_kumadori(verts, head.fdp, points, parameterisation=kind)
+        assert float(np.max(np.asarray(km.fdp_error))) < 1e-3
+        errors[kind] = np.abs(np.asarray(km.uv_makeup)[region] - truth).mean()
+    assert errors["cylindrical"] < 1.0
+    assert errors["cylindrical"] < 0.5 * errors["frontal"]
+
+
+def _smooth_makeup(h=480, w=500) -> np.ndarray:
+    yy, xx = np.mgrid[0:h, 0:w].astype(np.float64)
+    img = np.stack(
+        [
+            180 + 60 * np.sin(xx / 23.0),
+            120 + 80 * np.cos(yy / 31.0),
+            128 + 90 * np.sin((xx + yy) / 41.0),
+        ],
+        axis=-1,
+    )
+    return np.rint(img).astype(np.uint8)
+
+
+def test_bake_kumadori_samples_the_mapped_pixel(verts, head, multilevel):
+    image = _smooth_makeup()
+    tex = bake_kumadori(
+        verts, head.faces, head.uvs, multilevel, image, white_transparent=False, size=SIZE
+    )
+    _save("kumadori_smooth", tex)
+    surface = texel_surface(head.faces, head.uvs, SIZE)
+    inside = surface.interpolate(head.regions["face_part"].astype(float), head.faces)
+    full = inside > 1 - 1e-9
+    pts = surface.interpolate(verts, head.faces)[full]
+    px = _warp(pts)
+    ok = (px[:, 0] > 1) & (px[:, 0] < 498) & (px[:, 1] > 1) & (px[:, 1] < 478)
+    assert ok.sum() > 1000
+    expected = np.stack(
+        [cv2.remap(image[..., c].astype(np.float32), px[ok, :1].astype(np.float32),
+                   px[ok, 1:].astype(np.float32), cv2.INTER_LINEAR)[:, 0] for c in range(3)],
+        axis=1,
+    )  # fmt: skip
+    got = tex.reshape(-1, 3)[surface.flat[full][ok]].astype(float)
+    assert np.abs(got - expected).mean() < 4.0
+    # Outside the face part the oshiroi base stays.
+    outside = surface.interpolate(head.regions["face_part"].astype(float), head.faces) == 0
+    assert np.all(tex.reshape(-1, 3)[surface.flat[outside]] == np.array(OSHIROI, np.uint8))
+
+
+def test_white_paper_is_transparent(verts, head, multilevel):
+    image = np.full((480, 500, 3), 255, np.uint8)
+    cheek = _warp(verts[[head.fdp["5.1"]]])[0]
+    cv2.circle(image, (int(cheek[0]), int(cheek[1])), 60, (200, 20, 30), -1)
+    base = np.zeros((SIZE, SIZE, 3), np.uint8)
+    base[...] = (40, 90, 160)
+    tex = bake_kumadori(verts, head.faces, head.uvs, multilevel, image, base=base, size=SIZE)
+    opaque = bake_kumadori(
+        verts, head.faces, head.uvs, multilevel, image, base=base, white_transparent=False,
+        size=SIZE,
+    )  # fmt: skip
+    _save("kumadori_disk", tex)
+    surface = texel_surface(head.faces, head.uvs, SIZE)
+    inside = surface.interpolate(head.regions["face_part"].astype(float), head.faces)
+    pts = surface.interpolate(verts, head.faces)
+    px = _warp(pts)
+    d = np.linalg.norm(px - cheek, axis=1)
+    on_image = np.all((px > 2) & (px < np.array([500, 480]) - 3), axis=1)
+    flat = tex.reshape(-1, 3)[surface.flat]
+    flat_opaque = opaque.reshape(-1, 3)[surface.flat]
+    paper = (inside > 1 - 1e-9) & (d > 75) & on_image
+    disk = (inside > 1 - 1e-9) & (d < 45)
+    assert paper.sum() > 500 and disk.sum() > 20
+    assert np.all(flat[paper] == base[0, 0])
+    assert np.abs(flat[disk].astype(int) - (200, 20, 30)).max() <= 3
+    assert np.all(flat_opaque[paper] == 255)
+    # Faint ink is partly transparent: a pink wash of strength a ≈ 0.3 (threshold 0.1, opaque
+    # 0.5) lets about half of the base through, under ink of twice the wash's strength.
+    wash = np.full_like(image, 255)
+    wash[..., 1:] = 178
+    washed = bake_kumadori(verts, head.faces, head.uvs, multilevel, wash, base=base, size=SIZE)
+    a = (255 - 178) / 255
+    ink = 255 - (255 - np.array([255, 178, 178])) / (a / 0.5)
+    alpha = (a - 0.1) / (0.5 - 0.1)
+    expected = (1 - alpha) * base[0, 0] + alpha * ink
+    got = washed.reshape(-1, 3)[surface.flat][(inside > 1 - 1e-9) & on_image].astype(float)
+    assert np.abs(got - expected).max() <= 0.5 + 1e-9
+    # Untouched outside the face part, either way.
+    assert np.all(flat[inside == 0] == base[0, 0])
+
+
+def test_kumadori_errors(verts, head, kumadori_points, multilevel):
+    fdp = head.fdp
+    few = FeaturePoints(NAMES[:3], kumadori_points.xy[:3])
+    with pytest.raises(ValueError, match="at least 4 points"):
+        map_kumadori(verts, fdp, few)
+    with pytest.raises(ValueError, match="`parameterisation` should be"):
+        map_kumadori(verts, fdp, kumadori_points, parameterisation="spherical")
+    with pytest.raises(
+        ValueError, match=r"`makeup_points` should be a kabuki_jax\.io\.FeaturePoints"
+    ):
+        map_kumadori(verts, fdp, {"9.3": (1, 2)})
+    with pytest.raises(ValueError, match="that `fdp` does not map"):
+        map_kumadori(verts, {"9.3": 1}, kumadori_points)
+    extra = FeaturePoints(
+        NAMES[:4], kumadori_points.xy[:4], extra=(ExtraPoint("mole", 10**7, (3.0, 4.0)),)
+    )
+    with pytest.raises(ValueError, match="pins vertices outside"):
+        map_kumadori(verts, fdp, extra)
+    with pytest.raises(ValueError, match="`region` should be a"):
+        map_kumadori(verts, fdp, kumadori_points, region=np.ones(5, bool))
+    with pytest.raises(ValueError, match="`region` selects no vertex"):
+        map_kumadori(verts, fdp, kumadori_points, region=np.zeros(len(verts), bool))
+    with pytest.raises(ValueError, match="only apply to the cylindrical"):
+        map_kumadori(verts, fdp, kumadori_points, axis=(0, 1, 0))
+    with pytest.raises(ValueError, match="`axis` should be a finite non-zero"):
+        map_kumadori(verts, fdp, kumadori_points, parameterisation="cylindrical", axis=(0, 0, 0))
+    with pytest.raises(ValueError, match="`radius` should be"):
+        map_kumadori(verts, fdp, kumadori_points, parameterisation="cylindrical", radius=-1.0)
+    # 2.2 and 2.3 (inner lips) differ in depth only after moving one onto the other in x, y.
+    moved = verts.copy()
+    moved[fdp["2.3"], :2] = moved[fdp["2.2"], :2]
+    lips = FeaturePoints(("2.2", "2.3", "9.3", "2.1"), np.array([[0, 0], [1, 1], [2, 0], [0, 3]]))
+    with pytest.raises(ValueError, match=r"'2\.2' and '2\.3' have the same parameter"):
+        map_kumadori(moved, fdp, lips)
+    with pytest.raises(ValueError, match="`vertices` should have shape"):
+        map_kumadori(verts[:, :2], fdp, kumadori_points)
+    with pytest.raises(ValueError, match="`points` should have shape"):
+        cylindrical_parameterisation(verts[:2])
+    with pytest.raises(ValueError, match="do not define a circle"):
+        cylindrical_parameterisation(np.stack([np.zeros(5), np.arange(5.0), np.zeros(5)], 1))
+
+    image = np.full((40, 50, 3), 255, np.uint8)
+    f, uv = head.faces, head.uvs
+    with pytest.raises(ValueError, match="`makeup_image` should have dtype uint8"):
+        bake_kumadori(verts, f, uv, multilevel, image.astype(float), size=SIZE)
+    with pytest.raises(ValueError, match="`makeup_image` should be an"):
+        bake_kumadori(verts, f, uv, multilevel, image[:, :, :2], size=SIZE)
+    with pytest.raises(ValueError, match="`kumadori` should be a KumadoriMap"):
+        bake_kumadori(verts, f, uv, "map", image, size=SIZE)
+    tet = np.array([[0, 0, 0], [1, 0, 0], [0, 1, 0], [0, 0, 1]], float)
+    tet_faces = np.array([[0, 2, 1], [0, 1, 3], [0, 3, 2], [1, 2, 3]])
+    with pytest.raises(ValueError, match="was fitted on"):
+        bake_kumadori(tet, tet_faces, tet[:, :2], multilevel, image, size=SIZE)
+    with pytest.raises(ValueError, match="`base` should be a"):
+        bake_kumadori(
+            verts, f, uv, multilevel, image, base=np.zeros((8, 8, 3), np.uint8), size=SIZE
+        )
+    with pytest.raises(ValueError, match="`base` should be 'white'"):
+        bake_kumadori(verts, f, uv, multilevel, image, base="black", size=SIZE)
+    with pytest.raises(ValueError, match="`threshold` should be"):
+        bake_kumadori(verts, f, uv, multilevel, image, threshold=1.0, size=SIZE)
+    with pytest.raises(ValueError, match="`opaque` should be"):
+        bake_kumadori(verts, f, uv, multilevel, image, threshold=0.3, opaque=0.2, size=SIZE)
+    with pytest.raises(ValueError, match="`paper_color` should be"):
+        bake_kumadori(verts, f, uv, multilevel, image, paper_color=(1, 2), size=SIZE)
