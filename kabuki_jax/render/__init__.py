@@ -34,3 +34,4 @@ from ._shade import render as render
 from ._shade import vertex_normals as vertex_normals
 from ._visibility import points_visible as points_visible
 from ._visibility import visible_vertices as visible_vertices
+from ._pose import camera_from_pose as camera_from_pose
