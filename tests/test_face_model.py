@@ -3,6 +3,7 @@
 import dataclasses
 import io
 
+import cv2
 import numpy as np
 import pytest
 import trimesh
@@ -62,6 +63,73 @@ def test_faces_valid_and_used(head):
     v = head.vertices.astype(np.float64)
     area = 0.5 * np.linalg.norm(np.cross(v[f[:, 1]] - v[f[:, 0]], v[f[:, 2]] - v[f[:, 0]]), axis=1)
     assert area.min() > 1e-10
+
+
+ATLAS = 1024  # texels per side of the reference texture for the UV layout checks
+
+
+def _uv_islands(head: FaceModel) -> tuple[int, np.ndarray]:
+    """Island of each face: components of the face graph joined through shared vertices."""
+    from scipy.sparse import coo_matrix
+    from scipy.sparse.csgraph import connected_components
+
+    f = head.faces
+    incidence = coo_matrix(
+        (np.ones(f.size), (np.repeat(np.arange(len(f)), 3), f.ravel())),
+        shape=(len(f), len(head.vertices)),
+    ).tocsr()
+    return connected_components(incidence @ incidence.T, directed=False)
+
+
+def _island_masks(head: FaceModel, islands: np.ndarray, n: int) -> np.ndarray:
+    """(n, ATLAS, ATLAS) coverage of each island, one cv2.fillPoly per UV triangle (v up)."""
+    uv = head.uvs.astype(np.float64)
+    px = np.stack([uv[:, 0] * ATLAS, (1.0 - uv[:, 1]) * ATLAS], axis=1) - 0.5
+    tris = np.round(px[head.faces] * 16).astype(np.int32)  # 4 fractional bits
+    masks = np.zeros((n, ATLAS, ATLAS), np.uint8)
+    for tri, i in zip(tris, islands, strict=True):
+        cv2.fillPoly(masks[i], [tri], 1, lineType=cv2.LINE_8, shift=4)
+    return masks
+
+
+def _uv_area(head: FaceModel) -> np.ndarray:
+    """Signed UV area of each face (positive: counter-clockwise with v up)."""
+    t = head.uvs.astype(np.float64)[head.faces]
+    a, b = t[:, 1] - t[:, 0], t[:, 2] - t[:, 0]
+    return 0.5 * (a[:, 0] * b[:, 1] - a[:, 1] * b[:, 0])
+
+
+def test_uv_islands_disjoint_and_padded(head):
+    n, islands = _uv_islands(head)
+    assert n >= 5  # face, ears, neck pieces, eyes, teeth, tongue
+    masks = _island_masks(head, islands, n)
+    assert (masks.reshape(n, -1).max(1) == 1).all()  # every island covers texels
+    # No texel is covered by two islands, even after growing each island by one texel all
+    # round: neighbouring islands are at least ~3 texels apart at 1024² (4 by construction,
+    # less the rasteriser's rounding of edges on both sides).
+    grown = np.stack([cv2.dilate(m, np.ones((3, 3), np.uint8)) for m in masks])
+    assert grown.sum(0).max() == 1
+    # Nothing within 3 texels of the border.
+    border = np.ones((ATLAS, ATLAS), bool)
+    border[3:-3, 3:-3] = False
+    assert not masks.any(0)[border].any()
+
+
+def test_uv_layout_fills_the_atlas(head):
+    n, islands = _uv_islands(head)
+    uv = head.uvs.astype(np.float64)
+    area = _uv_area(head)
+    # v up and no mirrored island: every UV triangle keeps the counter-clockwise winding.
+    assert (area > 0).all()
+    face_island = islands[np.flatnonzero((head.faces == head.fdp["9.3"]).any(1))[0]]
+    in_face = np.unique(head.faces[islands == face_island])
+    size = uv[in_face].max(0) - uv[in_face].min(0)
+    assert size[0] * size[1] >= 0.25
+    skin_face = head.parts["skin"][head.faces[:, 0]]
+    per_island = np.bincount(islands[skin_face], area[skin_face], minlength=n)
+    assert per_island.argmax() == face_island  # the face is the largest skin island
+    # The skin covers well over twice the ~21 % it had in HM08's whole-body atlas.
+    assert area[skin_face].sum() > 0.45
 
 
 def test_uvs_in_unit_square_and_seams_split(head):

@@ -7,7 +7,7 @@ a dependency. To rebuild it exactly::
     mkdir -p /work/cache && cd /work/cache
     pip download --no-deps anny==0.6.2          # anny-0.6.2-py3-none-any.whl, 47 MB
     mkdir -p anny_wheel && cd anny_wheel && unzip -q -o ../anny-0.6.2-py3-none-any.whl
-    python tools/build_head.py --wheel-dir /work/cache/anny_wheel
+    python tools/build_head.py --wheel-dir /work/cache/anny_wheel --uv-png docs/head_uv_layout.png
 
 Files read from the unpacked wheel (``anny/data/``):
 
@@ -42,6 +42,19 @@ What the build does, step by step:
 7. Places every FDP by the geometric rules in :func:`place_fdps` (left side first, the right
    side through the mirror map, plane points among the vertices on x = 0), derives the FAPU, the
    influence regions (:func:`make_regions`) and stores everything in one compressed ``.npz``.
+8. Repacks the UVs (:func:`repack_uvs`). HM08's UVs are a whole-body atlas, so the head alone
+   would use a small corner of a texture. The UV islands (connected components of faces that
+   share an output vertex; seams are already split in step 4, so an island has one UV copy
+   per vertex) are moved, by translation only, into [0, 1]² with a skyline packer. All skin
+   islands get one common scale, the largest that still packs, so their relative texel
+   density is that of HM08 and the face island (the largest) spans the atlas's height. The
+   eye, teeth and tongue islands follow in the leftover space, at the same scale if they fit,
+   else at a smaller one. Islands keep ``UV_PAD`` between each other and the border; v stays
+   up (OpenGL convention). Only the UVs change: vertex order, faces and every other array are
+   as before this step. The face island (face, scalp and back of the head in one piece) is
+   about twice as tall as it is wide, so it bounds the common scale at 1.48 × HM08's: it spans
+   [0, 1] in v and half the width; the neck pieces and the ears fill the lower right corner,
+   the skin covers 46 % of the atlas (21 % before) and the upper right quarter stays free.
 
 The blend shapes and shape targets are stored sparsely over the kept HM08 positions, in metres,
 as float16 (the sources have a 0.1 mm grid, well above float16's error).
@@ -68,6 +81,10 @@ SCALE = 0.1  # HM08 is modelled in decimetres; the asset is in metres (glTF's un
 NECK_CUT = 5.9  # decimetres; below this height the neck widens into the trapezius.
 N_BODY = 13380  # the first 13 380 HM08 positions are the body; helpers and joint cubes follow.
 N_SOURCE = 19158  # positions in HM08; the two pupil vertices added in step 2 follow them.
+
+# Gap between UV islands, and between an island and the atlas border: 5 texels of a 1024²
+# texture, so bilinear lookups and mip level 1-2 never blend two islands.
+UV_PAD = 5.0 / 1024.0
 
 PARTS = {
     "eyes": ("helper-l-eye", "helper-r-eye"),
@@ -300,6 +317,138 @@ def extract(wheel: pathlib.Path):
         cavity=cavity,
         upper_teeth=np.isin(weld, upper_teeth_src),
     )
+
+
+# --------------------------------------------------------------------------------------------
+# UV repacking (step 8)
+
+
+def uv_islands(faces: np.ndarray, n_vertices: int) -> np.ndarray:
+    """Island id of every face: connected components of faces through shared vertices.
+
+    Labels are numbered in order of each island's first face, so they are reproducible.
+    """
+    parent = np.arange(n_vertices)
+
+    def find(i: int) -> int:
+        while parent[i] != i:
+            parent[i] = parent[parent[i]]
+            i = parent[i]
+        return i
+
+    for a, b, c in faces:
+        ra, rb, rc = find(a), find(b), find(c)
+        root = min(ra, rb, rc)
+        parent[[ra, rb, rc]] = root
+    roots = np.array([find(f[0]) for f in faces])
+    _, first, label = np.unique(roots, return_index=True, return_inverse=True)
+    # Renumber by first appearance rather than by root index.
+    order = np.argsort(np.argsort(first))
+    return order[label]
+
+
+def skyline_pack(sizes: np.ndarray, pad: float, skyline=None):
+    """Place (w, h) rectangles, in the given order, into [0, 1]² with a bottom-left skyline.
+
+    Each rectangle goes where its top would be lowest (leftmost on ties), at least ``pad`` from
+    the other rectangles and from the border. Returns the lower-left corners, or ``None`` when
+    one does not fit, and the final skyline (a list of ``[x, width, top]`` segments, tops
+    including the pad) so that a later call can fill the space left above it.
+    """
+    sky = [list(seg) for seg in skyline] if skyline is not None else [[pad, 1.0 - pad, pad]]
+    corners = np.zeros((len(sizes), 2))
+    for k, (w, h) in enumerate(sizes):
+        best = None
+        for i, (x0, _, _) in enumerate(sky):
+            if x0 + w > 1.0 - pad + 1e-12:
+                break
+            # The rectangle rests on the highest segment under it or under the pad on its right
+            # (so that it also keeps its distance from taller rectangles placed to its right).
+            span = min(x0 + w + pad, 1.0 - pad)
+            top, j = 0.0, i
+            while j < len(sky) and sky[j][0] < span - 1e-12:
+                top = max(top, sky[j][2])
+                j += 1
+            if top + h <= 1.0 - pad + 1e-12 and (best is None or top + h < best[2] - 1e-12):
+                best = (x0, top, top + h)
+        if best is None:
+            return None, sky
+        x0, y0, y1 = best
+        corners[k] = (x0, y0)
+        # Raise the skyline over the rectangle and its right pad to y1 + pad.
+        x1 = min(x0 + w + pad, 1.0 - pad)
+        new = []
+        for sx, sw, sy in sky:
+            if sx + sw <= x0 + 1e-12 or sx >= x1 - 1e-12:
+                new.append([sx, sw, sy])
+                continue
+            if sx < x0:
+                new.append([sx, x0 - sx, sy])
+            if sx + sw > x1:
+                new.append([x1, sx + sw - x1, sy])
+        new.append([x0, x1 - x0, y1 + pad])
+        new.sort()
+        # Merge neighbours of equal height, which keeps the candidate list short.
+        sky = [new[0]]
+        for seg in new[1:]:
+            if abs(seg[2] - sky[-1][2]) < 1e-12 and abs(sky[-1][0] + sky[-1][1] - seg[0]) < 1e-12:
+                sky[-1][1] += seg[1]
+            else:
+                sky.append(seg)
+    return corners, sky
+
+
+def _pack_at(size, islands, scale, pad, skyline=None):
+    """Pack the given islands at one scale, tallest first; ``None`` when they do not fit."""
+    order = sorted(islands, key=lambda i: (-size[i, 1], -size[i, 0], i))
+    corners, sky = skyline_pack(size[order] * scale, pad, skyline)
+    if corners is None:
+        return None, sky
+    return dict(zip(order, corners, strict=True)), sky
+
+
+def repack_uvs(uvs: np.ndarray, faces: np.ndarray, skin: np.ndarray, pad: float = UV_PAD):
+    """Step 8: translate and scale the UV islands to fill [0, 1]² (see the module docstring).
+
+    ``skin`` flags the skin vertices; the other islands (eyes, teeth, tongue) may shrink.
+    Returns the new UVs and each face's island id.
+    """
+    island = uv_islands(faces, len(uvs))
+    n = island.max() + 1
+    lo = np.full((n, 2), np.inf)
+    hi = np.full((n, 2), -np.inf)
+    for k in range(3):
+        np.minimum.at(lo, island, uvs[faces[:, k]])
+        np.maximum.at(hi, island, uvs[faces[:, k]])
+    size = hi - lo
+    is_skin = np.zeros(n, bool)
+    is_skin[island] = skin[faces[:, 0]]
+    skin_ids = [int(i) for i in np.flatnonzero(is_skin)]
+    other_ids = [int(i) for i in np.flatnonzero(~is_skin)]
+    # The largest common skin scale that packs: start where the biggest island just fits the
+    # atlas and shrink in 0.5 % steps (packing is not monotonic in the scale, so no bisection).
+    scale = (1.0 - 2.0 * pad) / size[skin_ids].max()
+    while True:
+        placed, sky = _pack_at(size, skin_ids, scale, pad)
+        if placed is not None:
+            break
+        scale *= 0.995
+    # The helper islands go above the skin's skyline, at the skin's scale or smaller.
+    other_scale = scale
+    while True:
+        rest, _ = _pack_at(size, other_ids, other_scale, pad, sky)
+        if rest is not None:
+            break
+        other_scale *= 0.95
+    placed.update(rest)
+    out = np.array(uvs, dtype=np.float64)
+    vert_island = np.full(len(uvs), -1)
+    vert_island[faces.ravel()] = np.repeat(island, 3)
+    for i, corner in placed.items():
+        s = scale if is_skin[i] else other_scale
+        sel = vert_island == i
+        out[sel] = corner + (uvs[sel] - lo[i]) * s
+    return out, island
 
 
 # --------------------------------------------------------------------------------------------
@@ -791,12 +940,41 @@ def save_npz(path: pathlib.Path, arrays: dict[str, np.ndarray]) -> None:
     tmp.replace(path)
 
 
+def draw_uv_layout(path: pathlib.Path, uvs: np.ndarray, faces: np.ndarray, parts: dict) -> None:
+    """The UV triangles as a wireframe on a 1024² image (v up): skin black, helpers coloured."""
+    import cv2
+
+    size = 1024
+    image = np.full((size, size, 3), 255, np.uint8)
+    px = np.stack([uvs[:, 0] * size, (1.0 - uvs[:, 1]) * size], axis=1) - 0.5
+    colours = {
+        "skin": (0, 0, 0),
+        "eyes": (30, 90, 220),
+        "teeth": (200, 120, 0),
+        "tongue": (220, 0, 0),
+    }
+    for part, colour in colours.items():
+        sel = parts[part][faces[:, 0]]
+        tris = list(np.round(px[faces[sel]] * 16).astype(np.int32))
+        cv2.polylines(image, tris, True, colour, 1, cv2.LINE_AA, shift=4)
+    cv2.rectangle(image, (0, 0), (size - 1, size - 1), (160, 160, 160), 1)
+    # A 32-colour palette keeps the anti-aliased lines and makes the file 2-3 times smaller.
+    image = Image.fromarray(image).quantize(32, method=Image.Quantize.FASTOCTREE)
+    image.save(path, optimize=True)
+
+
 def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument(
         "--wheel-dir", type=pathlib.Path, default=pathlib.Path("/work/cache/anny_wheel")
     )
     parser.add_argument("--out", type=pathlib.Path, default=OUT)
+    parser.add_argument(
+        "--uv-png",
+        type=pathlib.Path,
+        default=None,
+        help="also draw the UV layout as a 1024² wireframe (docs/head_uv_layout.png)",
+    )
     args = parser.parse_args(argv)
     data = args.wheel_dir / "anny" / "data"
     mesh = extract(args.wheel_dir)
@@ -848,11 +1026,16 @@ def main(argv: list[str] | None = None) -> None:
             if lost > 1e-3:
                 print(f"warning: {name[:-6]} moves dropped vertices by up to {lost * 1e3:.1f} mm")
 
+    # Step 8: repack the UV islands (after every step that reads HM08's own UVs).
+    uvs, _ = repack_uvs(mesh["uvs"], mesh["faces"], mesh["parts"]["skin"])
+    if args.uv_png is not None:
+        draw_uv_layout(args.uv_png, uvs, mesh["faces"], mesh["parts"])
+
     names = list(fdp)
     arrays = dict(
         vertices=p32,
         faces=mesh["faces"],
-        uvs=mesh["uvs"].astype(np.float32),
+        uvs=uvs.astype(np.float32),
         weld=mesh["weld"],
         mirror=mesh["mirror"],
         origin_hm08=(origin / SCALE).astype(np.float64),
