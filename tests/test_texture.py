@@ -7,6 +7,7 @@ import os
 import pathlib
 
 import cv2
+import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -156,6 +157,22 @@ def test_drawing_round_trip_front(front_bake, known_texture, texels):
     assert not np.any(baked.coverage & baked.filled)
     np.testing.assert_array_equal(baked.coverage | baked.filled, mask)
     assert not np.any(baked.mirrored & ~baked.filled)
+
+
+def test_drawing_round_trip_perspective(verts, head, known_texture):
+    """A pinhole drawing (a close camera, strong foreshortening) bakes back as well."""
+    pose = Pose.from_yaw_pitch_roll(
+        30.0, 10.0, 0.0, t=(200.0, 220.0), scale=1500.0, focal=600.0, principal_point=(200, 200)
+    )
+    image = render(
+        verts, head.faces, camera_from_pose(pose, DRAWING), uvs=head.uvs, texture=known_texture,
+        ambient=1.0,
+    )  # fmt: skip
+    baked = bake_drawing_texture(verts, head.faces, head.uvs, pose, image, size=SIZE)
+    _save("baked_perspective", baked.texture)
+    seen = baked.coverage
+    assert seen.sum() > 1000
+    assert np.abs(baked.texture.astype(float) - known_texture)[seen].mean() < 4.0
 
 
 def test_mirror_fill_matches_hidden_side_of_profile(verts, head, known_texture, profile_drawing):
@@ -351,6 +368,16 @@ def test_single_level_misses_the_points(verts, head, kumadori_points, multilevel
     e1 = float(np.max(np.asarray(single.fdp_error)))
     e16 = float(np.max(np.asarray(multilevel.fdp_error)))
     assert e1 > 0.02 and e1 > 1000 * e16
+
+
+def test_map_is_jit_and_vmap_safe(verts, multilevel):
+    pts = jnp.asarray(verts[:64])
+    direct = np.asarray(multilevel(pts))
+    jitted = eqx.filter_jit(lambda m, p: m(p))(multilevel, pts)
+    np.testing.assert_allclose(np.asarray(jitted), direct, rtol=1e-12, atol=1e-9)
+    cyl = cylindrical_parameterisation(verts[:500])
+    batched = jax.vmap(cyl)(pts.reshape(8, 8, 3))
+    np.testing.assert_allclose(np.asarray(batched).reshape(64, 2), np.asarray(cyl(pts)))
 
 
 def test_float32_is_kept(head, kumadori_points):
