@@ -103,24 +103,6 @@ def _check_size(size: object) -> tuple[int, int]:
     return int(size[0]), int(size[1])
 
 
-def _camera_from_pose(pose: Pose, size: tuple[int, int]) -> render.Camera:
-    """The renderer's camera that projects like ``camera.project(pose, ·)`` (orthographic).
-
-    The pose's camera frame has y up and z towards the viewer; the renderer's has y down and z
-    forward, hence the flip. The depth offset only keeps every depth positive.
-    """
-    rotation = np.diag([1.0, -1.0, -1.0]) @ np.asarray(pose.matrix(), np.float64)
-    t = np.asarray(pose.t, np.float64)
-    return render.Camera(
-        rotation,
-        (0.0, 0.0, 1.0),
-        kind="ortho",
-        scale=float(pose.scale),
-        size=size,
-        principal=(float(t[0]), float(t[1])),
-    )
-
-
 def _framing_pose(vertices: np.ndarray, angles, size: tuple[int, int]) -> Pose:
     """The pose that sets the head in the picture like a bust portrait (ōkubi-e)."""
     width, height = size
@@ -351,7 +333,7 @@ def _visible_points(
     vertices: np.ndarray, pose: Pose, size: tuple[int, int], view: str
 ) -> FeaturePoints:
     head = load_head()
-    camera = _camera_from_pose(pose, size)
+    camera = render.camera_from_pose(pose, size)
     seen = render.visible_vertices(vertices, head.faces, camera, tol=_VISIBILITY_TOL)
     hint = _VIEW_HINTS[view]
     far = {"right": "left", "left": "right"}.get(hint)
@@ -409,7 +391,7 @@ def draw_kabuki(
     seed = _check_seed(seed)
     vertices = demo_face(seed)
     pose = _framing_pose(vertices, DRAWING_VIEWS[view], size)
-    camera = _camera_from_pose(pose, size).resized(_SUPERSAMPLE)
+    camera = render.camera_from_pose(pose, size).resized(_SUPERSAMPLE)
     head_rgba = _paint_head(vertices, camera, bool(kumadori))
     width, height = size
     small = cv2.resize(head_rgba, (width, height), interpolation=cv2.INTER_AREA)

@@ -12,8 +12,12 @@ from ._kumadori import draw_kumadori
 __all__ = ["write_demo_inputs"]
 
 
-def write_demo_inputs(out_dir: str | os.PathLike[str], *, seed: int = 0) -> dict[str, Path]:
+def write_demo_inputs(
+    out_dir: str | os.PathLike[str], *, size: tuple[int, int] = (600, 800), seed: int = 0
+) -> dict[str, Path]:
     """Draw the demo inputs and write them to ``out_dir`` (created if missing).
+
+    ``size`` and ``seed`` are passed to :func:`draw_kabuki`; the Kumadori sheet is 512×512.
 
     Files: ``front.png`` / ``front.points.json`` and ``profile.png`` / ``profile.points.json``
     (:func:`draw_kabuki`), ``kumadori.png`` / ``kumadori.points.json`` (:func:`draw_kumadori`,
@@ -28,18 +32,19 @@ def write_demo_inputs(out_dir: str | os.PathLike[str], *, seed: int = 0) -> dict
     Raises
     ------
     ValueError
-        If ``out_dir`` exists and is not a directory, or ``seed`` is negative.
+        If ``out_dir`` exists and is not a directory, or ``size`` or ``seed`` is invalid
+        (checked before anything is written).
     """
     out = Path(out_dir)
     if out.exists() and not out.is_dir():
         raise ValueError(f"out_dir must be a directory, but {out} is a file")
+    drawings = {view: draw_kabuki(view, size=size, seed=seed) for view in ("front", "profile")}
+    makeup = draw_kumadori()
     out.mkdir(parents=True, exist_ok=True)
     paths: dict[str, Path] = {}
-    for view in ("front", "profile"):
-        drawing = draw_kabuki(view, seed=seed)
+    for view, drawing in drawings.items():
         paths[f"{view}_image"] = write_image(out / f"{view}.png", drawing.image)
         paths[f"{view}_points"] = write_points(out / f"{view}.points.json", drawing.points)
-    makeup = draw_kumadori()
     paths["kumadori_image"] = write_image(out / "kumadori.png", makeup.image)
     paths["kumadori_points"] = write_points(out / "kumadori.points.json", makeup.points)
     return paths
