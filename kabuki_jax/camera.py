@@ -289,12 +289,15 @@ def _check_points(points: ArrayLike) -> Array:
 
 
 def _project_rt(
-    matrix: Array, t: Array, scale: Array, focal: Array, principal_point: Array, points: Array
+    matrix: Array, t: Array, scale: Array, inv_focal: Array, principal_point: Array, points: Array
 ) -> Array:
-    """The projection formula of the module docstring, on raw parameters."""
+    """The projection formula of the module docstring, on raw parameters.
+
+    Takes ``1 / f``: it is exactly 0 for the orthographic camera, and unlike ``f = inf`` it
+    never turns a zero cotangent into NaN when the focal length is rescaled.
+    """
     pc = points @ matrix.T
-    # s·z_c/f is exactly 0 for f = inf, which is what makes one formula serve both cameras.
-    w = 1 - scale * pc[..., 2] / focal
+    w = 1 - scale * pc[..., 2] * inv_focal
     xy = jnp.stack([pc[..., 0], -pc[..., 1]], axis=-1)
     return principal_point + (scale * xy + (t - principal_point)) / w[..., None]
 
@@ -307,7 +310,8 @@ def project(pose: Pose, points: Float[ArrayLike, "*batch 3"]) -> Float[Array, "*
     (``1 - s z_c / f <= 0``) give meaningless positions. jit, vmap and grad safe.
     """
     points = _check_points(points)
-    return _project_rt(pose.matrix(), pose.t, pose.scale, pose.focal, pose.principal_point, points)
+    m, c = pose.matrix(), pose.principal_point
+    return _project_rt(m, pose.t, pose.scale, 1 / pose.focal, c, points)
 
 
 def view_depth(pose: Pose, points: Float[ArrayLike, "*batch 3"]) -> Float[Array, " *batch"]:

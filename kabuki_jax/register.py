@@ -199,7 +199,7 @@ class _Problem(eqx.Module):
     mask: Array
     fix_mask: Array
     fix_params: Array
-    focal: Array
+    inv_focal: Array
     principal_point: Array
     loss_code: Array
     loss_scale: Array
@@ -213,7 +213,7 @@ class _Problem(eqx.Module):
             _angles_to_matrix(x[:3]),
             x[3:5],
             jnp.exp(x[5]),
-            self.focal,
+            self.inv_focal,
             self.principal_point,
             self.p,
         )
@@ -238,12 +238,34 @@ def _tolerances(dtype, rtol, atol) -> tuple[float, float]:
     return (default if rtol is None else rtol), (default if atol is None else atol)
 
 
+class _SameDtypeTrustRegion(optx.AbstractSearch):
+    """``optx.ClassicalTrustRegion`` whose state takes the dtype of ``y``.
+
+    Its own state starts as a default-precision scalar, which breaks float32 solves when x64
+    is switched on (optimistix issues #155/#207); everything else is delegated unchanged.
+    """
+
+    inner: optx.ClassicalTrustRegion
+
+    def init(self, y, f_info_struct):
+        state = self.inner.init(y, f_info_struct)
+        return jax.tree.map(lambda a: a.astype(y.dtype), state)
+
+    def step(self, first_step, y, y_eval, f_info, f_eval_info, state):
+        return self.inner.step(first_step, y, y_eval, f_info, f_eval_info, state)
+
+
+def _levenberg_marquardt(rtol: float, atol: float) -> optx.LevenbergMarquardt:
+    solver = optx.LevenbergMarquardt(rtol=rtol, atol=atol)
+    return eqx.tree_at(lambda s: s.search, solver, _SameDtypeTrustRegion(solver.search))
+
+
 def _solve(problem: _Problem, x0: Array, method: str, max_steps: int, rtol, atol):
     rtol, atol = _tolerances(x0.dtype, rtol, atol)
     if method == "lm":
         sol = optx.least_squares(
             lambda x, pr: pr.residuals(x),
-            optx.LevenbergMarquardt(rtol=rtol, atol=atol),
+            _levenberg_marquardt(rtol, atol),
             x0,
             problem,
             max_steps=max_steps,
@@ -262,6 +284,17 @@ def _solve(problem: _Problem, x0: Array, method: str, max_steps: int, rtol, atol
     return x, problem.objective(sol.value), sol.result, sol.stats["num_steps"]
 
 
+def _prepare(model_points, image_points, mask) -> tuple[Array, Array, Array, Array, _Frame]:
+    """Common dtype, hidden points zeroed, weights ``mask / n_valid`` and the normalisation."""
+    dtype = _float_dtype(model_points, image_points)
+    mask = jnp.asarray(mask, bool)
+    # Hidden points may hold NaN: replace them before anything (including gradients) sees them.
+    p_px = jnp.where(mask[:, None], jnp.asarray(model_points, dtype), 0.0)
+    q_px = jnp.where(mask[:, None], jnp.asarray(image_points, dtype), 0.0)
+    weights = mask / jnp.maximum(jnp.sum(mask), 1).astype(dtype)
+    return p_px, q_px, mask, weights, _frame(p_px, q_px, weights)
+
+
 @eqx.filter_jit
 def _register_jit(
     model_points,
@@ -273,28 +306,17 @@ def _register_jit(
     principal_point,
     loss_code,
     loss_scale,
-    init,
+    use_init,
+    init_values,
     method,
     max_steps,
     rtol,
     atol,
 ) -> Registration:
-    dtype = _float_dtype(model_points, image_points)
-    p_px = jnp.asarray(model_points, dtype)
-    mask = jnp.asarray(mask, bool)
-    # Hidden points may hold NaN: replace them before anything (including gradients) sees them.
-    q_px = jnp.where(mask[:, None], jnp.asarray(image_points, dtype), 0.0)
-    p_px = jnp.where(mask[:, None], p_px, 0.0)
-    n_valid = jnp.sum(mask)
-    weights = mask / jnp.maximum(n_valid, 1).astype(dtype)
-
-    frame = _frame(p_px, q_px, weights)
+    p_px, q_px, mask, weights, frame = _prepare(model_points, image_points, mask)
+    dtype = p_px.dtype
     focal = jnp.asarray(focal, dtype)
-    if principal_point is None:
-        principal_point = frame.centre
     principal_point = jnp.asarray(principal_point, dtype)
-    if loss_scale is None:
-        loss_scale = _AUTO_LOSS_SCALE * frame.image_radius
     loss_scale = jnp.asarray(loss_scale, dtype)
 
     p = p_px / frame.model_radius
@@ -307,18 +329,18 @@ def _register_jit(
         mask,
         fix_mask,
         fix_params,
-        focal / frame.image_radius,
+        frame.image_radius / focal,
         (principal_point - frame.centre) / frame.image_radius,
         jnp.asarray(loss_code),
         loss_scale / frame.image_radius,
     )
 
-    if init is None:
-        starts = _closed_form(p, q, weights)
-    else:
-        starts = frame.values_to_params(
-            jnp.concatenate([init.yaw_pitch_roll_deg(), init.t, init.scale[None]]).astype(dtype)
-        )[None]
+    # A given start fills both candidate slots, so that every call shares one compilation.
+    starts = jnp.where(
+        use_init,
+        frame.values_to_params(jnp.asarray(init_values, dtype)),
+        _closed_form(p, q, weights),
+    )
     # The solution does not depend on where the solve starts (only on which basin), so no
     # gradient flows through the closed form.
     starts = jax.lax.stop_gradient(jnp.where(fix_mask, fix_params, starts))
@@ -333,6 +355,7 @@ def _register_jit(
     d = jnp.where(mask[:, None], q_px - project(pose, p_px), 0.0)
     sq = jnp.sum(d * d, axis=-1)
     errors = jnp.where(mask, jnp.sqrt(jnp.where(mask, sq, 1.0)), jnp.nan)
+    n_valid = jnp.sum(mask)
     rms = jnp.sqrt(jnp.sum(sq) / jnp.maximum(n_valid, 1))
     success = (result == optx.RESULTS.successful) & (n_valid >= MIN_POINTS)
     return Registration(pose, errors, mask, rms, num_steps, result, success)
@@ -395,22 +418,34 @@ def register_arrays(
     loss_code = jnp.asarray(_LOSSES.index(_choice(loss, _LOSSES, "loss")))
     if max_steps is None:
         max_steps = 256 if method == "lm" else 2048
-    dtype = _float_dtype(model_points, image_points)
-    if fix_mask is None:
-        fix_mask = jnp.zeros(len(FIXABLE_PARAMETERS), bool)
-    if fix_values is None:
-        fix_values = jnp.zeros(len(FIXABLE_PARAMETERS), dtype)
+    # Defaults become arrays here, outside the compiled solve, so that one compilation serves
+    # every combination of given and default arguments.
+    _, _, _, _, frame = _prepare(model_points, image_points, mask)
+    dtype = frame.centre.dtype
+    if principal_point is None:
+        principal_point = frame.centre
+    if loss_scale is None:
+        loss_scale = _AUTO_LOSS_SCALE * frame.image_radius
+    n_fix = len(FIXABLE_PARAMETERS)
+    fix_mask = jnp.zeros(n_fix, bool) if fix_mask is None else jnp.asarray(fix_mask, bool)
+    fix_values = jnp.zeros(n_fix, dtype) if fix_values is None else jnp.asarray(fix_values, dtype)
+    if init is None:
+        use_init, init_values = jnp.asarray(False), jnp.zeros(n_fix, dtype)
+    else:
+        use_init = jnp.asarray(True)
+        init_values = jnp.concatenate([init.yaw_pitch_roll_deg(), init.t, init.scale[None]])
     return _register_jit(
         model_points,
         image_points,
         mask,
         fix_mask,
         fix_values,
-        focal,
-        principal_point,
+        jnp.asarray(focal, dtype),
+        jnp.asarray(principal_point, dtype),
         loss_code,
-        loss_scale,
-        init,
+        jnp.asarray(loss_scale, dtype),
+        use_init,
+        init_values.astype(dtype),
         method,
         max_steps,
         rtol,
@@ -432,15 +467,10 @@ def initial_poses(
     are mirror images through that plane. For noise-free non-coplanar points one of them is
     exact. Returns a :class:`Pose` whose fields have a leading axis of length 2.
     """
-    model_points = jnp.asarray(model_points)
-    dtype = _float_dtype(model_points, image_points)
-    p_px = model_points.astype(dtype)
-    q_px = jnp.asarray(image_points, dtype)
-    mask = jnp.ones(p_px.shape[0], bool) if mask is None else jnp.asarray(mask, bool)
-    q_px = jnp.where(mask[:, None], q_px, 0.0)
-    p_px = jnp.where(mask[:, None], p_px, 0.0)
-    weights = mask / jnp.maximum(jnp.sum(mask), 1).astype(dtype)
-    frame = _frame(p_px, q_px, weights)
+    if mask is None:
+        mask = jnp.ones(jnp.shape(model_points)[0], bool)
+    p_px, q_px, mask, weights, frame = _prepare(model_points, image_points, mask)
+    dtype = p_px.dtype
     starts = _closed_form(
         p_px / frame.model_radius, (q_px - frame.centre) / frame.image_radius, weights
     )
@@ -630,9 +660,6 @@ def register(
                 raise ValueError(
                     f"`principal_point` should be 2 finite pixels, not {principal_point}."
                 )
-    if principal_point is None:
-        # Passed as an array in every case so that all calls share one compilation.
-        principal_point = image[valid].astype(dtype).mean(axis=0)
     if loss_scale is not None:
         loss_scale = np.asarray(_positive_scalar(loss_scale, "loss_scale"), dtype)
     fix_mask, fix_values = _fix_arrays(fix, dtype)
