@@ -1,0 +1,664 @@
+"""Accuracy and speed of the multilevel RBF engine, side by side with SciPy's RBFInterpolator.
+
+Run: ``python benchmarks/bench_rbf.py`` — runs every section (about 10–15 minutes on two
+cores), prints the Markdown report and writes it into the RBF section of
+``benchmarks/RESULTS.md`` (other sections of that file are kept).
+``python benchmarks/bench_rbf.py --quick`` is a smoke run with small sizes that prints the
+report and writes nothing unless ``--out`` is given.
+
+Sections
+--------
+1. Franke's function on uniform grids (float64): errors on a 40×40 grid, at the data points,
+   levels and fit times; SciPy's thin-plate spline and a Gaussian with ε tuned on held-out
+   points against the multilevel network with its defaults (λ by GCV, shrink 0.6).
+2. One 68-point 2-D → 2-D warp fitted and evaluated at 5,000 and 1,000,000 query points.
+3. 1,000 such problems at once (``jax.vmap`` and ``jax.lax.map`` of one jitted fit+evaluate)
+   against a Python loop of SciPy, with kernel-evaluation rates beside ``np.exp``'s.
+4. The first call (compile + run) of ``fit_multilevel`` at N = 68 in a fresh process.
+"""
+
+from __future__ import annotations
+
+import argparse
+import datetime as dt
+import os
+import pathlib
+import platform
+import re
+import subprocess
+import sys
+import textwrap
+import time
+import warnings
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import jaxlib
+import numpy as np
+import scipy
+from scipy.interpolate import RBFInterpolator
+from scipy.stats import qmc
+
+from kabuki_jax import rbf
+
+RESULTS = pathlib.Path(__file__).with_name("RESULTS.md")
+BEGIN, END = "<!-- bench_rbf:begin -->", "<!-- bench_rbf:end -->"
+N_POINTS = 68  # one face: the iBUG landmark count
+BUDGET = 2.0  # seconds per measurement for extra repeats of short calls (0.3 with --quick)
+SCIPY_GAUSSIAN_EPS = 3.0  # timing only: the cost of a Gaussian does not depend on ε
+
+
+# ----------------------------------------------------------------------------- helpers
+
+
+def franke(x: np.ndarray, y: np.ndarray) -> np.ndarray:
+    return (
+        0.75 * np.exp(-((9 * x - 2) ** 2 + (9 * y - 2) ** 2) / 4)
+        + 0.75 * np.exp(-((9 * x + 1) ** 2) / 49 - (9 * y + 1) / 10)
+        + 0.5 * np.exp(-((9 * x - 7) ** 2 + (9 * y - 3) ** 2) / 4)
+        - 0.2 * np.exp(-((9 * x - 4) ** 2) - (9 * y - 7) ** 2)
+    )
+
+
+def grid(side: int) -> np.ndarray:
+    t = np.linspace(0.0, 1.0, side)
+    gx, gy = np.meshgrid(t, t)
+    return np.c_[gx.ravel(), gy.ravel()]
+
+
+class Timing(float):
+    """A median wall time in seconds that also remembers the fastest run."""
+
+    best: float
+
+    def __new__(cls, times):
+        self = super().__new__(cls, float(np.median(times)))
+        self.best = float(np.min(times))
+        return self
+
+
+def timed(
+    fn, repeats: int, warmup: bool = True, budget: float | None = None
+) -> tuple[Timing, object]:
+    """Median wall time (s) of ``fn()``, waiting for JAX results.
+
+    At least ``repeats`` runs; short calls are repeated up to 5× as often while they fit in
+    ``budget`` seconds, because on a shared machine single runs are often preempted.
+    """
+    if warmup:
+        jax.block_until_ready(fn())
+    budget = BUDGET if budget is None else budget
+    times, out = [], None
+    start = time.perf_counter()
+    while len(times) < repeats or (
+        len(times) < 5 * repeats and time.perf_counter() - start < budget
+    ):
+        t0 = time.perf_counter()
+        out = jax.block_until_ready(fn())
+        times.append(time.perf_counter() - t0)
+    return Timing(times), out
+
+
+def aot(fn, *args):
+    """Compile an ``eqx.filter_jit`` function for ``args`` ahead of time: (compiled, seconds)."""
+    start = time.perf_counter()
+    compiled = fn.lower(*args).compile()
+    return compiled, time.perf_counter() - start
+
+
+def cpu_model() -> str:
+    try:
+        for line in pathlib.Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                return line.split(":", 1)[1].strip()
+    except OSError:
+        pass
+    return platform.processor() or platform.machine()
+
+
+def load() -> str:
+    try:
+        return "/".join(f"{v:.1f}" for v in os.getloadavg())
+    except OSError:
+        return "n/a"
+
+
+def fmt_t(seconds: float) -> str:
+    """A duration; for a :class:`Timing` also the fastest run, as "median (best)"."""
+
+    def one(v):
+        if v < 1e-3:
+            return f"{v * 1e6:.0f} µs"
+        if v < 1.0:
+            return f"{v * 1e3:.1f} ms"
+        return f"{v:.2f} s"
+
+    best = getattr(seconds, "best", None)
+    if best is None or len(set((one(seconds), one(best)))) == 1:
+        return one(seconds)
+    return f"{one(seconds)} ({one(best)})"
+
+
+def table(header: list[str], rows: list[list[str]]) -> str:
+    lines = ["| " + " | ".join(header) + " |", "|" + " --- |" * len(header)]
+    lines += ["| " + " | ".join(str(c) for c in row) + " |" for row in rows]
+    return "\n".join(lines)
+
+
+def warp_problem(rng: np.random.Generator, n: int = N_POINTS) -> tuple[np.ndarray, np.ndarray]:
+    """A face-warp-like problem: n points on a jittered grid in [0, 1]² (so no two coincide)
+    moved by a smooth random displacement (a small affine part plus three Gaussian bumps)."""
+    side = int(np.ceil(np.sqrt(n)))
+    cells = rng.permutation(side * side)[:n]
+    x = (np.c_[cells % side, cells // side] + rng.uniform(0.15, 0.85, (n, 2))) / side
+    a = np.eye(2) + rng.normal(0.0, 0.03, (2, 2))
+    disp = x @ (a - np.eye(2)).T + rng.normal(0.0, 0.01, 2)
+    for _ in range(3):
+        c, amp = rng.uniform(0.2, 0.8, 2), rng.normal(0.0, 0.04, 2)
+        disp += amp * np.exp(-((x - c) ** 2).sum(1) / 0.08)[:, None]
+    return x, x + disp
+
+
+def scipy_fit_eval(x, y, xq, kernel: str):
+    kw = {"epsilon": SCIPY_GAUSSIAN_EPS} if kernel == "gaussian" else {}
+    return RBFInterpolator(x, y, kernel=kernel, **kw)(xq)
+
+
+# ----------------------------------------------------------------------------- 1. Franke
+
+
+def tune_scipy_gaussian(x, f, holdout, f_holdout, eps_grid):
+    """ε of SciPy's Gaussian chosen by the RMS error on held-out Halton points (never on the
+    40×40 test grid)."""
+    best = (np.inf, None)
+    for eps in eps_grid:
+        try:
+            with warnings.catch_warnings():
+                warnings.simplefilter("ignore")
+                pred = RBFInterpolator(x, f, kernel="gaussian", epsilon=eps)(holdout)
+        except np.linalg.LinAlgError:
+            continue
+        err = np.sqrt(np.mean((pred - f_holdout) ** 2))
+        if np.isfinite(err) and err < best[0]:
+            best = (err, eps)
+    return best[1]
+
+
+def section_franke(sizes, kernels, big: bool, results: dict) -> str:
+    test = grid(40)
+    f_test = franke(*test.T)
+    holdout = qmc.Halton(d=2, seed=0).random(400)
+    f_holdout = franke(*holdout.T)
+    rows = []
+    ridge_level_time = {}
+    with jax.enable_x64(True):
+        for n in sizes:
+            side = round(np.sqrt(n))
+            x = grid(side)
+            f = franke(*x.T)
+            repeats = 3 if n <= 300 else 1
+
+            def errors(pred_test, pred_data, f=f):
+                e = pred_test - f_test
+                return (
+                    f"{np.linalg.norm(e) / 40:.1e}",
+                    f"{np.abs(e).max():.1e}",
+                    f"{np.abs(pred_data - f).max():.1e}",
+                )
+
+            # SciPy thin-plate spline (its default kernel, with a linear polynomial).
+            t, interp = timed(lambda x=x, f=f: RBFInterpolator(x, f), repeats, warmup=False)
+            rms, emax, edata = errors(interp(test), interp(x))
+            rows.append([n, "SciPy thin-plate spline (default)", rms, emax, edata, "–", fmt_t(t),
+                         "–"])  # fmt: skip
+
+            eps_grid = np.geomspace(1.0, 30.0, 12 if n > 2000 else 18)
+            eps = tune_scipy_gaussian(x, f, holdout, f_holdout, eps_grid)
+            t, interp = timed(
+                lambda x=x, f=f, eps=eps: RBFInterpolator(x, f, kernel="gaussian", epsilon=eps),
+                repeats,
+                warmup=False,
+            )
+            rms, emax, edata = errors(interp(test), interp(x))
+            rows.append([n, f"SciPy Gaussian, ε = {eps:.2f} (tuned)", rms, emax, edata, "–",
+                         fmt_t(t), "–"])  # fmt: skip
+
+            fx, ff = jnp.asarray(x), jnp.asarray(f[:, None])
+            runs = repeats if n <= 300 else 1
+            # One GCV ridge level at the paper's initial radii: smooth, but not exact.
+            fit1 = eqx.filter_jit(lambda a, b: rbf.fit_ridge(a, b))
+            compiled, t_c = aot(fit1, fx, ff)
+            t, model = timed(lambda c=compiled, a=(fx, ff): c(*a), runs, warmup=False)
+            ridge_level_time[n] = t
+            rms, emax, edata = errors(np.asarray(model(test))[:, 0], np.asarray(model(fx))[:, 0])
+            rows.append([n, "kabuki_jax single ridge level (`fit_ridge`, GCV)", rms, emax, edata,
+                         "1", fmt_t(t), fmt_t(t_c)])  # fmt: skip
+
+            for kernel in kernels:
+                name = (
+                    "kabuki_jax multilevel, defaults (Gaussian, GCV, shrink 0.6)"
+                    if kernel == "gaussian"
+                    else "kabuki_jax multilevel, Wendland C4 (GCV, shrink 0.6)"
+                )
+                if n > 2000 and not big:
+                    levels_guess = 11
+                    est = levels_guess * ridge_level_time[n]
+                    rows.append([n, name, "not run", "", "", "",
+                                 f"≈ {est / 60:.0f} min estimated ({levels_guess} levels × "
+                                 f"{fmt_t(ridge_level_time[n])} per level); run with `--big`",
+                                 ""])  # fmt: skip
+                    continue
+                fit = eqx.filter_jit(
+                    lambda a, b, kernel=kernel: rbf.fit_multilevel(a, b, kernel=kernel)
+                )
+                compiled, t_c = aot(fit, fx, ff)
+                t, model = timed(lambda c=compiled, a=(fx, ff): c(*a), runs, warmup=False)
+                rms, emax, edata = errors(
+                    np.asarray(model(test))[:, 0], np.asarray(model(fx))[:, 0]
+                )
+                conv = "" if bool(model.converged) else " (not converged)"
+                rows.append([n, name, rms, emax, edata, f"{int(model.n_levels)}{conv}",
+                             fmt_t(t), fmt_t(t_c)])  # fmt: skip
+                if kernel == "gaussian":
+                    results[f"franke_rms_{n}"] = float(rms)
+                    results[f"franke_time_{n}"] = t
+    header = ["N", "method", "RMS (40×40)", "max (40×40)", "max at data", "levels", "fit time",
+              "compile time"]  # fmt: skip
+    return "\n".join(
+        [
+            "## 1. Franke's function (float64)",
+            "",
+            "Uniform grids on [0, 1]²; errors on the 40×40 grid, RMS = ‖e‖₂ / 40. SciPy's "
+            "Gaussian ε is picked from a log grid (1 … 30) by the RMS error on 400 held-out "
+            "Halton points, not on the test grid. kabuki_jax runs with no tuned parameter. "
+            "kabuki_jax functions are compiled ahead of time (`eqx.filter_jit(...).lower(...)"
+            ".compile()`, the compile column); fit times are medians of 3 runs for N ≤ 289 and "
+            "a single run for N ≥ 1089 (each level is a dense SVD of N × N there). SciPy fit "
+            "times (its LU solve) are medians of 3 runs for N ≤ 289, one run above. "
+            'Times are "median (fastest)".',
+            "",
+            table(header, rows),
+        ]
+    )
+
+
+# ----------------------------------------------------------------------------- 2. one problem
+
+
+def section_single(query_sizes, repeats, dtypes, results: dict) -> str:
+    rng = np.random.default_rng(1)
+    x, y = warp_problem(rng)
+    rows = []
+    for dtype in dtypes:
+        with jax.enable_x64(dtype == np.float64):
+            fx, fy = jnp.asarray(x, dtype), jnp.asarray(y, dtype)
+            fit = eqx.filter_jit(lambda a, b: rbf.fit_multilevel(a, b))
+            fit_eval = eqx.filter_jit(lambda a, b, q: rbf.fit_multilevel(a, b)(q))
+            compiled, _ = aot(fit, fx, fy)
+            t_fit, model = timed(lambda c=compiled, a=(fx, fy): c(*a), repeats, warmup=False)
+            levels = int(model.n_levels)
+            for m in query_sizes:
+                xq = np.random.default_rng(2).uniform(0.0, 1.0, (m, 2))
+                fq = jnp.asarray(xq, dtype)
+                reps = repeats if m <= 10_000 else max(2, repeats // 2)
+                compiled, _ = aot(fit_eval, fx, fy, fq)
+                t_k, out = timed(lambda c=compiled, a=(fx, fy, fq): c(*a), reps, warmup=False)
+                row = [dtype.__name__, f"{m:,}", fmt_t(t_fit), fmt_t(t_k), str(levels)]
+                scipy_t = {}
+                for kernel in ("thin_plate_spline", "gaussian"):
+                    t_s, _ = timed(
+                        lambda kernel=kernel, xq=xq, dtype=dtype: scipy_fit_eval(
+                            x.astype(dtype), y.astype(dtype), xq.astype(dtype), kernel
+                        ),
+                        reps,
+                        warmup=False,
+                    )
+                    scipy_t[kernel] = t_s
+                    row.append(fmt_t(t_s))
+                tps = scipy_fit_eval(x, y, xq, "thin_plate_spline")
+                tps_diff = float(np.abs(np.asarray(out) - tps).max())
+                ratio = min(scipy_t.values()) / t_k
+                row += [f"{ratio:.2f}×", f"{tps_diff:.1e}"]
+                rows.append(row)
+                results[f"single_{dtype.__name__}_{m}"] = ratio
+    header = ["dtype", "query points", "kabuki fit", "kabuki fit + eval", "levels",
+              "SciPy TPS fit + eval", f"SciPy Gaussian (ε={SCIPY_GAUSSIAN_EPS:g}) fit + eval",
+              "speed-up vs faster SciPy", "max |kabuki − TPS|"]  # fmt: skip
+    return "\n".join(
+        [
+            f"## 2. One {N_POINTS}-point warp (2-D → 2-D)",
+            "",
+            f"{N_POINTS} points on a jittered grid in [0, 1]², moved by a smooth random "
+            "displacement (affine + three Gaussian bumps, ≈ 0.04); query points uniform in "
+            "[0, 1]². kabuki_jax: one `eqx.filter_jit` function doing `fit_multilevel` (defaults) "
+            "and evaluation, timed after compilation (median of "
+            f"{repeats} runs; {max(2, repeats // 2)} for 10⁶ points). SciPy always computes in "
+            "float64 (float32 input is cast), so its two rows per size differ only by noise. "
+            "The last column shows how far the two interpolants differ (they are different "
+            "interpolants; only the data points are shared).",
+            "",
+            table(header, rows),
+        ]
+    )
+
+
+# ----------------------------------------------------------------------------- 3. batched
+
+
+def make_batched(kernel, max_levels, chunk_size, mode, batch_size=None):
+    def one(x, y, xq):
+        model = rbf.fit_multilevel(x, y, kernel=kernel, max_levels=max_levels)
+        return model(xq, chunk_size=chunk_size), model.n_levels, model.converged
+
+    if mode == "vmap":
+        return eqx.filter_jit(lambda x, y, xq: jax.vmap(one)(x, y, xq))
+    return eqx.filter_jit(
+        lambda x, y, xq: jax.lax.map(lambda a: one(*a), (x, y, xq), batch_size=batch_size)
+    )
+
+
+def exp_rates(size: int, dtype) -> tuple[float, float]:
+    """Elements per second of ``np.exp`` and of a jitted ``jnp.exp`` on ``size`` elements."""
+    a = -np.random.default_rng(0).uniform(0.0, 4.0, size).astype(dtype)
+    out = np.empty_like(a)
+    t_np, _ = timed(lambda: np.exp(a, out=out), 5)
+    ja = jnp.asarray(a)
+    jexp = jax.jit(lambda v: jnp.exp(v))
+    t_j, _ = timed(lambda: jexp(ja), 5)
+    return size / t_np, size / t_j
+
+
+def section_batched(n_problems, n_query, chunk_size, batch_size, repeats, plan, results) -> str:
+    """``plan`` maps a dtype name to the (kernel, max_levels, mode) runs and the kernels also
+    run with max_levels cut to what the problems needed."""
+    rng = np.random.default_rng(3)
+    probs = [warp_problem(rng) for _ in range(n_problems)]
+    xs = np.stack([p[0] for p in probs])
+    ys = np.stack([p[1] for p in probs])
+    xq = np.random.default_rng(4).uniform(0.0, 1.0, (n_problems, n_query, 2))
+    n = N_POINTS
+    rows, rate_rows, notes = [], [], []
+
+    # SciPy: a Python loop over the problems (float64 always).
+    scipy_t = {}
+    for kernel in ("thin_plate_spline", "gaussian"):
+        reps = 1 if n_problems >= 500 else repeats
+
+        def loop(kernel=kernel):
+            return [scipy_fit_eval(xs[i], ys[i], xq[i], kernel) for i in range(n_problems)]
+
+        t, _ = timed(loop, reps, warmup=False)
+        scipy_t[kernel] = t
+        evals = n_problems * n_query * n
+        rows.append(["SciPy loop", "float64", kernel, "–", "–", fmt_t(t),
+                     f"{n_problems / t:,.0f}", "1.00×" if kernel == "thin_plate_spline"
+                     else f"{scipy_t['thin_plate_spline'] / t:.2f}×",
+                     f"{evals / t:.2e}", "–"])  # fmt: skip
+    scipy_best = min(scipy_t.values())
+
+    for dtype in (np.float32, np.float64):
+        if dtype.__name__ not in plan:
+            continue
+        with jax.enable_x64(dtype == np.float64):
+            bx, by, bq = (jnp.asarray(a, dtype) for a in (xs, ys, xq))
+            np_rate, jax_rate = exp_rates(n_query * n * 16, dtype)
+            rate_rows.append([dtype.__name__, f"{np_rate:.2e}", f"{jax_rate:.2e}"])
+            needed = {}
+            configs, cut_kernels = plan[dtype.__name__]
+            for kernel, max_levels, mode in configs:
+                fn = make_batched(kernel, max_levels, chunk_size, mode, batch_size)
+                compiled, _ = aot(fn, bx, by, bq)
+                t, (_, lev, conv) = timed(
+                    lambda c=compiled, a=(bx, by, bq): c(*a), repeats, warmup=False
+                )
+                lev = np.asarray(lev)
+                needed[kernel] = int(lev.max())
+                rows.append(batched_row(kernel, dtype, max_levels, mode, batch_size, t, lev,
+                                        conv, n_problems, n_query, n, scipy_t))  # fmt: skip
+                if kernel == "gaussian" and mode == "vmap":
+                    results[f"batched_{dtype.__name__}"] = scipy_best / t
+                if kernel == "gaussian" and mode == "lax.map":
+                    results[f"batched_laxmap_{dtype.__name__}"] = scipy_best / t
+            # The same problems with max_levels cut to the most any of them needed (so every
+            # one still converges): under vmap all max_levels levels are computed.
+            for kernel in cut_kernels:
+                ml = needed[kernel]
+                fn = make_batched(kernel, ml, chunk_size, "vmap")
+                compiled, _ = aot(fn, bx, by, bq)
+                t, (_, lev, conv) = timed(
+                    lambda c=compiled, a=(bx, by, bq): c(*a), repeats, warmup=False
+                )
+                rows.append(batched_row(kernel, dtype, ml, "vmap", None, t, np.asarray(lev),
+                                        conv, n_problems, n_query, n, scipy_t))  # fmt: skip
+                if kernel == "gaussian":
+                    results[f"batched_tuned_{dtype.__name__}"] = scipy_best / t
+    header = ["method", "dtype", "kernel", "max_levels (computed)", "levels needed (mean/max)",
+              "time", "problems/s", "vs SciPy TPS loop", "kernel evals/s (computed)",
+              "kernel evals/s (needed)"]  # fmt: skip
+    notes.append(
+        f"`chunk_size={chunk_size}` query rows per evaluation chunk; `jax.lax.map` with "
+        f"`batch_size={batch_size}` (vmaps {batch_size} problems at a time). Under `vmap` "
+        "every level up to `max_levels` is computed (the `lax.cond` that skips converged "
+        'levels becomes a select), so "computed" counts problems × queries × centres × '
+        'max_levels plus the fit\'s 2·n² kernel values per level, and "needed" counts only '
+        "active levels. Rows with a smaller `max_levels` use the most levels any of these "
+        "problems needed at the default 16 (every problem still converges)."
+    )
+    return "\n".join(
+        [
+            f"## 3. Batched: {n_problems:,} problems × {n} points → {n_query:,} queries each",
+            "",
+            " ".join(notes),
+            f" kabuki_jax functions are compiled ahead of time; times are medians of {repeats} "
+            'runs ("median (fastest)"); the SciPy loop is '
+            f"{'run once' if n_problems >= 500 else f'median of {repeats}'}.",
+            "",
+            table(header, rows),
+            "",
+            "Exponential throughput on this machine, on an array the size of one problem's "
+            f"computed kernel matrix ({n_query:,} × {n} × 16 elements), elements per second — "
+            "the bound for exp-based kernels (Gaussian); the Wendland kernels are polynomials:",
+            "",
+            table(["dtype", "np.exp", "jitted jnp.exp"], rate_rows),
+        ]
+    )
+
+
+def batched_row(kernel, dtype, max_levels, mode, batch_size, t, lev, conv, b, m, n, scipy_t):
+    computed = b * (m * n + 2 * n * n) * max_levels
+    needed = float(np.sum(lev)) * (m * n + 2 * n * n)
+    label = "kabuki vmap" if mode == "vmap" else f"kabuki lax.map (batch {batch_size})"
+    conv_note = "" if bool(np.all(conv)) else f" ({int(np.sum(~np.asarray(conv)))} unconverged)"
+    return [label, dtype.__name__, kernel, str(max_levels), f"{lev.mean():.1f} / {lev.max()}"
+            + conv_note, fmt_t(t), f"{b / t:,.0f}", f"{scipy_t['thin_plate_spline'] / t:.1f}×",
+            f"{computed / t:.2e}", f"{needed / t:.2e}"]  # fmt: skip
+
+
+# ----------------------------------------------------------------------------- 4. first call
+
+FIRST_CALL = textwrap.dedent(
+    """
+    import sys, time
+    t0 = time.perf_counter()
+    import jax
+    if sys.argv[1] == "float64":
+        jax.config.update("jax_enable_x64", True)
+    import jax.numpy as jnp, numpy as np
+    from kabuki_jax import rbf
+    t1 = time.perf_counter()
+    rng = np.random.default_rng(0)
+    x = rng.uniform(0, 1, (68, 2)).astype(sys.argv[1])
+    y = x + 0.05 * np.sin(3 * x)
+    t2 = time.perf_counter()
+    m = rbf.fit_multilevel(x, y)
+    jax.block_until_ready(m.weights)
+    t3 = time.perf_counter()
+    m = rbf.fit_multilevel(x, y)
+    jax.block_until_ready(m.weights)
+    t4 = time.perf_counter()
+    print(f"import={t1 - t0:.4f} first={t3 - t2:.4f} second={t4 - t3:.4f}")
+    """
+)
+
+
+def section_first_call(dtypes, results) -> str:
+    rows = []
+    for name in dtypes:
+        proc = subprocess.run(
+            [sys.executable, "-c", FIRST_CALL, name],
+            capture_output=True,
+            text=True,
+            check=True,
+            env={**os.environ, "JAX_PLATFORMS": "cpu"},
+        )
+        vals = dict(re.findall(r"(\w+)=([0-9.]+)", proc.stdout))
+        imp, first, second = (float(vals[k]) for k in ("import", "first", "second"))
+        rows.append([name, fmt_t(imp), fmt_t(first), fmt_t(second)])
+        results[f"first_call_{name}"] = first
+    return "\n".join(
+        [
+            f"## 4. First call of `fit_multilevel` at N = {N_POINTS} in a fresh process",
+            "",
+            "Each dtype in its own `python -c` subprocess: import time of jax + kabuki_jax, "
+            "then the first `fit_multilevel` (trace + compile + run) and a second call with "
+            "the same shapes (run only).",
+            "",
+            table(["dtype", "import", "first call (compile + run)", "second call"], rows),
+        ]
+    )
+
+
+# ----------------------------------------------------------------------------- report
+
+
+def verdicts(results: dict, quick: bool) -> str:
+    rows = []
+
+    def add(target, key, ok, shown):
+        if key in results:
+            rows.append([target, shown(results[key]), "met" if ok(results[key]) else "NOT met"])
+
+    add("Franke N = 1089: RMS ≤ 3e-6, no tuned parameter", "franke_rms_1089",
+        lambda v: v <= 3e-6, lambda v: f"{v:.1e}")  # fmt: skip
+    for key in sorted(k for k in results if k.startswith("single_")):
+        _, dtype, m = key.split("_")
+        add(f"one problem, {int(m):,} queries, {dtype}: no slower than SciPy", key,
+            lambda v: v >= 1.0, lambda v: f"{v:.2f}× the faster SciPy")  # fmt: skip
+    for dtype, need in (("float32", 10.0), ("float64", 3.0)):
+        add(f"batched {dtype}, default max_levels=16, vmap: ≥ {need:g}× SciPy",
+            f"batched_{dtype}", lambda v, need=need: v >= need,
+            lambda v: f"{v:.1f}× the faster SciPy loop")  # fmt: skip
+        add(f"batched {dtype}, default max_levels=16, lax.map: ≥ {need:g}× SciPy",
+            f"batched_laxmap_{dtype}", lambda v, need=need: v >= need,
+            lambda v: f"{v:.1f}× the faster SciPy loop")  # fmt: skip
+        add(f"batched {dtype}, max_levels cut to the levels needed: ≥ {need:g}× SciPy",
+            f"batched_tuned_{dtype}", lambda v, need=need: v >= need,
+            lambda v: f"{v:.1f}× the faster SciPy loop")  # fmt: skip
+    for dtype in ("float32", "float64"):
+        add(f"first call {dtype} ≤ 3 s", f"first_call_{dtype}", lambda v: v <= 3.0, fmt_t)
+    out = ["## Targets", ""]
+    if quick:
+        out += ["(smoke run with small sizes: these verdicts are not the real ones)", ""]
+    out.append(table(["target", "measured", "verdict"], rows))
+    return "\n".join(out)
+
+
+def header_block(args) -> str:
+    return "\n".join(
+        [
+            "# Multilevel RBF engine (`kabuki_jax.rbf`)",
+            "",
+            f"Generated by `python benchmarks/bench_rbf.py{' --quick' if args.quick else ''}"
+            f"{' --big' if args.big else ''}` on "
+            f"{dt.datetime.now().isoformat(timespec='minutes')}.",
+            "",
+            table(
+                ["machine", "value"],
+                [
+                    ["CPU", cpu_model()],
+                    ["cores (`os.cpu_count()`)", str(os.cpu_count())],
+                    ["Python", platform.python_version()],
+                    ["jax / jaxlib", f"{jax.__version__} / {jaxlib.__version__}"],
+                    ["numpy / scipy", f"{np.__version__} / {scipy.__version__}"],
+                    ["JAX backend", jax.default_backend()],
+                    ["dtype", "float64 for §1; float32 and float64 for §2–4 (as marked)"],
+                    ["load average at start (1/5/15 min)", load()],
+                ],
+            ),
+            "",
+            "The machine is shared: other jobs (test suites of other work) ran at the same "
+            "time, so the timings are noisy and pessimistic; the load average is printed "
+            "beside each section.",
+        ]
+    )
+
+
+def write_section(path: pathlib.Path, body: str) -> None:
+    """Replace (or add) this benchmark's section of ``path``, keeping every other section."""
+    block = f"{BEGIN}\n{body.rstrip()}\n{END}\n"
+    text = path.read_text() if path.exists() else "# Benchmarks\n\n"
+    if BEGIN in text and END in text:
+        start, stop = text.index(BEGIN), text.index(END) + len(END)
+        text = text[:start] + block.rstrip("\n") + text[stop:]
+    else:
+        text = text.rstrip("\n") + "\n\n" + block
+    path.write_text(text)
+
+
+def main(argv=None) -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--quick", action="store_true", help="short smoke run, small sizes")
+    parser.add_argument("--big", action="store_true", help="also fit multilevel at N = 4225")
+    parser.add_argument("--out", type=pathlib.Path, default=None,
+                        help="Markdown file to update (default: RESULTS.md for a full run, "
+                        "none for --quick)")  # fmt: skip
+    parser.add_argument("--sections", default="franke,single,batched,first",
+                        help="comma-separated subset of franke,single,batched,first")  # fmt: skip
+    args = parser.parse_args(argv)
+    global BUDGET
+    BUDGET = 0.3 if args.quick else BUDGET
+    sections = set(args.sections.split(","))
+    out_path = args.out if args.out is not None else (None if args.quick else RESULTS)
+    results: dict = {}
+    parts = [header_block(args)]
+    start = time.perf_counter()
+
+    def run(name, fn, *a):
+        if name in sections:
+            t0 = time.perf_counter()
+            text = fn(*a, results)
+            parts.append(
+                text + f"\n\n(section wall time {fmt_t(time.perf_counter() - t0)}, "
+                f"load average after {load()})"
+            )
+            print(parts[-1] + "\n", flush=True)
+
+    if args.quick:
+        run("franke", section_franke, [81], ["gaussian"], False)
+        run("single", section_single, [5_000], 3, [np.float32])
+        plan = {"float32": ([("gaussian", 16, "vmap")], [])}
+        run("batched", section_batched, 4, 200, 100, 2, 2, plan)
+        run("first", section_first_call, ["float32"])
+    else:
+        run("franke", section_franke, [81, 289, 1089, 4225], ["gaussian", "wendland_c4"], args.big)
+        run("single", section_single, [5_000, 1_000_000], 7, [np.float32, np.float64])
+        g16 = [("gaussian", 16, "vmap"), ("gaussian", 16, "lax.map")]
+        plan = {
+            "float32": ([*g16, ("wendland_c2", 16, "vmap"), ("wendland_c4", 16, "vmap")],
+                        ["gaussian"]),
+            "float64": ([("gaussian", 16, "vmap"), ("wendland_c4", 16, "vmap")], ["gaussian"]),
+        }  # fmt: skip
+        run("batched", section_batched, 1_000, 5_000, 250, 50, 2, plan)
+        run("first", section_first_call, ["float32", "float64"])
+    parts.insert(1, verdicts(results, args.quick))
+    parts.append(f"Total benchmark wall time: {fmt_t(time.perf_counter() - start)}.")
+    report = "\n\n".join(parts) + "\n"
+    print(parts[1])
+    if out_path is not None:
+        write_section(out_path, report)
+        print(f"\nwritten to {out_path}")
+
+
+if __name__ == "__main__":
+    main()
