@@ -18,7 +18,15 @@ from .io import atomic_path, staged_outputs, write_image, write_json
 from .pipeline import FaceFit
 from .render import render, view_camera
 
-__all__ = ["OUTPUT_FILES", "PREVIEW_VIEWS", "export_fit", "preview", "to_trimesh", "write_obj"]
+__all__ = [
+    "MIN_PREVIEW_SIZE",
+    "OUTPUT_FILES",
+    "PREVIEW_VIEWS",
+    "export_fit",
+    "preview",
+    "to_trimesh",
+    "write_obj",
+]
 
 PREVIEW_VIEWS = ("front", "three_quarter", "side")
 OUTPUT_FILES = (
@@ -29,6 +37,7 @@ OUTPUT_FILES = (
     "fit.json",
     *(f"preview_{v}.png" for v in PREVIEW_VIEWS),
 )
+MIN_PREVIEW_SIZE = 16
 
 
 def _texture_or_grey(fit: FaceFit) -> np.ndarray:
@@ -85,7 +94,28 @@ def export_fit(
     preview_size: int = 768,
     progress: Callable[[str], None] | None = None,
 ) -> dict[str, Path]:
-    """Write every output of a fit into ``out`` (see ``OUTPUT_FILES``); returns their paths."""
+    """Write every output of a fit into ``out`` (see ``OUTPUT_FILES``); returns their paths.
+
+    Raises
+    ------
+    TypeError
+        If ``fit`` is not a :class:`~kabuki_jax.pipeline.FaceFit`.
+    ValueError
+        If ``preview_size`` is not an integer of at least ``MIN_PREVIEW_SIZE`` pixels.
+    OutputExistsError
+        If an output exists in ``out`` and ``overwrite`` is false; nothing is written.
+    """
+    # Checked before staging: a bad argument found while rendering would waste the writes.
+    if not isinstance(fit, FaceFit):
+        raise TypeError(f"`fit` should be a FaceFit (from fit_drawing), not {type(fit).__name__}")
+    if (
+        isinstance(preview_size, bool)
+        or not isinstance(preview_size, int | np.integer)
+        or preview_size < MIN_PREVIEW_SIZE
+    ):
+        raise ValueError(
+            f"`preview_size` should be an int ≥ {MIN_PREVIEW_SIZE} (pixels), got {preview_size!r}"
+        )
     say = progress or (lambda _m: None)
     out = Path(out)
     with staged_outputs(out, OUTPUT_FILES, overwrite=overwrite) as st:
@@ -98,5 +128,5 @@ def export_fit(
         write_json(st.path("fit.json"), fit.summary())
         say("rendering previews")
         for view in PREVIEW_VIEWS:
-            write_image(st.path(f"preview_{view}.png"), preview(fit, view, preview_size))
+            write_image(st.path(f"preview_{view}.png"), preview(fit, view, int(preview_size)))
     return {name: out / name for name in OUTPUT_FILES}
