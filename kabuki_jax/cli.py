@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import os
 import sys
 import time
 from collections.abc import Sequence
@@ -26,6 +27,19 @@ points file format (JSON; pixel coordinates, origin top-left, x right, y down):
 """
 
 
+# Large enough for any print scan; a typo beyond it would only run out of memory after the fit.
+MAX_TEXTURE_SIZE = 8192
+
+
+class _Parser(argparse.ArgumentParser):
+    """argparse with the one-line error format of every other user error of the command."""
+
+    def error(self, message: str) -> None:  # type: ignore[override]
+        # argparse's own format prints the whole usage block first; one line, with a pointer to
+        # the help, is what a user (and a script reading stderr) can act on.
+        self.exit(2, f"kabuki-jax: error: {message} (see '{self.prog} --help')\n")
+
+
 class _Progress:
     """Stage messages on stderr with elapsed time, for stages that take more than a second."""
 
@@ -43,7 +57,9 @@ def _add_fit_options(p: argparse.ArgumentParser) -> None:
     g.add_argument("--camera", choices=("ortho", "perspective"), default="ortho")
     g.add_argument("--focal", type=float, default=None, help="focal length, pixels (perspective)")
     g.add_argument("--method", choices=("lm", "cg"), default="lm", help="pose solver")
-    g.add_argument("--loss", choices=("l2", "huber", "cauchy"), default="l2")
+    g.add_argument(
+        "--loss", choices=("l2", "huber", "cauchy"), default="huber", help="registration loss"
+    )
     g.add_argument("--rigid", action="store_true", help="registration only, no deformation")
     g.add_argument("--max-levels", type=int, default=16, help="RBF levels (1: single level)")
     g.add_argument("--kernel", default="gaussian", help="RBF kernel name (default gaussian)")
@@ -55,13 +71,13 @@ def _add_fit_options(p: argparse.ArgumentParser) -> None:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(
+    parser = _Parser(
         prog="kabuki-jax",
         description="3D faces from ukiyo-e Kabuki drawings with a multilevel RBF network.",
         epilog=POINTS_HELP,
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
-    sub = parser.add_subparsers(dest="command", required=True)
+    sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
     fit = sub.add_parser(
         "fit",
         help="fit the head to a drawing and its feature points",
@@ -101,16 +117,20 @@ def _fit_kwargs(args: argparse.Namespace) -> dict:
         raise KabukiInputError(f"--shrink should lie in (0, 1), got {args.shrink}")
     if args.max_levels < 1:
         raise KabukiInputError(f"--max-levels should be ≥ 1, got {args.max_levels}")
-    if args.texture_size < 0:
-        raise KabukiInputError(f"--texture-size should be ≥ 0, got {args.texture_size}")
+    if not 0 <= args.texture_size <= MAX_TEXTURE_SIZE:
+        raise KabukiInputError(
+            f"--texture-size should lie in [0, {MAX_TEXTURE_SIZE}] texels, got {args.texture_size}"
+        )
     from .rbf import KERNELS
 
     if args.kernel.lower() not in KERNELS:
         raise KabukiInputError(f"unknown --kernel {args.kernel!r}; choose from {sorted(KERNELS)}")
     if args.camera == "perspective" and args.focal is None:
         raise KabukiInputError("--camera perspective needs --focal (pixels)")
-    if args.focal is not None and not args.focal > 0:
-        raise KabukiInputError(f"--focal should be > 0, got {args.focal}")
+    if args.camera == "ortho" and args.focal is not None:
+        raise KabukiInputError("--focal is only used with --camera perspective")
+    if args.focal is not None and not 0 < args.focal < float("inf"):
+        raise KabukiInputError(f"--focal should be a finite number > 0, got {args.focal}")
     return dict(
         camera=args.camera,
         focal=args.focal,
@@ -125,36 +145,62 @@ def _fit_kwargs(args: argparse.Namespace) -> dict:
     )
 
 
+def _check_output(out: Path, names: Sequence[str], overwrite: bool) -> None:
+    """Refuse an output directory the run could not write into, before any work is done.
+
+    Nothing is created here: the directory is made only when the outputs are committed
+    (:func:`kabuki_jax.io.staged_outputs`), so a run that fails on its inputs leaves no trace.
+    """
+    from .io import KabukiInputError, prepare_output_dir
+
+    if out.is_dir():
+        # On an existing directory this only checks (clashes, names taken by directories).
+        prepare_output_dir(out, names, overwrite=overwrite)
+        return
+    if os.path.lexists(out):
+        raise KabukiInputError(f"{out}: output path exists and is not a directory")
+    ancestor = out.parent
+    while not os.path.lexists(ancestor) and ancestor.parent != ancestor:
+        ancestor = ancestor.parent
+    if os.path.lexists(ancestor) and not ancestor.is_dir():
+        raise KabukiInputError(f"{out}: cannot create the output directory: {ancestor} is a file")
+
+
 def _report(fit, out: Path, elapsed: float) -> None:
     errs = fit.point_errors_px()
     reg = fit.registration
     yaw, pitch, roll = (float(a) for a in fit.pose.yaw_pitch_roll_deg())
     print(f"wrote {out}/ (face.glb, face.obj, texture.png, fit.json, previews)")
     print(
-        f"  pose: yaw {yaw:.1f}°, pitch {pitch:.1f}°, roll {roll:.1f}°, scale {float(fit.pose.scale):.1f} px/m"
+        f"  pose: yaw {yaw:.1f}°, pitch {pitch:.1f}°, roll {roll:.1f}°, "
+        f"scale {float(fit.pose.scale):.1f} px/m"
     )
-    print(f"  registration (rigid) RMS error: {float(reg.rms):.2f} px over {len(fit.names)} points")
+    print(
+        f"  reprojection error, rigid registration: RMS {float(reg.rms):.2f} px "
+        f"over {len(fit.names)} points"
+    )
     worst = max(errs, key=errs.get)
-    print(f"  after deformation: max error {errs[worst]:.2e} px (at {worst})")
+    print(f"  reprojection error, final face: max {errs[worst]:.2e} px (at {worst})")
     if fit.deformation is not None:
         print(f"  RBF levels: {int(fit.deformation.rbf.n_levels)}")
+    else:
+        print("  RBF levels: none (--rigid)")
     print(f"  time: {elapsed:.1f} s")
 
 
 def _run_fit(args: argparse.Namespace, say: _Progress) -> None:
     from .export import OUTPUT_FILES, export_fit
-    from .io import KabukiInputError, prepare_output_dir, read_image, read_points
+    from .io import KabukiInputError, read_image, read_points
     from .pipeline import KumadoriInput, fit_drawing
 
     kwargs = _fit_kwargs(args)
+    if (args.kumadori is None) != (args.kumadori_points is None):
+        raise KabukiInputError("--kumadori and --kumadori-points go together")
     # Fail on an existing output before any work is done.
-    if not args.overwrite:
-        prepare_output_dir(args.out, OUTPUT_FILES, overwrite=False)
+    _check_output(args.out, OUTPUT_FILES, args.overwrite)
     image = read_image(args.image)
     points = read_points(args.points, image_size=(image.shape[1], image.shape[0]))
     kumadori = None
-    if (args.kumadori is None) != (args.kumadori_points is None):
-        raise KabukiInputError("--kumadori and --kumadori-points go together")
     if args.kumadori is not None:
         kimg = read_image(args.kumadori)
         kpts = read_points(args.kumadori_points, image_size=(kimg.shape[1], kimg.shape[0]))
@@ -166,9 +212,8 @@ def _run_fit(args: argparse.Namespace, say: _Progress) -> None:
 
 
 def _run_demo(args: argparse.Namespace, say: _Progress) -> None:
-    from .demo import draw_kabuki, draw_kumadori
     from .export import OUTPUT_FILES, export_fit
-    from .io import prepare_output_dir, staged_outputs, write_image, write_points
+    from .io import staged_outputs, write_image, write_points
     from .pipeline import KumadoriInput, fit_drawing
 
     kwargs = _fit_kwargs(args)
@@ -181,9 +226,11 @@ def _run_demo(args: argparse.Namespace, say: _Progress) -> None:
         "input_kumadori.png",
         "input_kumadori.points.json",
     )
-    if not args.overwrite:
-        prepare_output_dir(out, (*OUTPUT_FILES, *inputs), overwrite=False)
-        prepare_output_dir(out / "profile", OUTPUT_FILES, overwrite=False)
+    _check_output(out, (*OUTPUT_FILES, *inputs), args.overwrite)
+    _check_output(out / "profile", OUTPUT_FILES, args.overwrite)
+    # Imported after the checks: the drawing code is the heaviest import of the package.
+    from .demo import draw_kabuki, draw_kumadori
+
     say("drawing the demo inputs (front, profile, Kumadori)")
     front = draw_kabuki("front")
     profile = draw_kabuki("profile")
@@ -212,8 +259,16 @@ def _run_demo(args: argparse.Namespace, say: _Progress) -> None:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
+    """Run the command with ``argv`` (default ``sys.argv[1:]``) and return its exit code.
+
+    0 on success; 2 for a user error, reported as one ``kabuki-jax: error: ...`` line on
+    stderr (argument errors included: argparse's exit is turned into the return value).
+    """
     parser = build_parser()
-    args = parser.parse_args(argv)
+    try:
+        args = parser.parse_args(argv)
+    except SystemExit as e:  # --help (0) or an argument error (2), already printed
+        return e.code if isinstance(e.code, int) else 2
     say = _Progress(args.quiet)
     from .io import KabukiInputError
 
@@ -223,6 +278,9 @@ def main(argv: Sequence[str] | None = None) -> int:
         else:
             _run_demo(args, say)
     except (KabukiInputError, FileNotFoundError, FileExistsError) as e:
+        print(f"kabuki-jax: error: {e}", file=sys.stderr)
+        return 2
+    except OSError as e:  # the system refused a read or write (disk full, permissions)
         print(f"kabuki-jax: error: {e}", file=sys.stderr)
         return 2
     except ValueError as e:  # registration/engine checks on values the files passed on
