@@ -265,3 +265,19 @@ def test_write_demo_inputs_rejects_a_file(tmp_path):
     with pytest.raises(ValueError, match="size must be"):
         demo.write_demo_inputs(bad, size=(1, 1))
     assert not bad.exists()
+
+
+def test_kumadori_lines_can_be_left_off(drawings):
+    plain = demo.draw_kabuki("front", size=SIZE, kumadori=False)
+    d = drawings["front"]
+
+    def red(image):
+        im = image.astype(int)
+        return (im[..., 0] > 150) & (im[..., 1] < 110) & (im[..., 2] < 110)
+
+    # Only the lips stay red: the make-up's stripes above the eyes are gone.
+    brow_y = int(max(_xy(d, "4.4")[1], _xy(d, "4.3")[1]))
+    assert red(d.image)[:brow_y].sum() > 50
+    assert red(plain.image)[:brow_y].sum() == 0
+    assert red(plain.image).sum() > 0
+    np.testing.assert_array_equal(plain.points.xy, d.points.xy)
