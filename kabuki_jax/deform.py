@@ -95,6 +95,7 @@ def deform_arrays(
     tol: float | None = None,
     max_levels: int = 16,
     ridge: str | float = "gcv",
+    lambda_floor: float | None = 1e-4,
 ) -> Deformation:
     """Deform ``vertices`` so that the masked-in feature vertices project onto ``image_points``.
 
@@ -112,6 +113,11 @@ def deform_arrays(
     symmetric : add mirrored constraints for hidden partners and keep plane points on x = 0.
     kernel, shrink, tol, max_levels, ridge : the multilevel RBF settings (``max_levels=1`` is
         the single-level ridge RBF the paper compares against).
+    lambda_floor : the smallest λ of a level relative to s_max². A face has a few dozen
+        constraints spread over a head: with wide kernels GCV on exact data picks a
+        near-interpolating λ (≈ 1e-12 s_max² in float64), which overshoots between the points.
+        1e-4 keeps the coarse levels smooth in both float32 and float64 and leaves exactness to
+        the narrow levels (measured: 30–40% lower image error over the face in float64).
     """
     dtype = vertices.dtype
     n = vertex_index.shape[0]
@@ -149,6 +155,7 @@ def deform_arrays(
         max_levels=max_levels,
         ridge=ridge,
         mask=cmask,
+        lambda_floor=lambda_floor,
     )
     displacement = rbf(vertices)
     new_vertices = vertices + displacement

@@ -27,6 +27,8 @@ __all__ = ["FaceFit", "KumadoriInput", "fit_drawing", "resolve_points"]
 
 Progress = Callable[[str], None]
 
+_BUCKET = 96  # padded number of feature points (all FDPs of the head plus room for extras)
+
 
 @dataclasses.dataclass(frozen=True)
 class KumadoriInput:
@@ -116,7 +118,7 @@ class FaceFit:
         """The content of ``fit.json``."""
         pose = self.pose
         yaw, pitch, roll = (float(a) for a in np.asarray(pose.yaw_pitch_roll_deg()))
-        reg_err = np.asarray(self.registration.errors)
+        reg_err = np.asarray(self.registration.errors)[: len(self.names)]
         return {
             "pose": {
                 "yaw_deg": yaw,
@@ -242,7 +244,7 @@ def fit_drawing(
     camera: str = "ortho",
     focal: float | None = None,
     method: str = "lm",
-    loss: str = "l2",
+    loss: str = "huber",
     fix: Mapping[str, float] | None = None,
     rigid: bool = False,
     symmetric: bool = True,
@@ -263,6 +265,8 @@ def fit_drawing(
     points : its feature points (MPEG-4 names and/or extra vertex points, pixels).
     head : the generic head (default :func:`kabuki_jax.face.load_head`).
     camera, focal, method, loss, fix : registration settings (:func:`kabuki_jax.register`).
+        The default loss is Huber: the drawn face is never the generic head, and its most
+        individual features (a wide mouth, a long nose) would otherwise tilt the pose.
     rigid : skip the deformation (registration only).
     symmetric : mirror hidden partners and keep plane points on x = 0 (paper fig. 8).
     kernel, shrink, tol, max_levels : the multilevel RBF (``max_levels=1``: single level).
@@ -285,10 +289,20 @@ def fit_drawing(
 
     say(f"registering the head to {len(names)} points")
     t0 = time.perf_counter()
-    model_points = head.vertices[vidx].astype(np.float64)
     dtype = jnp.result_type(float)
-    kwargs = dict(camera=camera, focal=focal, method=method, loss=loss, fix=fix)
-    reg = register(model_points.astype(dtype), xy.astype(dtype), **kwargs)
+    # Pad to a fixed bucket with a mask: every drawing of up to _BUCKET points then shares one
+    # compilation of the registration and the deformation (and batches stack directly).
+    n = len(names)
+    n_pad = max(_BUCKET, -(-n // 32) * 32)
+    mask = np.zeros(n_pad, bool)
+    mask[:n] = True
+    vidx_p = np.zeros(n_pad, np.int32)
+    vidx_p[:n] = vidx
+    xy_p = np.zeros((n_pad, 2))
+    xy_p[:n] = xy
+    model_points = np.asarray(head.vertices, np.float64)[vidx_p].astype(dtype)
+    kwargs = dict(camera=camera, focal=focal, method=method, loss=loss, fix=fix, mask=mask)
+    reg = register(model_points, xy_p.astype(dtype), **kwargs)
     yaw = float(np.asarray(reg.pose.yaw_pitch_roll_deg())[0])
     if not _yaw_matches_view(yaw, points.view):
         init = Pose.from_yaw_pitch_roll(
@@ -296,7 +310,7 @@ def fit_drawing(
             t=np.asarray(reg.pose.t),
             scale=float(reg.pose.scale),
         )
-        reg = register(model_points.astype(dtype), xy.astype(dtype), init=init, **kwargs)
+        reg = register(model_points, xy_p.astype(dtype), init=init, **kwargs)
     timings["register"] = time.perf_counter() - t0
 
     vertices = np.asarray(head.vertices, dtype=np.float64).astype(dtype)
@@ -306,9 +320,9 @@ def fit_drawing(
         t0 = time.perf_counter()
         deformation = deform_arrays(
             jnp.asarray(vertices),
-            jnp.asarray(vidx),
-            jnp.asarray(xy, dtype),
-            jnp.ones(len(names), bool),
+            jnp.asarray(vidx_p),
+            jnp.asarray(xy_p, dtype),
+            jnp.asarray(mask),
             jnp.asarray(head.mirror),
             reg.pose,
             symmetric=symmetric,

@@ -45,7 +45,7 @@ class FDPInfo:
 
     @property
     def side(self) -> str:
-        """"left", "right" or "centre" (the subject's own side)."""
+        """ "left", "right" or "centre" (the subject's own side)."""
         if self.plane or self.mirror is None:
             return "centre"
         return "left" if _LEFT_BY_NAME[self.name] else "right"

@@ -51,9 +51,7 @@ def lambda_floor_rel(dtype) -> float:
     return float(jnp.finfo(dtype).eps) ** 0.75
 
 
-def pairwise_distances(
-    a: Float[Array, "m d"], b: Float[Array, "n d"]
-) -> Float[Array, "m n"]:
+def pairwise_distances(a: Float[Array, "m d"], b: Float[Array, "n d"]) -> Float[Array, "m n"]:
     """Euclidean distances between the rows of ``a`` and ``b``.
 
     Differences are formed explicitly rather than as |a|² + |b|² − 2a·b: d is at most a few,
