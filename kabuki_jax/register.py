@@ -16,6 +16,8 @@ deformation makes the feature points exact. Here:
    default, the paper's nonlinear conjugate gradient with ``method="cg"``. Robust losses
    (Huber, Cauchy) reweight whole points, so one mis-clicked point loses its pull; fixed
    parameters are held through a mask, so batches with different overrides can be vmapped.
+   The angles follow :mod:`kabuki_jax.camera` (yaw outermost), so they are singular only at
+   pitch = ±90°, far outside the poses of a drawn head, and any single one can be held.
 
 Camera conventions are those of :mod:`kabuki_jax.camera`.
 
@@ -577,7 +579,8 @@ def register(
     fix
         Manual overrides held constant, keys from ``FIXABLE_PARAMETERS``: ``"yaw_deg"``,
         ``"pitch_deg"``, ``"roll_deg"`` (degrees), ``"tx"``, ``"ty"`` (pixels: where the
-        model origin lands) and ``"scale"`` (pixels per model unit), e.g. ``{"yaw_deg": 30}``.
+        model origin lands) and ``"scale"`` (pixels per model unit; ``focal / depth`` of the
+        model origin for the perspective camera), e.g. ``{"yaw_deg": 30}``.
     init
         A starting pose instead of the closed-form candidates (only its rotation, ``t`` and
         ``scale`` are used).
@@ -607,8 +610,8 @@ def register(
     >>> points = rng.normal(size=(10, 3))
     >>> truth = Pose.from_yaw_pitch_roll(30.0, 5.0, 0.0, t=(200.0, 240.0), scale=80.0)
     >>> fit = register(points, project(truth, points))
-    >>> np.round(fit.pose.yaw_pitch_roll_deg(), 3).tolist()
-    [30.0, 5.0, 0.0]
+    >>> bool(np.allclose(fit.pose.yaw_pitch_roll_deg(), [30.0, 5.0, 0.0], atol=1e-3))
+    True
     """
     model = np.asarray(model_points)
     image = np.asarray(image_points)

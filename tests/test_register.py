@@ -55,9 +55,9 @@ def reference_pinhole(R, T, f, c, points):
 
 
 def angle_error_deg(pose: Pose, R_true: np.ndarray) -> float:
-    R = np.asarray(pose.matrix())
-    cos = (np.trace(R.T @ R_true) - 1) / 2
-    return float(np.rad2deg(np.arccos(np.clip(cos, -1.0, 1.0))))
+    """Angle of the rotation between the two (first-order accurate, unlike acos of the trace)."""
+    R = np.asarray(pose.matrix(), np.float64)
+    return float(np.rad2deg(Rotation.from_matrix(R.T @ R_true).magnitude()))
 
 
 def item(tree, i):
