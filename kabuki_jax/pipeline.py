@@ -357,7 +357,7 @@ def fit_drawing(
             say("mapping the Kumadori make-up")
             t0 = time.perf_counter()
             kmap = tex.map_kumadori(
-                vertices,
+                vertices.astype(dtype),  # the engine runs in the default float dtype
                 head.fdp,
                 kumadori.points,
                 region=head.regions["face_part"],
