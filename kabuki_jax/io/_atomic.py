@@ -178,7 +178,8 @@ def _clashes(out: Path, names: tuple[str, ...], overwrite: bool) -> None:
     if present and not overwrite:
         raise OutputExistsError(
             f"{out}: output file{'s' if len(present) > 1 else ''} {', '.join(present)} "
-            "exists already; pass --overwrite (overwrite=True) to replace them"
+            f"{'exist' if len(present) > 1 else 'exists'} already; pass --overwrite "
+            "(overwrite=True) to replace them"
         )
 
 
