@@ -323,7 +323,7 @@ def test_existing_output_is_not_overwritten(command, inputs, capsys, no_fitting)
     before = _tree(inputs.root)
     argv = inputs.fit() if command == "fit" else ["demo", "--out", str(inputs.out)]
     line = _error_line(capsys, argv)
-    assert "fit.json" in line and "exist already" in line and "--overwrite" in line
+    assert "fit.json" in line and "exists already" in line and "--overwrite" in line
     assert _tree(inputs.root) == before
     assert old.stat().st_mtime_ns == 1_500_000_000_000_000_000
 
