@@ -422,12 +422,11 @@ def register_arrays(
         max_steps = 256 if method == "lm" else 2048
     # Defaults become arrays here, outside the compiled solve, so that one compilation serves
     # every combination of given and default arguments.
-    _, _, _, _, frame = _prepare(model_points, image_points, mask)
-    dtype = frame.centre.dtype
-    if principal_point is None:
-        principal_point = frame.centre
-    if loss_scale is None:
-        loss_scale = _AUTO_LOSS_SCALE * frame.image_radius
+    dtype = _float_dtype(model_points, image_points)
+    if principal_point is None or loss_scale is None:
+        frame = _prepare(model_points, image_points, mask)[-1]
+        principal_point = frame.centre if principal_point is None else principal_point
+        loss_scale = _AUTO_LOSS_SCALE * frame.image_radius if loss_scale is None else loss_scale
     n_fix = len(FIXABLE_PARAMETERS)
     fix_mask = jnp.zeros(n_fix, bool) if fix_mask is None else jnp.asarray(fix_mask, bool)
     fix_values = jnp.zeros(n_fix, dtype) if fix_values is None else jnp.asarray(fix_values, dtype)

@@ -18,7 +18,6 @@ from kabuki_jax.camera import Pose, project
 from kabuki_jax.register import (
     FIXABLE_PARAMETERS,
     MIN_POINTS,
-    Registration,
     initial_poses,
     register,
     register_arrays,
@@ -84,13 +83,19 @@ def problems():
 def batched(method: str, loss: str):
     """One compiled, vmapped solve per method; the loss kind is traced, not compiled in."""
     return jax.vmap(
-        lambda p, q, m: register_arrays(p, q, m, method=method, loss=loss),
-        in_axes=(None, 0, 0),
+        lambda p, q, m, fix_mask, fix_values: register_arrays(
+            p, q, m, method=method, loss=loss, fix_mask=fix_mask, fix_values=fix_values
+        ),
+        in_axes=(None, 0, 0, 0, 0),
     )
 
 
-def run_views(problems, key, method="lm", loss="l2") -> Registration:
-    return batched(method, loss)(problems["points"], problems[key], problems["masks"])
+def run_views(problems, key, method="lm", loss="l2", fix_mask=None, fix_values=None):
+    shape = (len(VIEWS), len(FIXABLE_PARAMETERS))
+    fix_mask = np.zeros(shape, bool) if fix_mask is None else fix_mask
+    fix_values = np.zeros(shape) if fix_values is None else fix_values
+    points = problems["points"]
+    return batched(method, loss)(points, problems[key], problems["masks"], fix_mask, fix_values)
 
 
 @pytest.mark.parametrize("method", ["lm", "cg"])
@@ -141,15 +146,32 @@ def test_robust_losses_ignore_a_misclicked_point(problems, method):
             assert np.nanargmax(errors) == np.flatnonzero(problems["masks"][i])[4]
 
 
-def test_vmap_with_masks_equals_loop(problems):
-    fits = run_views(problems, "noisy")
-    for i in range(len(VIEWS)):
-        single = register(problems["points"], problems["noisy"][i], mask=problems["masks"][i])
-        batch_i = item(fits, i)
-        np.testing.assert_allclose(single.pose.rotvec, batch_i.pose.rotvec, atol=1e-9)
-        np.testing.assert_allclose(single.pose.t, batch_i.pose.t, atol=1e-6)
-        np.testing.assert_allclose(single.pose.scale, batch_i.pose.scale, rtol=1e-9)
-        np.testing.assert_allclose(single.errors, batch_i.errors, atol=1e-6)
+def test_vmap_with_masks_and_overrides_equals_loop(problems):
+    # Different hidden points and different held parameters in one batch.
+    fixes = [{"yaw_deg": 5.0}, {"scale": 2100.0, "ty": 290.0}, {}, {"roll_deg": 0.0}]
+    fix_mask = np.array([[k in f for k in FIXABLE_PARAMETERS] for f in fixes])
+    fix_values = np.array([[f.get(k, 0.0) for k in FIXABLE_PARAMETERS] for f in fixes])
+    for fix_args, loop_fixes in (((None, None), [None] * 4), ((fix_mask, fix_values), fixes)):
+        fits = run_views(problems, "noisy", "lm", "l2", *fix_args)
+        for i in range(len(VIEWS)):
+            single = register(
+                problems["points"],
+                problems["noisy"][i],
+                mask=problems["masks"][i],
+                fix=loop_fixes[i],
+            )
+            batch_i = item(fits, i)
+            # Batched and single solves round differently; both stop within the solver's
+            # tolerance (sqrt(eps) ≈ 1.5e-8 on normalised parameters) of the same optimum.
+            np.testing.assert_allclose(single.pose.rotvec, batch_i.pose.rotvec, atol=1e-7)
+            np.testing.assert_allclose(single.pose.t, batch_i.pose.t, atol=1e-5)
+            np.testing.assert_allclose(single.pose.scale, batch_i.pose.scale, rtol=1e-7)
+            np.testing.assert_allclose(single.errors, batch_i.errors, atol=1e-5)
+            assert bool(single.success) == bool(batch_i.success)
+    # The overrides took effect in the batch.
+    np.testing.assert_allclose(item(fits, 0).pose.yaw_pitch_roll_deg()[0], 5.0, atol=1e-9)
+    np.testing.assert_allclose(item(fits, 1).pose.scale, 2100.0, rtol=1e-12)
+    np.testing.assert_allclose(item(fits, 1).pose.t[1], 290.0, atol=1e-9)
 
 
 def test_jit_equals_eager(problems):
