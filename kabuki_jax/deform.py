@@ -10,8 +10,9 @@ points land *exactly* on the drawing, with the multilevel RBF network of §3.2. 
 2. Symmetry (the paper's figure 8): a side view shows only one of each left/right pair. The
    hidden partner ``j`` of a given ``i`` receives the mirrored displacement ``M D_i`` with
    ``M = diag(−1, 1, 1)``. A given point on the symmetry plane may move freely along the
-   viewing ray without changing its projection; that freedom is spent to keep it on x = 0, so
-   a drawing of a symmetric face gives a mirror-symmetric head.
+   viewing ray without changing its projection; that freedom is spent to keep it on x = 0
+   (from 30° of yaw on, and by at most the in-plane move), so a drawing of a symmetric face
+   gives a mirror-symmetric head.
 3. A multilevel RBF in model space maps those displacements at the constraint vertices to a
    smooth displacement of every vertex. It interpolates, so the given points project onto the
    drawing to working precision (the paper's "precise alignment").
@@ -132,10 +133,15 @@ def deform_arrays(
     on_plane = jnp.all(pm == p, axis=1)
     if symmetric:
         # A plane point may slide along the viewing ray (its projection stays put): use that
-        # freedom to cancel its x displacement, unless the view is (nearly) frontal.
+        # freedom to cancel its x displacement. The slide is −D_x / view_x, which grows as the
+        # view turns frontal, so it is used only from 30° of yaw and never made longer than the
+        # in-plane move itself: a stylised drawing that no rigid pose fits (a nose drawn past
+        # the far eye) must not become a nose several centimetres long.
         view = pose.matrix().astype(dtype)[2]  # the camera's z axis in model coordinates
-        usable = jnp.abs(view[0]) > 0.2
+        usable = jnp.abs(view[0]) > 0.5
         alpha = jnp.where(usable, -D[:, 0] / jnp.where(usable, view[0], 1.0), 0.0)
+        reach = jnp.linalg.norm(D, axis=1)
+        alpha = jnp.clip(alpha, -reach, reach)
         D = jnp.where((on_plane & mask)[:, None], D + alpha[:, None] * view, D)
         same = jnp.all(pm[:, None, :] == p[None, :, :], axis=-1)
         partner_given = jnp.any(same & mask[None, :], axis=1)
