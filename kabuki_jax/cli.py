@@ -60,6 +60,14 @@ def _add_fit_options(p: argparse.ArgumentParser) -> None:
     g.add_argument(
         "--loss", choices=("l2", "huber", "cauchy"), default="huber", help="registration loss"
     )
+    g.add_argument(
+        "--fix",
+        action="append",
+        default=[],
+        metavar="NAME=VALUE",
+        help="hold a pose parameter during registration (repeatable): yaw_deg, pitch_deg, "
+        "roll_deg (degrees), tx, ty (pixels), scale (pixels per metre)",
+    )
     g.add_argument("--rigid", action="store_true", help="registration only, no deformation")
     g.add_argument("--max-levels", type=int, default=16, help="RBF levels (1: single level)")
     g.add_argument("--kernel", default="gaussian", help="RBF kernel name (default gaussian)")
@@ -132,6 +140,7 @@ def _fit_kwargs(args: argparse.Namespace) -> dict:
     if args.focal is not None and not 0 < args.focal < float("inf"):
         raise KabukiInputError(f"--focal should be a finite number > 0, got {args.focal}")
     return dict(
+        fix=_parse_fix(args.fix),
         camera=args.camera,
         focal=args.focal,
         method=args.method,
@@ -143,6 +152,29 @@ def _fit_kwargs(args: argparse.Namespace) -> dict:
         max_levels=args.max_levels,
         texture_size=args.texture_size,
     )
+
+
+def _parse_fix(items: Sequence[str]) -> dict[str, float] | None:
+    import math
+
+    from .io import KabukiInputError
+    from .register import FIXABLE_PARAMETERS
+
+    fix: dict[str, float] = {}
+    for item in items:
+        name, sep, value = item.partition("=")
+        name = name.strip()
+        if not sep or name not in FIXABLE_PARAMETERS:
+            names = ", ".join(FIXABLE_PARAMETERS)
+            raise KabukiInputError(f"--fix {item!r}: expected NAME=VALUE with NAME one of {names}")
+        try:
+            number = float(value)
+        except ValueError:
+            raise KabukiInputError(f"--fix {item!r}: {value!r} is not a number") from None
+        if not math.isfinite(number) or (name == "scale" and number <= 0):
+            raise KabukiInputError(f"--fix {item!r}: the value must be finite (and scale > 0)")
+        fix[name] = number
+    return fix or None
 
 
 def _check_output(out: Path, names: Sequence[str], overwrite: bool) -> None:

@@ -258,6 +258,10 @@ ERROR_CASES = {
         lambda i: i.fit("--kumadori", str(i.root / "k.png"), "--kumadori-points", str(i.points)),
         r"k\.png: image not found",
     ),
+    "fix-unknown-name": (lambda i: i.fit("--fix", "zoom=2"), r"--fix 'zoom=2': expected NAME"),
+    "fix-no-value": (lambda i: i.fit("--fix", "yaw_deg"), r"--fix 'yaw_deg': expected NAME"),
+    "fix-not-a-number": (lambda i: i.fit("--fix", "yaw_deg=left"), r"'left' is not a number"),
+    "fix-bad-scale": (lambda i: i.fit("--fix", "scale=-3"), r"scale > 0"),
     "shrink-above-1": (lambda i: i.fit("--shrink", "1.5"), r"--shrink should lie in \(0, 1\)"),
     "shrink-0": (lambda i: i.fit("--shrink", "0"), r"--shrink should lie in \(0, 1\)"),
     "shrink-nan": (lambda i: i.fit("--shrink", "nan"), r"--shrink should lie in \(0, 1\)"),
@@ -498,3 +502,10 @@ def test_failure_while_exporting_leaves_outputs_untouched(cli_run, tmp_path, mon
     after = _tree(copy)
     assert after == before
     assert not any(name.startswith(".kabuki-staging-") for name in after)
+
+
+def test_fix_options_are_parsed():
+    from kabuki_jax.cli import _parse_fix
+
+    assert _parse_fix([]) is None
+    assert _parse_fix(["yaw_deg=-30", "scale=2400.5"]) == {"yaw_deg": -30.0, "scale": 2400.5}

@@ -97,6 +97,15 @@ def test_single_level_misses_the_points_that_multilevel_meets(head, truth):
     assert max(single.point_errors_px().values()) > 1e-2
 
 
+def test_fixed_pose_parameters_are_held(head, truth):
+    _, _, points = drawing(head, truth, 35.0)
+    fit = fit_drawing(BLANK, points, texture_size=0, fix={"yaw_deg": 20.0, "roll_deg": 0.0})
+    yaw, _, roll = np.asarray(fit.pose.yaw_pitch_roll_deg())
+    np.testing.assert_allclose([yaw, roll], [20.0, 0.0], atol=1e-6)
+    assert max(fit.point_errors_px().values()) < 1e-3  # the deformation still meets the points
+    assert fit.summary()["options"]["fix"] == {"yaw_deg": 20.0, "roll_deg": 0.0}
+
+
 def test_extra_points_are_constraints(head, truth):
     pose, _, points = drawing(head, truth, 0.0)
     v = int(np.argmax(np.where(head.regions["cheeks"], head.vertices[:, 0], -np.inf)))
