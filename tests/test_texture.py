@@ -18,7 +18,7 @@ from PIL import Image
 from kabuki_jax.camera import Pose, project, view_depth
 from kabuki_jax.face import load_head
 from kabuki_jax.io import ExtraPoint, FeaturePoints
-from kabuki_jax.render import camera_from_pose, render
+from kabuki_jax.render import camera_from_pose, rasterize, render
 from kabuki_jax.texture import (
     OSHIROI,
     SKIN_COLOR,
@@ -143,12 +143,34 @@ def profile_drawing(verts, head, known_texture):
     return _drawing(verts, head, known_texture, 90.0)
 
 
-def test_drawing_round_trip_front(front_bake, known_texture, texels):
-    _, _, baked = front_bake
+def _area_normals(verts, faces):
+    """Smooth vertex normals: the sum of the adjacent faces' edge cross products (each is twice
+    the face's area times its normal), normalised."""
+    corner = verts[faces]
+    cross = np.cross(corner[:, 1] - corner[:, 0], corner[:, 2] - corner[:, 0])
+    out = np.zeros_like(verts)
+    for k in range(3):
+        np.add.at(out, faces[:, k], cross)
+    return out / np.linalg.norm(out, axis=1, keepdims=True)
+
+
+def test_drawing_round_trip_front(verts, head, front_bake, known_texture, texels):
+    pose, image, baked = front_bake
     assert isinstance(baked, DrawingTexture)
     assert baked.texture.shape == (SIZE, SIZE, 3) and baked.texture.dtype == np.uint8
     seen = baked.coverage
-    assert seen.sum() > 0.25 * texels.flat.size
+    assert seen.sum() > 0.12 * texels.flat.size
+    # Of the texels a front view shows at all (the hard cut at 90°), those seen within ~64° of
+    # head-on are sampled, those beyond ~70° are not (smoothstep ½ at cos 0.4).
+    hard = bake_drawing_texture(
+        verts, head.faces, head.uvs, pose, image, size=SIZE, min_cos=0.0, cos_ramp=0.0
+    )
+    assert hard.coverage.sum() > 0.25 * texels.flat.size
+    assert not np.any(seen & ~hard.coverage)
+    n = texels.interpolate(_area_normals(verts, head.faces), head.faces)
+    cosine = texels.scatter(n[:, 2] / np.linalg.norm(n, axis=1), 0.0)
+    assert np.all(seen[hard.coverage & (cosine > 0.45)])
+    assert not np.any(seen[cosine < 0.35])
     err = np.abs(baked.texture.astype(float) - known_texture)[seen]
     assert err.mean() < 4.0
     # The masks partition the UV layout; the front view shows no mirror images of anything
@@ -302,6 +324,13 @@ def test_drawing_texture_errors(verts, head, front_bake):
         bake_drawing_texture(verts, f, uv, pose, image, size=SIZE, occlusion_tol=-1.0)
     with pytest.raises(ValueError, match="`dilate` should be"):
         bake_drawing_texture(verts, f, uv, pose, image, size=SIZE, dilate=-2)
+    for bad in (1.0, -0.1, float("nan"), True, "0.3"):
+        with pytest.raises(ValueError, match=r"`min_cos` should be a number in \[0, 1\)"):
+            bake_drawing_texture(verts, f, uv, pose, image, size=SIZE, min_cos=bad)
+    with pytest.raises(ValueError, match="`cos_ramp` should be a number >= 0"):
+        bake_drawing_texture(verts, f, uv, pose, image, size=SIZE, cos_ramp=-0.1)
+    with pytest.raises(ValueError, match=r"min_cos \+ cos_ramp <= 1"):
+        bake_drawing_texture(verts, f, uv, pose, image, size=SIZE, min_cos=0.9, cos_ramp=0.2)
     with pytest.raises(ValueError, match="`pose` should be"):
         bake_drawing_texture(verts, f, uv, None, image, size=SIZE)
     tet = np.array([[0, 0, 0], [1, 0, 0], [0, 1, 0], [0, 0, 1]], float)
@@ -589,3 +618,206 @@ def test_kumadori_errors(verts, head, kumadori_points, multilevel):
         bake_kumadori(verts, f, uv, multilevel, image, threshold=0.3, opaque=0.2, size=SIZE)
     with pytest.raises(ValueError, match="`paper_color` should be"):
         bake_kumadori(verts, f, uv, multilevel, image, paper_color=(1, 2), size=SIZE)
+
+
+# --- grazing views ------------------------------------------------------------------------
+
+
+def _smoothstep(cosine, lo=0.3, width=0.2):
+    t = np.clip((np.asarray(cosine) - lo) / width, 0.0, 1.0)
+    return t * t * (3.0 - 2.0 * t)
+
+
+def _quad(centre, normal_angle, half=0.03, towards="x"):
+    """A square of side 2·half in the plane whose normal is +z turned by ``normal_angle``
+    (degrees) towards +x (about +y) or towards +y (about −x); corners counter-clockwise seen
+    from the normal's side."""
+    a = np.radians(normal_angle)
+    if towards == "x":
+        along, up = np.array([np.cos(a), 0.0, -np.sin(a)]), np.array([0.0, 1.0, 0.0])
+    else:
+        along, up = np.array([1.0, 0.0, 0.0]), np.array([0.0, np.cos(a), -np.sin(a)])
+    normal = np.cross(along, up)
+    corners = [(-1, -1), (1, -1), (1, 1), (-1, 1)]
+    pts = np.array([centre + half * (s * along + t * up) for s, t in corners])
+    return pts, normal
+
+
+def _quad_mesh(quads):
+    """Vertices, faces, per-quad normals, a UV layout with one column per quad, and local
+    coordinates (s, t in [-1, 1]) of every vertex."""
+    verts, faces, uvs, normals = [], [], [], []
+    n = len(quads)
+    for k, (pts, normal) in enumerate(quads):
+        base = 4 * k
+        verts.append(pts)
+        faces += [[base, base + 1, base + 2], [base, base + 2, base + 3]]
+        u0, u1 = (k + 0.1) / n, (k + 0.9) / n
+        uvs.append([[u0, 0.1], [u1, 0.1], [u1, 0.9], [u0, 0.9]])
+        normals.append(normal)
+    return np.concatenate(verts), np.array(faces), np.array(uvs, float).reshape(-1, 2), normals
+
+
+def _quad_texels(faces, uvs, n_quads):
+    """Per covered texel: its quad and whether it lies well inside it (away from the edges,
+    where the silhouette and bilinear tests rightly reject the drawing)."""
+    surface = texel_surface(faces, uvs, SIZE)
+    quad = surface.face // 2
+    uv = surface.interpolate(uvs, faces)
+    s = (uv[:, 0] * n_quads - quad - 0.5) / 0.4
+    t = (uv[:, 1] - 0.5) / 0.4
+    inner = (np.abs(s) < 0.6) & (np.abs(t) < 0.6)
+    return surface, quad, inner
+
+
+INK = np.array([200, 30, 40], np.uint8)
+
+
+@pytest.mark.parametrize("focal", [np.inf, 1200.0])
+def test_grazing_texels_are_filled_head_on_ones_sampled(focal):
+    """Quads seen at 30°, at arccos 0.35 (inside the blend) and at 80°, in a uniformly inked
+    drawing: the 80° one is skin, the 30° one is ink, and the weights follow the smoothstep of
+    the cosine between normal and direction to the camera."""
+    angles = (-30.0, float(np.degrees(np.arccos(0.35))), 80.0)
+    # Turned towards ±y, so that a pinhole on the axis sees all three near their nominal angle.
+    quads = [
+        _quad(np.array([x, 0.0, 0.0]), a, towards="y")
+        for x, a in zip((-0.1, 0.0, 0.1), angles, strict=True)
+    ]
+    verts, faces, uvs, normals = _quad_mesh(quads)
+    pose = Pose.from_yaw_pitch_roll(
+        0.0, t=(200.0, 200.0), scale=1500.0, focal=focal, principal_point=(200.0, 200.0)
+    )
+    image = np.broadcast_to(INK, (400, 400, 3)).copy()
+    baked = bake_drawing_texture(verts, faces, uvs, pose, image, size=SIZE, fill="skin")
+    surface, quad, inner = _quad_texels(faces, uvs, len(quads))
+    pts = surface.interpolate(verts, faces)
+    if np.isinf(focal):
+        to_camera = np.broadcast_to([0.0, 0.0, 1.0], pts.shape)
+    else:
+        # The pinhole sits on the optical axis through the principal point, f/s in front.
+        eye = np.array([0.0, 0.0, focal / 1500.0])
+        to_camera = (eye - pts) / np.linalg.norm(eye - pts, axis=1, keepdims=True)
+    cosine = np.sum(np.array(normals)[quad] * to_camera, axis=1)
+    weight = baked.weight.ravel()[surface.flat]
+    colour = baked.texture.reshape(-1, 3)[surface.flat].astype(float)
+    for k in range(3):
+        assert (inner & (quad == k)).sum() > 50
+    np.testing.assert_allclose(weight[inner], _smoothstep(cosine[inner]), atol=1e-5)
+    head_on, mid, grazing = (inner & (quad == k) for k in range(3))
+    assert np.all(weight[head_on] == 1.0) and np.all(weight[grazing] == 0.0)
+    assert np.all(np.abs(colour[head_on] - INK) <= 1.0)
+    assert np.all(colour[grazing] == SKIN_COLOR)
+    # Inside the ramp the colour is the blend of ink and skin.
+    expect = weight[mid, None] * INK + (1.0 - weight[mid, None]) * np.array(SKIN_COLOR)
+    assert 0.05 < weight[mid].min() and weight[mid].max() < 0.3
+    assert np.abs(colour[mid] - expect).max() <= 0.5 + 1e-6
+    assert np.all(baked.coverage.ravel()[surface.flat][head_on])
+    assert np.all(baked.filled.ravel()[surface.flat][grazing | mid])
+    # A hard cut at the old limit (any front-facing surface) samples the grazing quad too.
+    hard = bake_drawing_texture(
+        verts, faces, uvs, pose, image, size=SIZE, fill="skin", min_cos=0.0, cos_ramp=0.0
+    )
+    assert np.all(hard.weight.ravel()[surface.flat][inner] == 1.0)
+
+
+def test_mirror_sample_obeys_the_view_angle_too():
+    """Mirror pairs seen from a yawed camera: a grazing texel whose mirror faces the camera
+    takes the mirror's colour; a grazing or hidden texel whose mirror is grazing or hidden
+    stays skin."""
+    pose = Pose.from_yaw_pitch_roll(40.0, t=(200.0, 200.0), scale=1500.0)
+    forward = camera_from_pose(pose, (400, 400)).forward
+    view = float(np.degrees(np.arctan2(-forward[0], -forward[2])))  # the camera's azimuth
+    # Normal azimuths of the +x quads; their mirrors' are the negatives. The first is 80° off
+    # the view and its mirror 160° (hidden); the second 80° off and its mirror head-on.
+    azimuths = [view + np.copysign(80.0, view), -view]
+    quads = []
+    for row, a in enumerate(azimuths):
+        y = 0.08 * (row - 0.5)
+        pts, normal = _quad(np.array([0.08, y, 0.0]), a)
+        quads.append((pts, normal))
+        # The reflection x → −x of the quad; reversing the corners keeps it counter-clockwise.
+        flip = np.array([-1.0, 1.0, 1.0])
+        quads.append((pts[::-1] * flip, normal * flip))
+    verts, faces, uvs, normals = _quad_mesh(quads)
+    mirror = np.arange(len(verts))
+    for q in range(0, len(quads), 2):
+        a, b = 4 * q + np.arange(4), 4 * (q + 1) + np.arange(4)[::-1]
+        mirror[a], mirror[b] = b, a
+    d = -forward
+    cosine = np.array([n @ d for n in normals])
+    # Reflections of each other, and the intended cases.
+    np.testing.assert_allclose(verts[mirror] * [-1, 1, 1], verts, atol=1e-15)
+    assert 0.0 < cosine[0] < 0.3 and cosine[1] < 0.0  # grazing, its mirror hidden
+    assert 0.0 < cosine[2] < 0.3 and cosine[3] > 0.9  # grazing, its mirror head-on
+    image = np.broadcast_to(INK, (400, 400, 3)).copy()
+    baked = bake_drawing_texture(verts, faces, uvs, pose, image, size=SIZE, mirror=mirror)
+    surface, quad, inner = _quad_texels(faces, uvs, len(quads))
+    colour = baked.texture.reshape(-1, 3)[surface.flat].astype(float)
+    mirrored = baked.mirrored.ravel()[surface.flat]
+    mirror_weight = baked.mirror_weight.ravel()[surface.flat]
+    for q in range(4):
+        assert (inner & (quad == q)).sum() > 50
+    skin_quads = inner & (quad <= 1)
+    assert np.all(colour[skin_quads] == SKIN_COLOR) and not np.any(mirrored[skin_quads])
+    assert np.all(mirror_weight[skin_quads] == 0.0)
+    from_mirror = inner & (quad == 2)
+    assert np.all(np.abs(colour[from_mirror] - INK) <= 1.0) and np.all(mirrored[from_mirror])
+    assert np.all(mirror_weight[from_mirror] == 1.0)
+    assert np.all(np.abs(colour[inner & (quad == 3)] - INK) <= 1.0)
+    # With no angle limit the hidden quad would take its grazing mirror's ink.
+    hard = bake_drawing_texture(
+        verts, faces, uvs, pose, image, size=SIZE, mirror=mirror, min_cos=0.0, cos_ramp=0.0
+    )
+    hard_colour = hard.texture.reshape(-1, 3)[surface.flat].astype(float)
+    assert np.all(np.abs(hard_colour[skin_quads] - INK) <= 1.0)
+
+
+def _silhouette_drawing(verts, head, yaw, width=4):
+    """The head drawn in outline only: white paper and face, black ink ``width`` pixels wide
+    just inside the head's silhouette (where a print draws its contour line)."""
+    pose = Pose.from_yaw_pitch_roll(yaw, 0.0, 0.0, t=(200.0, 220.0), scale=1500.0)
+    white = np.full((8, 8, 3), 245, np.uint8)
+    cam = camera_from_pose(pose, DRAWING)
+    image = render(verts, head.faces, cam, uvs=head.uvs, texture=white, ambient=1.0)
+    mask = rasterize(verts, head.faces, cam).tri_id >= 0
+    inside = cv2.erode(mask.astype(np.uint8), np.ones((2 * width + 1,) * 2, np.uint8)) > 0
+    image[mask & ~inside] = 20
+    image[~mask] = 245
+    return pose, image
+
+
+@pytest.mark.parametrize("yaw", [90.0, 0.0])
+def test_silhouette_ink_stays_off_surfaces_seen_edge_on(verts, head, yaw):
+    """Profile: the face's centre line (forehead, nose bridge, chin) is the silhouette, seen
+    edge-on; front: the sides of the head are. Their texels must not take the contour ink."""
+    pose, image = _silhouette_drawing(verts, head, yaw)
+    _save(f"drawing_outline_{int(yaw)}", image)
+    baked = bake_drawing_texture(verts, head.faces, head.uvs, pose, image, size=SIZE)
+    old = bake_drawing_texture(
+        verts, head.faces, head.uvs, pose, image, size=SIZE, min_cos=0.0, cos_ramp=0.0
+    )
+    _save(f"baked_outline_{int(yaw)}", baked.texture)
+    surface = texel_surface(head.faces, head.uvs, SIZE)
+    pts = surface.interpolate(verts, head.faces)
+    n = surface.interpolate(_area_normals(verts, head.faces), head.faces)
+    n /= np.linalg.norm(n, axis=1, keepdims=True)
+    face = surface.interpolate(head.regions["face_part"].astype(float), head.faces) > 0.999
+    if yaw == 90.0:
+        # The centre line, and the gently curved forehead either side of it, whose strip
+        # within the line's width of the silhouette reaches ~2 cm from the centre.
+        centre = face & (n[:, 2] > 0.6) & (np.abs(pts[:, 0]) < 0.002)
+        forehead = face & (n[:, 2] > 0.6) & (pts[:, 1] > 0.02) & (np.abs(pts[:, 0]) < 0.015)
+        edge_on = centre | forehead
+        assert centre.sum() > 30
+    else:
+        edge_on = ~face & (np.abs(n[:, 0]) > 0.97) & (np.abs(pts[:, 0]) > 0.04)
+    assert edge_on.sum() > 100
+    dark = baked.texture.reshape(-1, 3)[surface.flat].mean(axis=1) < 128
+    dark_old = old.texture.reshape(-1, 3)[surface.flat].mean(axis=1) < 128
+    # Without the angle limit the contour ink lands there (the fault: 58% of the profile's
+    # texels, 21% of the sides of the head) …
+    assert dark_old[edge_on].mean() > 0.15
+    # … with it, none of it does.
+    assert not np.any(dark[edge_on])
+    assert np.all(baked.weight.ravel()[surface.flat][edge_on] < 0.05)
