@@ -5,8 +5,8 @@ Sharaku's *Ōtani Oniji III as Yakko Edobei* (Met 37358) with its hand-placed fe
 ``docs/sharaku_stages.png``: the stages side by side, in the print's own camera — the print
 with the given points (green) and the fitted head's FDPs projected back (red), the registered
 generic head over the print, the deformed head, and the textured head;
-``docs/demo_fit_{front,profile}.png``: a front / three-quarter / side strip of the face fitted
-to each demo drawing.
+``docs/demo_fit_{front,profile}.png``: each demo drawing followed by a front / three-quarter /
+side strip of the face fitted to it.
 
 The pose, the registration error and the per-point errors are printed for every fit.
 
@@ -103,8 +103,11 @@ def stages_figure(fit) -> np.ndarray:
 
 
 def strip(fit, size: int) -> np.ndarray:
+    """The drawing (scaled to the strip's height) followed by three views of the fitted head."""
+    h, w = fit.image.shape[:2]
+    drawing = cv2.resize(fit.image, (round(w * size / h), size), interpolation=cv2.INTER_AREA)
     views = [preview(fit, v, size) for v in ("front", "three_quarter", "side")]
-    return np.concatenate(views, axis=1)
+    return np.concatenate([drawing, *views], axis=1)
 
 
 def main() -> None:
