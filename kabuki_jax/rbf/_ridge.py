@@ -39,6 +39,7 @@ _GRID_SIZE = 48
 _GOLDEN_STEPS = 48
 _FIXED_POINT_STEPS = 400
 _LAMBDA_HI = 1e2  # upper end of the λ search, relative to s_max²
+_SVD_ALGORITHM = jax.lax.linalg.SvdAlgorithm.QR
 
 
 def lambda_floor_rel(dtype) -> float:
@@ -250,7 +251,10 @@ def ridge_solve(
     rel_floor = lambda_floor_rel(dtype) if lambda_floor is None else lambda_floor
 
     Hs, Ys = jax.lax.stop_gradient(H), jax.lax.stop_gradient(Y)
-    U, s, Vt = jnp.linalg.svd(Hs, full_matrices=False)
+    # The QR-iteration SVD (LAPACK gesvd) rather than the default divide-and-conquer (gesdd):
+    # as accurate, and on the CPUs measured here ~100× faster for the small matrices of a
+    # face (0.7 ms against 95 ms at 68 × 68).
+    U, s, Vt = jax.lax.linalg.svd(Hs, full_matrices=False, algorithm=_SVD_ALGORITHM)
     UtY = U.T @ Ys
     yhat = jnp.sum(UtY * UtY, axis=1)
     yhat_out = jnp.maximum(jnp.sum(Ys * Ys) - jnp.sum(yhat), 0.0)
