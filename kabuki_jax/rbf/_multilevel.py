@@ -15,6 +15,7 @@ import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
+from equinox.internal import unvmap_all, unvmap_any
 from jaxtyping import Array, ArrayLike, Bool, Float, Int
 
 from ._kernels import AbstractKernel, resolve_kernel
@@ -120,8 +121,11 @@ def _evaluate(model: MultilevelRBF, xq, chunk_size):
 
         def level(acc, lv):
             radii, w, active = lv
+            # `unvmap_any`: under vmap a level is skipped only when it is inactive in every
+            # problem of the batch (a batched predicate would turn the cond into a select and
+            # compute every level); inactive problems have zero weights there anyway.
             contrib = jax.lax.cond(
-                active,
+                unvmap_any(active),
                 lambda: model.kernel(r, radii[None, :]).astype(z.dtype) @ w,
                 lambda: jnp.zeros((zc.shape[0], w.shape[1]), z.dtype),
             )
@@ -324,10 +328,13 @@ def _fit_core(kernel, x, y, mask, radii0, shrink, tol, max_levels, ridge, lambda
     def step(carry, level_index):
         residual, done = carry
         radii = radii0 * shrink**level_index
+        # Skip the level's SVD when every problem (of a vmapped batch) has converged; the
+        # problems that converged earlier than others get zero weights.
         w, lam, score, gamma = jax.lax.cond(
-            done, lambda r, res: zero_level, fit_level, radii, residual
+            unvmap_all(done), lambda r, res: zero_level, fit_level, radii, residual
         )
-        w = jnp.where(mask[:, None], w, 0.0)
+        w = jnp.where(mask[:, None] & ~done, w, 0.0)
+        lam, score, gamma = (jnp.where(done, 0.0, v) for v in (lam, score, gamma))
         H = design_matrix(kernel, xc, xc, radii).astype(dtype)
         new_residual = residual - jnp.where(pair_mask, H, 0.0) @ w
         new_residual = jnp.where(mask[:, None], new_residual, 0.0)
