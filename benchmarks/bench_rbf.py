@@ -322,6 +322,11 @@ def section_single(query_sizes, repeats, dtypes, results: dict) -> str:
                 row += [f"{ratio:.2f}×", f"{tps_diff:.1e}"]
                 rows.append(row)
                 results[f"single_{dtype.__name__}_{m}"] = ratio
+                results[f"why_single_{dtype.__name__}_{m}"] = (
+                    f"{levels} levels × {N_POINTS} kernels per query (SciPy: {N_POINTS} + a "
+                    f"linear polynomial); the fit alone is {levels} SVD + GCV levels "
+                    f"({fmt_t(t_fit)})"
+                )
     header = ["dtype", "query points", "kabuki fit", "kabuki fit + eval", "levels",
               "SciPy TPS fit + eval", f"SciPy Gaussian (ε={SCIPY_GAUSSIAN_EPS:g}) fit + eval",
               "speed-up vs faster SciPy", "max |kabuki − TPS|"]  # fmt: skip
@@ -418,6 +423,13 @@ def section_batched(n_problems, n_query, chunk_size, batch_size, repeats, plan, 
                                         conv, n_problems, n_query, n, scipy_t))  # fmt: skip
                 if kernel == "gaussian" and mode == "vmap":
                     results[f"batched_{dtype.__name__}"] = scipy_best / t
+                    evals = float(np.sum(computed_levels(lev, mode, None))) * n_query * n
+                    results[f"why_batched_{dtype.__name__}"] = (
+                        f"{lev.max()} levels × {n} centres × {n_query:,} queries per problem "
+                        f"({evals:.1e} kernel values in all); at this machine's np.exp rate "
+                        f"({np_rate:.1e}/s) the exponentials alone take {fmt_t(evals / np_rate)}, "
+                        f"so ≤ {scipy_best / (evals / np_rate):.1f}× the SciPy loop is possible"
+                    )
                 if kernel == "gaussian" and mode == "lax.map":
                     results[f"batched_laxmap_{dtype.__name__}"] = scipy_best / t
             # The same problems with max_levels cut to the most any of them needed (so every
@@ -433,17 +445,19 @@ def section_batched(n_problems, n_query, chunk_size, batch_size, repeats, plan, 
                                         conv, n_problems, n_query, n, scipy_t))  # fmt: skip
                 if kernel == "gaussian":
                     results[f"batched_tuned_{dtype.__name__}"] = scipy_best / t
-    header = ["method", "dtype", "kernel", "max_levels (computed)", "levels needed (mean/max)",
+    header = ["method", "dtype", "kernel", "max_levels", "levels needed (mean/max)",
               "time", "problems/s", "vs SciPy TPS loop", "kernel evals/s (computed)",
               "kernel evals/s (needed)"]  # fmt: skip
     notes.append(
         f"`chunk_size={chunk_size}` query rows per evaluation chunk; `jax.lax.map` with "
-        f"`batch_size={batch_size}` (vmaps {batch_size} problems at a time). Under `vmap` "
-        "every level up to `max_levels` is computed (the `lax.cond` that skips converged "
-        'levels becomes a select), so "computed" counts problems × queries × centres × '
-        'max_levels plus the fit\'s 2·n² kernel values per level, and "needed" counts only '
-        "active levels. Rows with a smaller `max_levels` use the most levels any of these "
-        "problems needed at the default 16 (every problem still converges)."
+        f"`batch_size={batch_size}` (vmaps {batch_size} problems at a time). Under `vmap` a "
+        "level is skipped only when it is inactive in every problem vmapped together, so "
+        'each problem costs the most levels any problem of its batch needs. "computed" '
+        "counts problems × queries × centres × those levels plus the fit's 2·n² kernel "
+        'values per level; "needed" counts only each problem\'s own active levels. Rows with '
+        "a smaller `max_levels` use the most levels any of these problems needed at the "
+        "default 16 (every problem still converges): with the whole-batch skip they should "
+        "cost about the same as 16."
     )
     return "\n".join(
         [
@@ -465,8 +479,18 @@ def section_batched(n_problems, n_query, chunk_size, batch_size, repeats, plan, 
     )
 
 
+def computed_levels(lev: np.ndarray, mode: str, batch_size: int | None) -> np.ndarray:
+    """Levels evaluated per problem: a level is skipped only when it is inactive in every
+    problem that is vmapped together (the whole batch, or each `lax.map` batch)."""
+    group = lev.size if mode == "vmap" or batch_size is None else batch_size
+    out = np.empty_like(lev)
+    for start in range(0, lev.size, group):
+        out[start : start + group] = lev[start : start + group].max()
+    return out
+
+
 def batched_row(kernel, dtype, max_levels, mode, batch_size, t, lev, conv, b, m, n, scipy_t):
-    computed = b * (m * n + 2 * n * n) * max_levels
+    computed = float(np.sum(computed_levels(lev, mode, batch_size))) * (m * n + 2 * n * n)
     needed = float(np.sum(lev)) * (m * n + 2 * n * n)
     label = "kabuki vmap" if mode == "vmap" else f"kabuki lax.map (batch {batch_size})"
     conv_note = "" if bool(np.all(conv)) else f" ({int(np.sum(~np.asarray(conv)))} unconverged)"
@@ -537,7 +561,10 @@ def verdicts(results: dict, quick: bool) -> str:
 
     def add(target, key, ok, shown):
         if key in results:
-            rows.append([target, shown(results[key]), "met" if ok(results[key]) else "NOT met"])
+            met = ok(results[key])
+            fallback = "why_batched_" + key.rsplit("_", 1)[-1] if key.startswith("batched") else ""
+            why = "" if met else results.get(f"why_{key}", results.get(fallback, ""))
+            rows.append([target, shown(results[key]), "met" if met else "NOT met", why])
 
     add("Franke N = 1089: RMS ≤ 3e-6, no tuned parameter", "franke_rms_1089",
         lambda v: v <= 3e-6, lambda v: f"{v:.1e}")  # fmt: skip
@@ -560,7 +587,7 @@ def verdicts(results: dict, quick: bool) -> str:
     out = ["## Targets", ""]
     if quick:
         out += ["(smoke run with small sizes: these verdicts are not the real ones)", ""]
-    out.append(table(["target", "measured", "verdict"], rows))
+    out.append(table(["target", "measured", "verdict", "why not (from this run)"], rows))
     return "\n".join(out)
 
 
