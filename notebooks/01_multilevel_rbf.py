@@ -121,8 +121,9 @@ save(fig, "fig2_line")
 # Wendland C2 kernel (compactly supported, as in the paper's figure 3).
 #
 # The single level uses a radius just large enough for every data point to see its
-# neighbours on the ring, but not P: exact at the data, yet P is left behind. The
-# multilevel network starts from the paper's wide radii and keeps P inside.
+# neighbours on the ring, but not P: it follows the moved points (to within about 1e-2 of a
+# 0.25 move; GCV picks its λ), yet P is left behind. The multilevel network starts from the
+# paper's wide radii and keeps P inside.
 
 # %%
 angles = np.linspace(0.0, 2 * np.pi, 8, endpoint=False)
