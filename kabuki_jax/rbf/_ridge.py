@@ -39,7 +39,9 @@ _GRID_SIZE = 48
 _GOLDEN_STEPS = 48
 _FIXED_POINT_STEPS = 400
 _LAMBDA_HI = 1e2  # upper end of the λ search, relative to s_max²
-_SVD_ALGORITHM = jax.lax.linalg.SvdAlgorithm.QR
+_SVD_SMALL = jax.lax.linalg.SvdAlgorithm.QR
+_SVD_LARGE = jax.lax.linalg.SvdAlgorithm.DEFAULT
+_SVD_SMALL_MAX = 160
 
 
 def lambda_floor_rel(dtype) -> float:
@@ -251,10 +253,11 @@ def ridge_solve(
     rel_floor = lambda_floor_rel(dtype) if lambda_floor is None else lambda_floor
 
     Hs, Ys = jax.lax.stop_gradient(H), jax.lax.stop_gradient(Y)
-    # The QR-iteration SVD (LAPACK gesvd) rather than the default divide-and-conquer (gesdd):
-    # as accurate, and on the CPUs measured here ~100× faster for the small matrices of a
-    # face (0.7 ms against 95 ms at 68 × 68).
-    U, s, Vt = jax.lax.linalg.svd(Hs, full_matrices=False, algorithm=_SVD_ALGORITHM)
+    # Small matrices (a face's few dozen points) use the QR-iteration SVD (LAPACK gesvd): on a
+    # busy 2-core CPU divide-and-conquer (gesdd) swung between 0.5 and 300 ms at 68 × 68, while
+    # gesvd stayed under 1 ms. Large ones keep gesdd, which is 3–30× faster from N ≈ 300 on.
+    algorithm = _SVD_SMALL if max(Hs.shape) <= _SVD_SMALL_MAX else _SVD_LARGE
+    U, s, Vt = jax.lax.linalg.svd(Hs, full_matrices=False, algorithm=algorithm)
     UtY = U.T @ Ys
     yhat = jnp.sum(UtY * UtY, axis=1)
     yhat_out = jnp.maximum(jnp.sum(Ys * Ys) - jnp.sum(yhat), 0.0)
