@@ -277,6 +277,28 @@ def _default_tol(y, mask):
     return 100.0 * jnp.finfo(dtype).eps * jnp.sum(mask) * scale
 
 
+def _centred(x, y, mask):
+    """Valid points and values about their means (masked rows 0), and those means."""
+    n_valid = jnp.sum(mask)
+    x_shift = jnp.sum(x, axis=0) / n_valid
+    y_shift = jnp.sum(y, axis=0) / n_valid
+    xc = jnp.where(mask[:, None], x - x_shift, 0.0)
+    yc = jnp.where(mask[:, None], y - y_shift, 0.0)
+    return xc, yc, x_shift, y_shift
+
+
+def _masked_design(kernel, xc, radii, mask):
+    """The design matrix of the valid points, with masked points as decoupled identity rows.
+
+    One fixed-shape problem then holds any number of valid points; with zero targets on the
+    masked rows, ``ridge_solve(..., valid=mask)`` removes them from p and γ exactly.
+    """
+    n = xc.shape[0]
+    H = design_matrix(kernel, xc, xc, radii).astype(xc.dtype)
+    pair = mask[:, None] & mask[None, :]
+    return jnp.where(pair, H, 0.0) + jnp.where(mask[:, None], 0.0, jnp.eye(n, dtype=xc.dtype))
+
+
 @eqx.filter_jit
 def _fit_core(kernel, x, y, mask, radii0, shrink, tol, max_levels, ridge, lambda_floor):
     dtype = x.dtype
@@ -295,11 +317,7 @@ def _fit_core(kernel, x, y, mask, radii0, shrink, tol, max_levels, ridge, lambda
     shrink = jnp.asarray(shrink, dtype)
     shrink = eqx.error_if(shrink, (shrink <= 0) | (shrink >= 1), "`shrink` must lie in (0, 1)")
 
-    n_valid = jnp.sum(mask)
-    x_shift = jnp.sum(x, axis=0) / n_valid
-    y_shift = jnp.sum(y, axis=0) / n_valid
-    xc = jnp.where(mask[:, None], x - x_shift, 0.0)
-    target = jnp.where(mask[:, None], y - y_shift, 0.0)
+    xc, target, x_shift, y_shift = _centred(x, y, mask)
     if tol is None:
         tol = _default_tol(y, mask)
     tol = jnp.asarray(tol, dtype)
@@ -307,37 +325,29 @@ def _fit_core(kernel, x, y, mask, radii0, shrink, tol, max_levels, ridge, lambda
     if radii0 is None:
         radii0 = initial_radii(xc, mask)
     radii0 = jnp.where(mask, radii0, 1.0)
-    pair_mask = mask[:, None] & mask[None, :]
-    eye = jnp.eye(n, dtype=dtype)
     k = y.shape[1]
-    zero_level = (
-        jnp.zeros((n, k), dtype),
-        jnp.zeros((), dtype),
-        jnp.zeros((), dtype),
-        jnp.zeros((), dtype),
-    )
+
+    def skip_level(radii, residual):
+        zero = jnp.zeros((), dtype)
+        return jnp.zeros((n, k), dtype), zero, zero, zero, residual
 
     def fit_level(radii, residual):
-        H = design_matrix(kernel, xc, xc, radii).astype(dtype)
-        # Masked points become decoupled identity rows with zero targets, so one fixed-shape
-        # problem holds any number of valid points (ridge_solve removes them from p and γ).
-        H = jnp.where(pair_mask, H, 0.0) + jnp.where(mask[:, None], 0.0, eye)
+        H = _masked_design(kernel, xc, radii, mask)
         sol = ridge_solve(H, residual, ridge=ridge, valid=mask, lambda_floor=lambda_floor)
-        return sol.weights, sol.lam, sol.score, sol.gamma
+        return sol.weights, sol.lam, sol.score, sol.gamma, sol.residual
 
     def step(carry, level_index):
         residual, done = carry
         radii = radii0 * shrink**level_index
         # Skip the level's SVD when every problem (of a vmapped batch) has converged; the
         # problems that converged earlier than others get zero weights.
-        w, lam, score, gamma = jax.lax.cond(
-            unvmap_all(done), lambda r, res: zero_level, fit_level, radii, residual
+        w, lam, score, gamma, fitted_residual = jax.lax.cond(
+            unvmap_all(done), skip_level, fit_level, radii, residual
         )
         w = jnp.where(mask[:, None] & ~done, w, 0.0)
         lam, score, gamma = (jnp.where(done, 0.0, v) for v in (lam, score, gamma))
-        H = design_matrix(kernel, xc, xc, radii).astype(dtype)
-        new_residual = residual - jnp.where(pair_mask, H, 0.0) @ w
-        new_residual = jnp.where(mask[:, None], new_residual, 0.0)
+        # ridge_solve's own Y − HW is the new residual (masked rows are 0 there).
+        new_residual = jnp.where(mask[:, None] & ~done, fitted_residual, residual)
         err = jnp.linalg.norm(new_residual, axis=1)
         esum, emax = jnp.sum(err), jnp.max(err)
         out = (radii, w, lam, score, gamma, esum, emax, ~done)

@@ -17,8 +17,8 @@ import optimistix as optx
 from jaxtyping import Array, ArrayLike, Bool, Float
 
 from ._kernels import AbstractKernel, resolve_kernel
-from ._multilevel import _check_inputs, initial_radii
-from ._ridge import design_matrix, ridge_solve
+from ._multilevel import _centred, _check_inputs, _masked_design, initial_radii
+from ._ridge import ridge_solve
 
 __all__ = ["TunedKernel", "tune_kernel"]
 
@@ -97,21 +97,16 @@ def tune_kernel(
 @eqx.filter_jit
 def _tune(params, static, x, y, mask, criterion, tune_radius, solver, max_steps):
     dtype = x.dtype
-    n = x.shape[0]
     x = jnp.where(mask[:, None], x, 0.0)
     y = jnp.where(mask[:, None], y, 0.0)
-    xc = jnp.where(mask[:, None], x - jnp.sum(x, 0) / jnp.sum(mask), 0.0)
-    yc = jnp.where(mask[:, None], y - jnp.sum(y, 0) / jnp.sum(mask), 0.0)
+    xc, yc, _, _ = _centred(x, y, mask)
     r0 = initial_radii(xc, mask)
-    pair = mask[:, None] & mask[None, :]
-    eye = jnp.eye(n, dtype=dtype)
 
     def solve(theta):
         log_scale, p = theta
         kern = eqx.combine(p, static)
         radii = r0 * jnp.exp(log_scale if tune_radius else 0.0)
-        H = design_matrix(kern, xc, xc, radii).astype(dtype)
-        H = jnp.where(pair, H, 0.0) + jnp.where(mask[:, None], 0.0, eye)
+        H = _masked_design(kern, xc, radii, mask)
         return ridge_solve(H, yc, ridge=criterion, valid=mask), radii
 
     def objective(theta, _):
