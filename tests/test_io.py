@@ -248,10 +248,10 @@ def test_unreadable_file(tmp_path, monkeypatch):
         read_points(tmp_path / "dir.json")
     path = _points_json(tmp_path, {"points": FACE})
 
-    def refuse(self):
+    def refuse(self, *args, **kwargs):
         raise PermissionError(13, "Permission denied", str(self))
 
-    monkeypatch.setattr(Path, "read_bytes", refuse)
+    monkeypatch.setattr(Path, "open", refuse)
     with pytest.raises(KabukiInputError, match="cannot read points file: Permission denied"):
         read_points(path)
 
@@ -285,7 +285,10 @@ def test_unknown_suffix(tmp_path, suffix):
     ("doc", "match"),
     [
         ([1, 2], "top level must be an object.*not a list"),
-        ({"point": FACE}, "unknown top-level key 'point'; allowed are 'points', 'extra', 'view'"),
+        (
+            {"point": FACE},
+            "unknown top-level key 'point'; allowed are 'points', 'extra', 'outline', 'view'",
+        ),
         ({"view": "front"}, "no 'points' object"),
         ({"points": [[1, 2]]}, "'points' must be an object"),
         ({"points": {**FACE, "3.99": [1, 2]}}, r"unknown MPEG-4 feature point '3\.99'"),
@@ -338,7 +341,7 @@ def test_duplicate_names(tmp_path):
         ({"name": "", "vertex": 1, "xy": [1, 2]}, "non-empty string"),
         ({"name": 5, "vertex": 1, "xy": [1, 2]}, "non-empty string"),
         ({"name": "3.5", "vertex": 1, "xy": [1, 2]}, "is an MPEG-4 point name"),
-        ({"name": "m", "vertex": -1, "xy": [1, 2]}, "must be ≥ 0, not -1"),
+        ({"name": "m", "vertex": -1, "xy": [1, 2]}, r"must lie in \[0, 2147483647\], not -1"),
         ({"name": "m", "vertex": 2.5, "xy": [1, 2]}, r"must be a vertex index \(an integer\)"),
         ({"name": "m", "vertex": 2.0, "xy": [1, 2]}, r"must be a vertex index \(an integer\)"),
         ({"name": "m", "vertex": "3", "xy": [1, 2]}, r"must be a vertex index \(an integer\)"),
@@ -540,7 +543,7 @@ def test_read_image_errors(tmp_path):
         read_image(tmp_path / "x.png")
     with pytest.raises(KabukiInputError, match=r"empty \(0 bytes\)"):
         read_image(_write(tmp_path, "e.png", b""))
-    with pytest.raises(KabukiInputError, match="not an image OpenCV can read"):
+    with pytest.raises(KabukiInputError, match="not an image that can be read.*not recognised"):
         read_image(_write(tmp_path, "t.png", "just some text\n"))
     (tmp_path / "d.png").mkdir()
     with pytest.raises(KabukiInputError, match="image is a directory"):

@@ -1,11 +1,21 @@
-"""Errors for bad user input, and the one place that reads a user's file."""
+"""Errors for bad user input, the one place that reads a user's file, and quoting in messages."""
 
 from __future__ import annotations
 
 import os
 from pathlib import Path
 
-__all__ = ["KabukiInputError", "MissingInputError", "OutputExistsError", "read_input_bytes"]
+__all__ = [
+    "QUOTE_LIMIT",
+    "KabukiInputError",
+    "MissingInputError",
+    "OutputExistsError",
+    "quoted",
+    "read_input_bytes",
+]
+
+QUOTE_LIMIT = 80
+"""The most characters of a user's text (a key, a name, a line) that a message quotes."""
 
 
 class KabukiInputError(ValueError):
@@ -24,10 +34,32 @@ class OutputExistsError(KabukiInputError, FileExistsError):
     """An output file exists already and overwriting was not asked for."""
 
 
-def read_input_bytes(path: str | os.PathLike[str], what: str) -> tuple[Path, bytes]:
+def quoted(value: object, limit: int = QUOTE_LIMIT) -> str:
+    """``repr(value)`` for a message, cut to about ``limit`` characters with an ellipsis.
+
+    A user's text can be any length (a 1 MB key, a whole line of a file); a message quotes
+    enough of it to be recognised and stays one short line. Strings are cut before quoting,
+    so the result is still a quoted string (``'abc…'``); other values are cut after ``repr``.
+    """
+    if isinstance(value, str):
+        return repr(value if len(value) <= limit else value[: limit - 1] + "…")
+    # reprlib-style: never build the repr of a huge container or number only to cut it.
+    if isinstance(value, int) and not isinstance(value, bool) and value.bit_length() > 4 * limit:
+        return f"an integer of about {int(value.bit_length() * 0.30103)} digits"
+    if isinstance(value, (list, tuple, dict)) and len(value) > limit:
+        return f"a {type(value).__name__} of {len(value)} items"
+    text = repr(value)
+    return text if len(text) <= limit else text[: limit - 1] + "…"
+
+
+def read_input_bytes(
+    path: str | os.PathLike[str], what: str, *, max_bytes: int | None = None
+) -> tuple[Path, bytes]:
     """Read a user's input file whole, turning OS errors into one-line input errors.
 
-    ``what`` names the kind of file ("points file", "image") for the message.
+    ``what`` names the kind of file ("points file", "image") for the message. With
+    ``max_bytes``, a file larger than that is refused after reading at most ``max_bytes + 1``
+    bytes, so neither a huge file nor an endless one (a device, a pipe) is read whole.
     """
     path = Path(path)
     if not path.exists():
@@ -35,7 +67,12 @@ def read_input_bytes(path: str | os.PathLike[str], what: str) -> tuple[Path, byt
     if path.is_dir():
         raise KabukiInputError(f"{path}: {what} is a directory, not a file")
     try:
-        data = path.read_bytes()
+        if max_bytes is not None and path.stat().st_size > max_bytes:
+            raise _too_large(path, what, max_bytes)
+        with path.open("rb") as f:
+            data = f.read() if max_bytes is None else f.read(max_bytes + 1)
+        if max_bytes is not None and len(data) > max_bytes:
+            raise _too_large(path, what, max_bytes)
     except OSError as err:
         # PermissionError and friends: the strerror is the part a user can act on.
         raise KabukiInputError(
@@ -44,3 +81,16 @@ def read_input_bytes(path: str | os.PathLike[str], what: str) -> tuple[Path, byt
     if not data:
         raise KabukiInputError(f"{path}: {what} is empty (0 bytes)")
     return path, data
+
+
+def _too_large(path: Path, what: str, max_bytes: int) -> KabukiInputError:
+    return KabukiInputError(
+        f"{path}: {what} is larger than the limit of {_bytes(max_bytes)}; refused unread"
+    )
+
+
+def _bytes(n: int) -> str:
+    for unit, size in (("GiB", 2**30), ("MiB", 2**20), ("KiB", 2**10)):
+        if n >= size:
+            return f"{n / size:.3g} {unit}"
+    return f"{n} bytes"

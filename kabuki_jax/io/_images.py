@@ -1,23 +1,62 @@
-"""Image input and output through OpenCV, always as 8-bit RGB (or RGBA) arrays."""
+"""Image input and output through OpenCV, always as 8-bit RGB (or RGBA) arrays.
+
+Reading is bounded: the header is read first (with Pillow, which decodes nothing to find the
+size), and an image of more pixels than the limit is refused before OpenCV allocates them.
+"""
 
 from __future__ import annotations
 
+import io
+import operator
 import os
+import threading
+import warnings
 from pathlib import Path
 
 import cv2
 import numpy as np
 from jaxtyping import UInt8
+from PIL import Image, TiffImagePlugin
 
 from ._atomic import atomic_write_bytes
 from ._errors import KabukiInputError, read_input_bytes
+from ._limits import MAX_IMAGE_PIXELS, MAX_PIXELS_CEILING, image_file_byte_limit
 
-__all__ = ["read_image", "write_image"]
+__all__ = ["check_max_pixels", "read_image", "write_image"]
 
 _JPEG_MAGIC = b"\xff\xd8\xff"
+_TIFF_MAGIC = (b"II*\x00", b"MM\x00*", b"II+\x00", b"MM\x00+")
+
+# Rows converted at a time from 16 bits or with alpha: the float32 temporaries of one block
+# stay near 64 MiB however large the image.
+_BLOCK_VALUES = 2**24
+
+# Pillow keeps its own bomb limit in a module global; it is raised, under this lock, only
+# while a header larger than it is read for a caller who raised ours past it.
+_PILLOW_LIMIT = threading.Lock()
 
 
-def read_image(path: str | os.PathLike[str]) -> UInt8[np.ndarray, "h w 3"]:
+def check_max_pixels(max_pixels: object) -> int:
+    """``max_pixels`` as an int in ``[1, MAX_PIXELS_CEILING]``, or a ``ValueError``."""
+    if isinstance(max_pixels, (bool, np.bool_)):
+        raise ValueError(f"max_pixels must be an integer, not {max_pixels!r}")
+    try:
+        value = operator.index(max_pixels)  # type: ignore[arg-type]
+    except TypeError:
+        raise ValueError(
+            f"max_pixels must be an integer, not {type(max_pixels).__name__}"
+        ) from None
+    if not 1 <= value <= MAX_PIXELS_CEILING:
+        raise ValueError(
+            f"max_pixels must lie in [1, {MAX_PIXELS_CEILING:,}] (OpenCV's own limit), "
+            f"not {value:,}"
+        )
+    return value
+
+
+def read_image(
+    path: str | os.PathLike[str], *, max_pixels: int = MAX_IMAGE_PIXELS
+) -> UInt8[np.ndarray, "h w 3"]:
     """Read a drawing as an ``(h, w, 3)`` uint8 RGB array.
 
     Any format OpenCV decodes is accepted (PNG, JPEG, TIFF, BMP, WebP, ...). Grey images are
@@ -27,15 +66,37 @@ def read_image(path: str | os.PathLike[str]) -> UInt8[np.ndarray, "h w 3"]:
     by ``round(v · 255 / 65535)``. A JPEG's EXIF orientation is applied, as cameras write it;
     other formats are taken as stored. A multi-page TIFF gives its first page.
 
+    Resources are bounded by ``max_pixels``: the size is read from the header first, and an
+    image of more pixels is refused before it is decoded (a small file can declare a huge
+    image). A file larger than ``8 · max_pixels`` bytes + 16 MiB (an uncompressed 16-bit RGBA
+    image and its metadata) is refused before it is read whole. Reading then peaks at about
+    6 bytes a pixel (11 for 16-bit or transparent images) above the file's own size.
+
+    Parameters
+    ----------
+    path
+        The image file.
+    max_pixels
+        The most pixels (width × height) accepted; default ``MAX_IMAGE_PIXELS`` (8192²), at
+        most ``MAX_PIXELS_CEILING`` (2³⁰, OpenCV's own limit). The command line's
+        ``--max-pixels`` sets it.
+
     Raises
     ------
     MissingInputError
         If ``path`` does not exist.
     KabukiInputError
-        If the file cannot be read, is empty, is not an image OpenCV can decode, or has a
+        If the file cannot be read, is empty or too large, has more pixels than
+        ``max_pixels``, is not an image that Pillow can identify and OpenCV decode, or has a
         pixel type other than 8- or 16-bit integers.
+    ValueError
+        If ``max_pixels`` is not an integer in ``[1, MAX_PIXELS_CEILING]``.
     """
-    path, data = read_input_bytes(path, "image")
+    max_pixels = check_max_pixels(max_pixels)
+    path, data = read_input_bytes(path, "image", max_bytes=image_file_byte_limit(max_pixels))
+    width, height = _declared_size(data, path, max_pixels)
+    if width * height > max_pixels:
+        raise _too_many_pixels(path, f"is {width}×{height} = {width * height:,} pixels", max_pixels)
     # Only IMREAD_UNCHANGED keeps an alpha channel, and only the other flags apply the EXIF
     # orientation; JPEG has no alpha, so it can take the orienting read.
     if data.startswith(_JPEG_MAGIC):
@@ -46,11 +107,82 @@ def read_image(path: str | os.PathLike[str]) -> UInt8[np.ndarray, "h w 3"]:
         img = cv2.imdecode(np.frombuffer(data, dtype=np.uint8), flags)
     except cv2.error:
         img = None
+    del data
     if img is None:
-        raise KabukiInputError(f"{path}: not an image OpenCV can read (PNG, JPEG, TIFF, ...)")
+        raise KabukiInputError(
+            f"{path}: the {width}×{height} image cannot be decoded (truncated or corrupt, or "
+            "a variant OpenCV does not read)"
+        )
     if img.size == 0:
         raise KabukiInputError(f"{path}: the image is empty (shape {img.shape})")
+    if img.shape[0] * img.shape[1] > max_pixels:  # the decoder disagreed with the header
+        raise _too_many_pixels(path, f"decodes to {img.shape[1]}×{img.shape[0]} pixels", max_pixels)
     return _to_rgb8(img, path)
+
+
+def _too_many_pixels(path: Path, what: str, max_pixels: int) -> KabukiInputError:
+    return KabukiInputError(
+        f"{path}: the image {what}, more than the limit of {max_pixels:,}; pass "
+        "--max-pixels (read_image(max_pixels=...)) to raise it"
+    )
+
+
+def _open_header(data: bytes) -> tuple[int, int]:
+    try:
+        with Image.open(io.BytesIO(data)) as im:
+            return im.size
+    except Image.UnidentifiedImageError:
+        if data[:4] not in _TIFF_MAGIC:
+            raise
+    # Pillow opens no TIFF of a pixel type it has no mode for (float RGB, say), though OpenCV
+    # decodes some; the size is in the first directory all the same.
+    fp = io.BytesIO(data)
+    bigtiff = data[2:4] in (b"+\x00", b"\x00+")
+    ifd = TiffImagePlugin.ImageFileDirectory_v2(fp.read(16 if bigtiff else 8))
+    fp.seek(ifd.next)
+    ifd.load(fp)
+    return int(ifd[256]), int(ifd[257])  # ImageWidth, ImageLength
+
+
+def _declared_size(data: bytes, path: Path, max_pixels: int) -> tuple[int, int]:
+    """(width, height) from the image's header, without decoding its pixels."""
+    try:
+        with warnings.catch_warnings():
+            # Pillow warns past its own limit; ours decides, and the message says so.
+            warnings.simplefilter("ignore", Image.DecompressionBombWarning)
+            try:
+                width, height = _open_header(data)
+            except Image.DecompressionBombError:
+                pillow = Image.MAX_IMAGE_PIXELS
+                if pillow is None or max_pixels <= 2 * pillow:
+                    raise _too_many_pixels(
+                        path, f"declares more than {2 * (pillow or 0):,} pixels", max_pixels
+                    ) from None
+                with _PILLOW_LIMIT:
+                    Image.MAX_IMAGE_PIXELS = max_pixels
+                    try:
+                        width, height = _open_header(data)
+                    except Image.DecompressionBombError:
+                        raise _too_many_pixels(
+                            path, f"declares more than {2 * max_pixels:,} pixels", max_pixels
+                        ) from None
+                    finally:
+                        Image.MAX_IMAGE_PIXELS = pillow
+    except KabukiInputError:
+        raise
+    except MemoryError:
+        raise
+    except Exception:
+        # Pillow raises what its parsers meet (UnidentifiedImageError, SyntaxError, struct
+        # errors, ValueError, EOFError, ...) for a header it cannot make sense of; whatever the
+        # cause, the file is not an image this reader can size before decoding.
+        raise KabukiInputError(
+            f"{path}: not an image that can be read (PNG, JPEG, TIFF, BMP, WebP, ...): its "
+            "header is not recognised"
+        ) from None
+    if width <= 0 or height <= 0:
+        raise KabukiInputError(f"{path}: the image is empty ({width}×{height} pixels)")
+    return width, height
 
 
 def _to_rgb8(img: np.ndarray, path: Path) -> np.ndarray:
@@ -76,13 +208,18 @@ def _to_rgb8(img: np.ndarray, path: Path) -> np.ndarray:
         raise KabukiInputError(f"{path}: unsupported image with {channels} channels")
     if alpha is None and top == 255:
         return np.ascontiguousarray(colour)
-    # float32 is ample: a 16-bit value's distance from a rounding boundary of the 8-bit scale
-    # is at least 0.5/257 ≈ 2e-3, far above float32 round-off on values ≤ 255.
-    value = colour.astype(np.float32) / top
-    if alpha is not None:
-        a = alpha[:, :, None].astype(np.float32) / top
-        value = value * a + (1.0 - a)
-    return np.rint(value * 255.0).astype(np.uint8)
+    out = np.empty(colour.shape, np.uint8)
+    rows = max(1, _BLOCK_VALUES // (colour.shape[1] * 3))
+    for r in range(0, colour.shape[0], rows):
+        block = slice(r, r + rows)
+        # float32 is ample: a 16-bit value's distance from a rounding boundary of the 8-bit
+        # scale is at least 0.5/257 ≈ 2e-3, far above float32 round-off on values ≤ 255.
+        value = colour[block].astype(np.float32) / top
+        if alpha is not None:
+            a = alpha[block, :, None].astype(np.float32) / top
+            value = value * a + (1.0 - a)
+        out[block] = np.rint(value * 255.0)
+    return out
 
 
 def write_image(path: str | os.PathLike[str], image: UInt8[np.ndarray, "h w c"]) -> Path:

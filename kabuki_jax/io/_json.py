@@ -1,10 +1,11 @@
-"""JSON output with NumPy values converted and NaN refused."""
+"""JSON in and out: a bounded reader for users' files, and output with NumPy values converted."""
 
 from __future__ import annotations
 
 import json
 import math
 import os
+import re
 from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
@@ -12,8 +13,111 @@ from typing import Any
 import numpy as np
 
 from ._atomic import atomic_write_text
+from ._errors import KabukiInputError, quoted
+from ._limits import MAX_JSON_DEPTH, MAX_NUMBER_LENGTH
 
-__all__ = ["to_jsonable", "write_json"]
+__all__ = ["decode_text", "parse_json", "to_jsonable", "write_json"]
+
+
+def decode_text(source: object, data: bytes) -> str:
+    """``data`` as UTF-8 text (a leading byte-order mark is dropped)."""
+    try:
+        # utf-8-sig: some editors start a UTF-8 file with a byte-order mark.
+        return data.decode("utf-8-sig")
+    except UnicodeDecodeError as err:
+        raise KabukiInputError(
+            f"{source}: not UTF-8 text (undecodable byte at offset {err.start})"
+        ) from None
+
+
+class _Refused(Exception):
+    def __init__(self, message: str):
+        self.message = message
+
+
+def _int(token: str) -> int:
+    # Python refuses int() of more than 4300 digits with a plain ValueError, and a float()
+    # of an int past 1.8e308 overflows; a bounded token length rules out both.
+    if len(token) > MAX_NUMBER_LENGTH:
+        raise _Refused(_long_number(token))
+    return int(token)
+
+
+def _float(token: str) -> float:
+    if len(token) > MAX_NUMBER_LENGTH:
+        raise _Refused(_long_number(token))
+    return float(token)
+
+
+def _long_number(token: str) -> str:
+    return (
+        f"a number of {len(token)} characters ({quoted(token, 20)}); at most "
+        f"{MAX_NUMBER_LENGTH} are read"
+    )
+
+
+def _unique_keys(pairs: list[tuple[str, Any]]) -> dict[str, Any]:
+    # json.loads silently keeps the last of two equal keys; a points file with "3.12" twice
+    # is a mistake the user must hear about.
+    out: dict[str, Any] = {}
+    for key, value in pairs:
+        if key in out:
+            raise _Refused(f"the key {quoted(key)} appears twice in one JSON object")
+        out[key] = value
+    return out
+
+
+# What is left of a string once its escapes are gone: a quote, anything but a quote, and the
+# closing quote (absent when the file ends inside the string). Linear: nothing backtracks.
+_STRING = re.compile(rb'"[^"]*"?')
+_DEPTH_CHUNK = 2**20
+
+
+def _nesting_depth(data: bytes) -> int:
+    r"""The deepest nesting of ``[`` and ``{`` outside strings, in O(n) time.
+
+    Python's JSON decoder recurses once per level and fails with ``RecursionError`` near a
+    thousand; counting first refuses such a file before the decoder sees it. Every ``\\`` pair
+    goes first and then every ``\"``, left to right, as a JSON string reads them; what
+    remains of a quote then delimits a string. Up to the first syntax error this agrees with
+    the decoder, and the decoder goes no further, so it never nests deeper than counted.
+    """
+    if data.count(b"[") + data.count(b"{") <= MAX_JSON_DEPTH:
+        return 0  # too few brackets to nest too deep: the common small file costs nothing
+    bare = _STRING.sub(b"", data.replace(b"\\\\", b"").replace(b'\\"', b""))
+    arr = np.frombuffer(bare, np.uint8)
+    depth = deepest = 0
+    for start in range(0, arr.size, _DEPTH_CHUNK):
+        a = arr[start : start + _DEPTH_CHUNK]
+        opens = (a == ord("[")).astype(np.int32) + (a == ord("{"))
+        step = opens - (a == ord("]")) - (a == ord("}"))
+        run = np.cumsum(step, dtype=np.int64) + depth
+        deepest, depth = max(deepest, int(run.max())), int(run[-1])
+    return deepest
+
+
+def parse_json(source: object, data: bytes) -> Any:
+    """Parse a user's JSON file with bounded time, memory and recursion.
+
+    Beyond `json.loads`: the text must be UTF-8, nesting is at most ``MAX_JSON_DEPTH``,
+    numbers are at most ``MAX_NUMBER_LENGTH`` characters, and no object repeats a key. (The
+    file's size is bounded by its reader.) Every failure is a one-line `KabukiInputError`
+    naming ``source``.
+    """
+    text = decode_text(source, data)
+    depth = _nesting_depth(data)
+    if depth > MAX_JSON_DEPTH:
+        raise KabukiInputError(
+            f"{source}: JSON nested {depth} levels deep; at most {MAX_JSON_DEPTH} are read"
+        )
+    try:
+        return json.loads(text, object_pairs_hook=_unique_keys, parse_int=_int, parse_float=_float)
+    except json.JSONDecodeError as err:
+        raise KabukiInputError(
+            f"{source}: invalid JSON at line {err.lineno}, column {err.colno}: {err.msg}"
+        ) from None
+    except _Refused as err:
+        raise KabukiInputError(f"{source}: {err.message}") from None
 
 
 def _key_path(where: str, key: str) -> str:
