@@ -4,10 +4,13 @@ from __future__ import annotations
 
 import argparse
 import os
+import re
 import sys
 import time
 from collections.abc import Sequence
 from pathlib import Path
+
+from .io import MAX_IMAGE_PIXELS
 
 POINTS_HELP = """\
 points file format (JSON; pixel coordinates, origin top-left, x right, y down):
@@ -30,14 +33,22 @@ points file format (JSON; pixel coordinates, origin top-left, x right, y down):
 # Large enough for any print scan; a typo beyond it would only run out of memory after the fit.
 MAX_TEXTURE_SIZE = 8192
 
+_LONG_QUOTE = re.compile(r"'([^']{80,})'")
+_MAX_ARGPARSE_MESSAGE = 300
+
 
 class _Parser(argparse.ArgumentParser):
     """argparse with the one-line error format of every other user error of the command."""
 
     def error(self, message: str) -> None:  # type: ignore[override]
         # argparse's own format prints the whole usage block first; one line, with a pointer to
-        # the help, is what a user (and a script reading stderr) can act on.
-        self.exit(2, f"kabuki-jax: error: {message} (see '{self.prog} --help')\n")
+        # the help, is what a user (and a script reading stderr) can act on. argparse quotes
+        # the offending argument whole (and lists unrecognised ones unquoted); long ones are
+        # cut as every other message cuts a user's input.
+        message = _LONG_QUOTE.sub(lambda m: f"'{m.group(1)[:79]}…'", message)
+        if len(message) > _MAX_ARGPARSE_MESSAGE:
+            message = message[: _MAX_ARGPARSE_MESSAGE - 1] + "…"
+        self.exit(2, f"kabuki-jax: error: {_one_line(message)} (see '{self.prog} --help')\n")
 
 
 class _Progress:
@@ -104,6 +115,14 @@ def build_parser() -> argparse.ArgumentParser:
         default="frontal",
         help="face parameterisation for the make-up (cylindrical: oshiguma prints)",
     )
+    fit.add_argument(
+        "--max-pixels",
+        type=int,
+        default=MAX_IMAGE_PIXELS,
+        metavar="N",
+        help=f"refuse images of more than N pixels, read from the header before decoding "
+        f"(default {MAX_IMAGE_PIXELS:,} = 8192²)",
+    )
     _add_fit_options(fit)
     demo = sub.add_parser(
         "demo",
@@ -119,7 +138,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def _fit_kwargs(args: argparse.Namespace) -> dict:
-    from .io import KabukiInputError
+    from .io import KabukiInputError, quoted
 
     if not 0 < args.shrink < 1:
         raise KabukiInputError(f"--shrink should lie in (0, 1), got {args.shrink}")
@@ -132,7 +151,9 @@ def _fit_kwargs(args: argparse.Namespace) -> dict:
     from .rbf import KERNELS
 
     if args.kernel.lower() not in KERNELS:
-        raise KabukiInputError(f"unknown --kernel {args.kernel!r}; choose from {sorted(KERNELS)}")
+        raise KabukiInputError(
+            f"unknown --kernel {quoted(args.kernel)}; choose from {sorted(KERNELS)}"
+        )
     if args.camera == "perspective" and args.focal is None:
         raise KabukiInputError("--camera perspective needs --focal (pixels)")
     if args.camera == "ortho" and args.focal is not None:
@@ -157,7 +178,7 @@ def _fit_kwargs(args: argparse.Namespace) -> dict:
 def _parse_fix(items: Sequence[str]) -> dict[str, float] | None:
     import math
 
-    from .io import KabukiInputError
+    from .io import KabukiInputError, quoted
     from .register import FIXABLE_PARAMETERS
 
     fix: dict[str, float] = {}
@@ -166,13 +187,19 @@ def _parse_fix(items: Sequence[str]) -> dict[str, float] | None:
         name = name.strip()
         if not sep or name not in FIXABLE_PARAMETERS:
             names = ", ".join(FIXABLE_PARAMETERS)
-            raise KabukiInputError(f"--fix {item!r}: expected NAME=VALUE with NAME one of {names}")
+            raise KabukiInputError(
+                f"--fix {quoted(item)}: expected NAME=VALUE with NAME one of {names}"
+            )
         try:
             number = float(value)
         except ValueError:
-            raise KabukiInputError(f"--fix {item!r}: {value!r} is not a number") from None
+            raise KabukiInputError(
+                f"--fix {quoted(item)}: {quoted(value)} is not a number"
+            ) from None
         if not math.isfinite(number) or (name == "scale" and number <= 0):
-            raise KabukiInputError(f"--fix {item!r}: the value must be finite (and scale > 0)")
+            raise KabukiInputError(
+                f"--fix {quoted(item)}: the value must be finite (and scale > 0)"
+            )
         fix[name] = number
     return fix or None
 
@@ -222,19 +249,23 @@ def _report(fit, out: Path, elapsed: float) -> None:
 
 def _run_fit(args: argparse.Namespace, say: _Progress) -> None:
     from .export import OUTPUT_FILES, export_fit
-    from .io import KabukiInputError, read_image, read_points
+    from .io import KabukiInputError, check_max_pixels, read_image, read_points
     from .pipeline import KumadoriInput, fit_drawing
 
     kwargs = _fit_kwargs(args)
+    try:
+        max_pixels = check_max_pixels(args.max_pixels)
+    except ValueError as err:
+        raise KabukiInputError(f"--max-pixels: {err}") from None
     if (args.kumadori is None) != (args.kumadori_points is None):
         raise KabukiInputError("--kumadori and --kumadori-points go together")
     # Fail on an existing output before any work is done.
     _check_output(args.out, OUTPUT_FILES, args.overwrite)
-    image = read_image(args.image)
+    image = read_image(args.image, max_pixels=max_pixels)
     points = read_points(args.points, image_size=(image.shape[1], image.shape[0]))
     kumadori = None
     if args.kumadori is not None:
-        kimg = read_image(args.kumadori)
+        kimg = read_image(args.kumadori, max_pixels=max_pixels)
         kpts = read_points(args.kumadori_points, image_size=(kimg.shape[1], kimg.shape[0]))
         kumadori = KumadoriInput(kimg, kpts, parameterisation=args.kumadori_projection)
     t0 = time.perf_counter()
@@ -290,11 +321,24 @@ def _run_demo(args: argparse.Namespace, say: _Progress) -> None:
     print("the demo inputs were drawn by kabuki_jax itself (see input_*.png)")
 
 
+def _one_line(message: str) -> str:
+    # A message is one line by contract; a file name may still hold a line break.
+    return message.replace("\r", "\\r").replace("\n", "\\n")
+
+
+def _fail(message: object) -> int:
+    print(f"kabuki-jax: error: {_one_line(str(message))}", file=sys.stderr)
+    return 2
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     """Run the command with ``argv`` (default ``sys.argv[1:]``) and return its exit code.
 
-    0 on success; 2 for a user error, reported as one ``kabuki-jax: error: ...`` line on
-    stderr (argument errors included: argparse's exit is turned into the return value).
+    0 on success. 2 for a user error (a `KabukiInputError`: a bad file, argument or output
+    directory; argparse's own errors too), for a request the system refuses (an ``OSError``:
+    disk full, permission denied) and for running out of memory, each reported as one
+    ``kabuki-jax: error: ...`` line on stderr. 130 after Ctrl-C. Anything else is a bug in
+    kabuki_jax and is raised with its traceback, not dressed up as a user error.
     """
     parser = build_parser()
     try:
@@ -309,15 +353,15 @@ def main(argv: Sequence[str] | None = None) -> int:
             _run_fit(args, say)
         else:
             _run_demo(args, say)
-    except (KabukiInputError, FileNotFoundError, FileExistsError) as e:
-        print(f"kabuki-jax: error: {e}", file=sys.stderr)
-        return 2
+    except KabukiInputError as e:
+        return _fail(e)
     except OSError as e:  # the system refused a read or write (disk full, permissions)
-        print(f"kabuki-jax: error: {e}", file=sys.stderr)
-        return 2
-    except ValueError as e:  # registration/engine checks on values the files passed on
-        print(f"kabuki-jax: error: {str(e).splitlines()[0]}", file=sys.stderr)
-        return 2
+        return _fail(e)
+    except MemoryError:
+        return _fail("out of memory (a smaller --max-pixels or --texture-size may help)")
+    except KeyboardInterrupt:
+        print("kabuki-jax: interrupted", file=sys.stderr)
+        return 130
     return 0
 
 

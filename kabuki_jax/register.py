@@ -39,6 +39,7 @@ import optimistix as optx
 from jaxtyping import Array, ArrayLike, Bool, Float, Int
 
 from .camera import Pose, _angles_to_matrix, _float_dtype, _project_rt, matrix_to_euler, project
+from .io import COLLINEAR_RTOL
 
 __all__ = [
     "FIXABLE_PARAMETERS",
@@ -489,7 +490,7 @@ def _check_spread(x: np.ndarray, name: str) -> None:
     """Reject valid points that are all coincident or on one line."""
     centred = x - x.mean(axis=0)
     sv = np.linalg.svd(centred, compute_uv=False)
-    if not sv[0] > 0 or sv[1] <= 1e-6 * sv[0]:
+    if not sv[0] > 0 or sv[1] <= COLLINEAR_RTOL * sv[0]:
         raise ValueError(
             f"`{name}` are collinear or coincident (singular values {sv.tolist()}); the pose "
             "needs points that span a plane."

@@ -16,7 +16,7 @@ from ._visibility import points_visible
 __all__ = ["draw_labels"]
 
 
-def check_image(name: str, image) -> np.ndarray:
+def check_image(image, name: str) -> np.ndarray:
     """An (h, w, 3) uint8 image."""
     arr = np.asarray(image)
     if arr.ndim != 3 or arr.shape[2] != 3 or arr.shape[0] == 0 or arr.shape[1] == 0:
@@ -59,7 +59,7 @@ def draw_labels(
         A bare (h', w') depth buffer and the camera that drew it, instead of ``raster`` (e.g. a
         supersampled one).
     """
-    img = np.ascontiguousarray(check_image("image", image).copy())
+    img = np.ascontiguousarray(check_image(image, "image").copy())
     height, width = img.shape[:2]
     if not isinstance(labels, Mapping):
         raise ValueError(f"`labels` should be a mapping name → point, got {type(labels).__name__}")
