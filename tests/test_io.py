@@ -4,7 +4,11 @@ from __future__ import annotations
 
 import json
 import os
+import re
 import struct
+import threading
+import tracemalloc
+import zlib
 from pathlib import Path
 
 import cv2
@@ -543,7 +547,7 @@ def test_read_image_errors(tmp_path):
         read_image(tmp_path / "x.png")
     with pytest.raises(KabukiInputError, match=r"empty \(0 bytes\)"):
         read_image(_write(tmp_path, "e.png", b""))
-    with pytest.raises(KabukiInputError, match="not an image that can be read.*not recognised"):
+    with pytest.raises(KabukiInputError, match=r"not an image that can be read.*not recognised"):
         read_image(_write(tmp_path, "t.png", "just some text\n"))
     (tmp_path / "d.png").mkdir()
     with pytest.raises(KabukiInputError, match="image is a directory"):
@@ -820,3 +824,477 @@ def test_write_json_rejects_other_types(tmp_path, obj, match):
     with pytest.raises(TypeError, match=match):
         write_json(tmp_path / "fit.json", obj)
     assert not any(tmp_path.iterdir())
+
+
+# --------------------------------------------------------------------------- outline
+
+
+OUTLINE = [[230.0, 180.0], [240.0, 300.0], [280.0, 390.0], [320.0, 420.0], [360.0, 390.0]]
+
+
+def test_outline_round_trip_and_default(tmp_path):
+    path = _points_json(tmp_path, {"points": FACE, "outline": OUTLINE})
+    fp = read_points(path, image_size=(640, 480))
+    np.testing.assert_array_equal(fp.outline, OUTLINE)
+    assert fp.outline.dtype == np.float64 and not fp.outline.flags.writeable
+    back = read_points(write_points(tmp_path / "back.json", fp))
+    np.testing.assert_array_equal(back.outline, OUTLINE)
+    assert back.as_dict()["outline"] == OUTLINE
+    # Without one: an empty (0, 2) array, and files are written as before.
+    plain = read_points(_points_json(tmp_path, {"points": FACE}, "plain.json"))
+    assert plain.outline.shape == (0, 2)
+    assert "outline" not in plain.as_dict()
+    assert read_points(_points_json(tmp_path, {"points": FACE, "outline": []})).outline.size == 0
+    # Subsets keep the outline: it belongs to the drawing, not to a named point.
+    np.testing.assert_array_equal(fp.subset(["2.1", "9.3"]).outline, OUTLINE)
+
+
+def test_outline_in_the_constructor():
+    fp = FeaturePoints(names=("2.1",), xy=[[1.0, 2.0]], outline=np.array(OUTLINE))
+    assert fp.outline.shape == (5, 2)
+    with pytest.raises(ValueError, match=r"outline must have shape \(k, 2\)"):
+        FeaturePoints(names=(), xy=[], outline=np.zeros((3, 3)))
+    with pytest.raises(ValueError, match="outline must be finite"):
+        FeaturePoints(names=(), xy=[], outline=[[0.0, np.inf]] * 3)
+
+
+@pytest.mark.parametrize(
+    ("outline", "match"),
+    [
+        ({"x": 1}, "'outline' must be a list of"),
+        ([[1, 2], [3, 4]], "'outline' has 2 vertices; a contour needs at least 3"),
+        ([[1, 2], [3, 4], "5,6"], r"outline\[2\] must be a pair of numbers"),
+        ([[1, 2], [3, 4], [5, None]], r"outline\[2\] must be a pair"),
+        ([[1, 2], [3, 4], [5, 1e999]], r"outline\[2\] has a non-finite coordinate"),
+        ([[1, 2], [3, 4], [3, 4], [9, 0]], r"outline\[2\] repeats outline\[1\] at \(3, 4\)"),
+        ([[0, 0], [10, 10], [20, 20.01]], "the 3 outline vertices lie \\(nearly\\) on one line"),
+        ([[1, 2], [3, 4], [700, 9]], r"point 'outline\[2\]' at \(700, 9\) lies outside"),
+    ],
+)
+def test_outline_errors(tmp_path, outline, match):
+    path = _points_json(tmp_path, {"points": FACE, "outline": outline})
+    with pytest.raises(KabukiInputError, match=match):
+        read_points(path, image_size=(640, 480))
+
+
+def test_outline_count_is_bounded(tmp_path):
+    from kabuki_jax.io import MAX_OUTLINE_POINTS
+
+    t = np.linspace(0, np.pi, MAX_OUTLINE_POINTS)
+    ring = np.c_[320 + 200 * np.cos(t), 240 + 200 * np.sin(t)].tolist()
+    assert len(read_points(_points_json(tmp_path, {"points": FACE, "outline": ring})).outline) == (
+        MAX_OUTLINE_POINTS
+    )
+    with pytest.raises(KabukiInputError, match=f"has {MAX_OUTLINE_POINTS + 1} vertices; at most"):
+        read_points(_points_json(tmp_path, {"points": FACE, "outline": [*ring, [1.0, 1.0]]}))
+
+
+def test_pts_jaw_line_is_the_outline(tmp_path, ibug_rows):
+    fp = read_points(_write(tmp_path, "face.pts", _pts_text(ibug_rows)))
+    np.testing.assert_array_equal(fp.outline, ibug_rows[:17])  # landmarks 1–17, in order
+    # The named points are as before: the chin (9) is both a point and an outline vertex.
+    assert fp.names == tuple(IBUG68_TO_MPEG4[k] for k in sorted(IBUG68_TO_MPEG4))
+    np.testing.assert_array_equal(fp.xy[fp.names.index("2.1")], fp.outline[8])
+    back = read_points(write_points(tmp_path / "face.json", fp))
+    np.testing.assert_array_equal(back.outline, ibug_rows[:17])
+
+
+def test_pts_outline_is_checked(tmp_path, ibug_rows):
+    rows = ibug_rows.copy()
+    rows[4] = rows[3]
+    with pytest.raises(KabukiInputError, match=r"outline\[4\] repeats outline\[3\]"):
+        read_points(_write(tmp_path, "face.pts", _pts_text(rows)))
+    rows = ibug_rows.copy()
+    rows[0] = [-5.0, 20.0]
+    with pytest.raises(KabukiInputError, match=r"'outline\[0\]' at \(-5, 20\) lies outside"):
+        read_points(_write(tmp_path, "face.pts", _pts_text(rows)), image_size=(480, 480))
+
+
+# --------------------------------------------------------------------------- hostile input
+# Each failure class found by fuzzing (issue 12), closed at its cause; the fuzz suite
+# (tests/test_fuzz.py) checks the same guarantees on generated input.
+
+
+def _face_text(**replace: str) -> str:
+    """The FACE file as JSON text, with literal tokens replaced (to write what json can't)."""
+    text = json.dumps({"points": FACE})
+    for old, new in replace.items():
+        text = text.replace(old, new)
+    return text
+
+
+def test_integer_coordinate_past_float_range(tmp_path):
+    # Issue 12, failure 1: float() of such an int overflowed with a plain OverflowError.
+    big = "1" + "0" * 309
+    path = _write(tmp_path, "big.json", _face_text(**{"250.0": big}))
+    with pytest.raises(KabukiInputError, match=r"big\.json: a number of 310 characters"):
+        read_points(path)
+    # The same value from code reads as the non-finite number it is.
+    with pytest.raises(KabukiInputError, match=r"points\['3\.12'\] has a non-finite"):
+        FeaturePoints.from_dict({"points": {**FACE, "3.12": [10**309, 0]}})
+    with pytest.raises(KabukiInputError, match=r"non-finite coordinate \[250.0, -inf\]"):
+        FeaturePoints.from_dict({"points": {**FACE, "3.12": [250, -(10**400)]}})
+
+
+def test_coordinates_and_vertices_are_bounded():
+    with pytest.raises(KabukiInputError, match=r"\[2e\+09, 200\] is farther than 1e\+09 pixels"):
+        FeaturePoints.from_dict({"points": {**FACE, "3.12": [2e9, 200]}})
+    extra = [{"name": "m", "vertex": 2**31, "xy": [300, 300]}]
+    with pytest.raises(KabukiInputError, match=r"must lie in \[0, 2147483647\], not 2147483648"):
+        FeaturePoints.from_dict({"points": FACE, "extra": extra})
+    extra = [{"name": "m", "vertex": 10**5000, "xy": [300, 300]}]
+    with pytest.raises(KabukiInputError, match=r"not an integer of about 5000 digits$"):
+        FeaturePoints.from_dict({"points": FACE, "extra": extra})
+
+
+@pytest.mark.parametrize("where", ["vertex", "unknown key", "string"])
+def test_integer_literal_of_thousands_of_digits(tmp_path, where):
+    # Issue 12, failure 2: json.loads raised a plain ValueError (Python's 4300-digit limit),
+    # which escaped the reader's wrapping.
+    digits = "7" * 5000
+    extra = [{"name": "m", "vertex": 1, "xy": [300, 300]}]
+    text = json.dumps({"points": FACE, "extra": extra})
+    if where == "vertex":
+        text = text.replace('"vertex": 1', f'"vertex": {digits}')
+    elif where == "unknown key":
+        text = text[:-1] + f', "n": {digits}}}'
+    else:  # inside a string it is only text, and the name's own limit applies
+        text = text.replace('"name": "m"', f'"name": "{digits}"')
+    path = _write(tmp_path, "digits.json", text)
+    match = "has 5000 characters; at most 100" if where == "string" else "a number of 5000 char"
+    with pytest.raises(KabukiInputError, match=rf"^{re.escape(str(path))}: .*{match}") as info:
+        read_points(path)
+    assert len(str(info.value)) < len(str(path)) + 200
+
+
+@pytest.mark.parametrize(
+    "text",
+    [
+        "[" * 995,
+        '{"a":' * 995,
+        "[" * 40 + "]" * 40,  # balanced, still too deep
+        '{"points": ' + "[" * 100_000,
+    ],
+)
+def test_deep_nesting_is_refused_before_parsing(tmp_path, text):
+    # Issue 12, failure 3: json.loads recursed into a RecursionError.
+    path = _write(tmp_path, "deep.json", text)
+    with pytest.raises(KabukiInputError, match=r"deep\.json: JSON nested \d+ levels deep; at most"):
+        read_points(path)
+
+
+def test_brackets_inside_strings_do_not_count(tmp_path):
+    from kabuki_jax.io import MAX_JSON_DEPTH
+
+    name = '[{\\"\\\\' * 20  # brackets, an escaped quote and an escaped backslash, 20 times
+    doc = _face_text()[:-1] + f', "extra": [{{"name": "{name}", "vertex": 3, "xy": [1, 2]}}]}}'
+    fp = read_points(_write(tmp_path, "names.json", doc))
+    assert fp.extra[0].name == '[{"\\' * 20
+    assert "[" * (MAX_JSON_DEPTH + 1) not in doc[: doc.index("name")]
+    # Exactly at the limit is fine; one more is not.
+    ok = '{"points": ' + "[" * (MAX_JSON_DEPTH - 1) + "]" * (MAX_JSON_DEPTH - 1) + "}"
+    with pytest.raises(KabukiInputError, match="'points' must be an object"):
+        read_points(_write(tmp_path, "ok.json", ok))
+    deep = '{"points": ' + "[" * MAX_JSON_DEPTH + "]" * MAX_JSON_DEPTH + "}"
+    with pytest.raises(KabukiInputError, match=f"nested {MAX_JSON_DEPTH + 1} levels"):
+        read_points(_write(tmp_path, "deep.json", deep))
+
+
+def test_large_files_are_refused_unread(tmp_path, monkeypatch):
+    from kabuki_jax.io import MAX_POINTS_FILE_BYTES
+
+    path = _write(tmp_path, "huge.json", b" " * (MAX_POINTS_FILE_BYTES + 1))
+    with pytest.raises(KabukiInputError, match=r"huge\.json: points file is larger than .*2 MiB"):
+        read_points(path)
+    # A regular file is read in one piece of its own size (read(n) allocates n bytes first).
+    read = []
+    real_open = Path.open
+
+    def spy(self, *args, **kwargs):
+        f = real_open(self, *args, **kwargs)
+        real_read = f.read
+        f.read = lambda n=-1: read.append(n) or real_read(n)
+        return f
+
+    monkeypatch.setattr(Path, "open", spy)
+    small = _points_json(tmp_path, {"points": FACE})
+    read_points(small)
+    assert read == [small.stat().st_size + 1]
+
+
+@pytest.mark.skipif(not hasattr(os, "mkfifo"), reason="needs named pipes")
+def test_endless_pipe_is_cut_off_at_the_limit(tmp_path):
+    from kabuki_jax.io import MAX_POINTS_FILE_BYTES
+
+    fifo = tmp_path / "endless.json"
+    os.mkfifo(fifo)
+    written = []
+
+    def write_forever():
+        try:
+            with open(fifo, "wb") as f:
+                while True:
+                    f.write(b" " * 65536)
+                    written.append(65536)
+        except (BrokenPipeError, ValueError):
+            pass
+
+    writer = threading.Thread(target=write_forever, daemon=True)
+    writer.start()
+    with pytest.raises(KabukiInputError, match=r"endless\.json: points file is larger than"):
+        read_points(fifo)
+    writer.join(timeout=10)
+    assert not writer.is_alive()
+    assert sum(written) <= MAX_POINTS_FILE_BYTES + 2**20
+
+
+def test_point_count_is_bounded_before_any_work(tmp_path):
+    # Issue 12, failure 4: 6,000 extras peaked at 1.9 GB in the degeneracy check.
+    from kabuki_jax.io import MAX_POINTS
+
+    rng = np.random.default_rng(3)
+    xy = rng.uniform(0, 600, size=(6000, 2))
+    extra = [{"name": f"e{i}", "vertex": i, "xy": p} for i, p in enumerate(xy.tolist())]
+    path = _points_json(tmp_path, {"points": FACE, "extra": extra})
+    with pytest.raises(KabukiInputError, match=rf"has 8 \+ 6000 points .*at most {MAX_POINTS}"):
+        read_points(path)
+    # At the limit the whole read stays small.
+    keep = MAX_POINTS - len(FACE)
+    path = _points_json(tmp_path, {"points": FACE, "extra": extra[:keep]}, "most.json")
+    tracemalloc.start()
+    try:
+        fp = read_points(path)
+        peak = tracemalloc.get_traced_memory()[1]
+    finally:
+        tracemalloc.stop()
+    assert len(fp.extra) == keep
+    assert peak < 8 * 2**20, peak
+
+
+def _doubled_reference(xy: np.ndarray, names, tol: float):
+    """Brute force: the first pair (i < j) within tol that may not share a position."""
+    from kabuki_jax.io._points import _MAY_COINCIDE
+
+    for i in range(len(xy)):
+        for j in range(i + 1, len(xy)):
+            close = np.hypot(*(xy[i] - xy[j])) <= tol
+            if close and frozenset((names[i], names[j])) not in _MAY_COINCIDE:
+                return i, j
+    return None
+
+
+def test_doubled_points_match_brute_force():
+    from kabuki_jax.io._points import _doubled, _unit_scaled
+
+    rng = np.random.default_rng(4)
+    fdps = ("2.2", "2.3", "3.1", "3.3", "9.3", "2.1", "3.12", "3.7")
+    for trial in range(300):
+        n = int(rng.integers(2, 40))
+        # Points on a coarse grid near the tolerance, so that near and exact ties are common.
+        tol_px = 1e-6 * 500.0
+        xy = 500.0 * np.ones((n, 2)) - rng.integers(0, 4, size=(n, 2)) * tol_px * 0.7
+        if trial % 3 == 0:
+            xy = rng.uniform(0, 500, size=(n, 2))
+            xy[rng.integers(n)] = xy[rng.integers(n)]
+        names = [fdps[k] if k < len(fdps) else f"e{k}" for k in rng.permutation(n + 8)[:n]]
+        u, tol = _unit_scaled(xy)
+        found = _doubled(u, tuple(names), tol)
+        expect = _doubled_reference(u, names, tol)
+        if expect is None:
+            assert found is None, (xy, names)
+        else:
+            assert found is not None
+            i, j = found
+            assert np.hypot(*(u[i] - u[j])) <= tol and i < j
+            assert frozenset((names[i], names[j])) not in _MAY_COINCIDE_FOR_TEST
+
+
+_MAY_COINCIDE_FOR_TEST = {frozenset(p) for p in (("2.2", "2.3"), ("3.1", "3.3"))}
+
+
+def test_degeneracy_check_is_linear_in_memory():
+    rng = np.random.default_rng(5)
+    xy = rng.uniform(0, 4000, size=(20_000, 2))
+    names = [f"p{i}" for i in range(len(xy))]
+    tracemalloc.start()
+    try:
+        check_degenerate(xy, names)
+        peak = tracemalloc.get_traced_memory()[1]
+    finally:
+        tracemalloc.stop()
+    assert peak < 40 * 2**20, peak  # the (n, n, 2) array alone was 6.4 GB
+    xy[17_345] = xy[3]
+    with pytest.raises(KabukiInputError, match="points 'p3' and 'p17345' are at the same"):
+        check_degenerate(xy, names)
+    # Many points in one place: the first three of them hold a refused pair.
+    crowd = np.r_[xy[:100], np.repeat(xy[200:201], 50, axis=0)]
+    with pytest.raises(KabukiInputError, match="points 'p100' and 'p101' are at the same"):
+        check_degenerate(crowd, names[: len(crowd)])
+    with pytest.raises(ValueError, match="xy must be finite"):
+        check_degenerate([[0.0, 1.0], [np.nan, 2.0]], ["a", "b"])
+
+
+def _png(width: int, height: int, colour_type: int = 0, idat: bytes = b"") -> bytes:
+    """A PNG file declaring width × height; its pixel data may be anything (or nothing)."""
+
+    def chunk(kind: bytes, data: bytes) -> bytes:
+        crc = zlib.crc32(kind + data)
+        return struct.pack(">I", len(data)) + kind + data + struct.pack(">I", crc)
+
+    ihdr = struct.pack(">IIBBBBB", width, height, 8, colour_type, 0, 0, 0)
+    return (
+        b"\x89PNG\r\n\x1a\n"
+        + chunk(b"IHDR", ihdr)
+        + chunk(b"IDAT", idat or zlib.compress(b"\0" * 64))
+        + chunk(b"IEND", b"")
+    )
+
+
+@pytest.mark.parametrize("colour_type", [0, 2, 6])  # grey, RGB, RGBA
+def test_decompression_bomb_is_refused_from_its_header(tmp_path, colour_type):
+    # Issue 12, failure 5: a 389 KB PNG declaring 20,000² pixels peaked at 1.75 GB, and under
+    # a memory cap the message blamed the format.
+    path = _write(tmp_path, "bomb.png", _png(20_000, 20_000, colour_type))
+    tracemalloc.start()
+    try:
+        with pytest.raises(
+            KabukiInputError,
+            match=r"bomb\.png: the image is 20000×20000 = 400,000,000 pixels, more than the "
+            r"limit of 67,108,864; pass --max-pixels",
+        ):
+            read_image(path)
+        peak = tracemalloc.get_traced_memory()[1]
+    finally:
+        tracemalloc.stop()
+    assert peak < 4 * 2**20, peak
+
+
+def test_max_pixels_lowers_and_raises_the_limit(tmp_path):
+    from PIL import Image
+
+    path = tmp_path / "small.png"
+    write_image(path, np.zeros((30, 40, 3), np.uint8))
+    assert read_image(path, max_pixels=1200).shape == (30, 40, 3)
+    with pytest.raises(
+        KabukiInputError, match="40×30 = 1,200 pixels, more than the limit of 1,199"
+    ):
+        read_image(path, max_pixels=1199)
+    # Past Pillow's own bomb limit (2 × 89,478,485) the header is still read, and Pillow's
+    # limit is as it was afterwards. The pixels here are garbage, so decoding then fails.
+    before = Image.MAX_IMAGE_PIXELS
+    bomb = _write(tmp_path, "bomb.png", _png(20_000, 20_000))
+    with pytest.raises(KabukiInputError, match=r"the 20000×20000 image cannot be decoded"):
+        read_image(bomb, max_pixels=400_000_000)
+    assert Image.MAX_IMAGE_PIXELS == before
+    with pytest.raises(KabukiInputError, match=r"is 30000×30000 = 900,000,000 pixels, more than"):
+        read_image(_write(tmp_path, "b2.png", _png(30_000, 30_000)), max_pixels=200_000_000)
+    assert Image.MAX_IMAGE_PIXELS == before
+    for bad in (0, -1, 2**30 + 1, 1.5, True, "10"):
+        with pytest.raises(ValueError, match="max_pixels must"):
+            read_image(path, max_pixels=bad)
+
+
+def test_image_files_are_bounded_in_bytes(tmp_path):
+    # Eight bytes a pixel and 16 MiB: with max_pixels=1 a file of 16 MiB + 9 bytes is refused.
+    path = _write(tmp_path, "big.png", _png(1, 1) + b"\0" * (16 * 2**20))
+    with pytest.raises(KabukiInputError, match=r"big\.png: image is larger than the limit of 16"):
+        read_image(path, max_pixels=1)
+
+
+def test_truncated_image_names_the_cause(tmp_path):
+    path = tmp_path / "cut.png"
+    write_image(path, np.random.default_rng(0).integers(0, 255, (64, 64, 3), dtype=np.uint8))
+    data = path.read_bytes()
+    _write(tmp_path, "cut.png", data[: len(data) // 2])
+    with pytest.raises(KabukiInputError, match=r"cut\.png: the 64×64 image cannot be decoded"):
+        read_image(path)
+
+
+def test_16_bit_alpha_conversion_in_blocks_matches_whole(tmp_path, monkeypatch):
+    import kabuki_jax.io._images as images
+
+    rng = np.random.default_rng(6)
+    img = rng.integers(0, 65535, size=(37, 23, 4), endpoint=True).astype(np.uint16)
+    path = tmp_path / "a.png"
+    assert cv2.imwrite(str(path), img)
+    whole = read_image(path)
+    monkeypatch.setattr(images, "_BLOCK_VALUES", 23 * 3 * 2)  # two rows per block
+    np.testing.assert_array_equal(read_image(path), whole)
+    value = img[:, :, 2::-1].astype(np.float64) / 65535
+    a = img[:, :, 3:].astype(np.float64) / 65535
+    np.testing.assert_array_equal(whole, np.rint((value * a + 1 - a) * 255).astype(np.uint8))
+
+
+@pytest.mark.parametrize(
+    ("doc", "match"),
+    [
+        ({"points": FACE, "x" * 10**6: 1}, "unknown top-level key 'xxx"),
+        ({"points": {**FACE, "y" * 10**6: [1, 2]}}, "unknown MPEG-4 feature point 'yyy"),
+        ({"points": FACE, "view": "z" * 10**6}, "'view' must be one of .*, not 'zzz"),
+        (
+            {"points": FACE, "extra": [{"name": "n" * 10**6, "vertex": 1, "xy": [1, 2]}]},
+            r"extra\[0\]\['name'\] 'nnn.*' has 1000000 characters; at most 100",
+        ),
+        (
+            {"points": FACE, "extra": [{"name": "m", "vertex": 1, "xy": [1, 2], "k" * 10**6: 0}]},
+            r"extra\[0\] has unknown key 'kkk",
+        ),
+        ({"points": {**FACE, "9.3": "w" * 10**6}}, r"must be a pair of numbers .*'www"),
+    ],
+)
+def test_messages_quote_at_most_80_characters(tmp_path, doc, match):
+    # Issue 12, problem 7: a 1 MB unknown key gave a 1 MB message.
+    path = _points_json(tmp_path, doc)
+    with pytest.raises(KabukiInputError, match=match) as info:
+        read_points(path)
+    message = str(info.value)
+    assert len(message) < len(str(path)) + 250, len(message)
+    assert "…" in message
+
+
+def test_pts_messages_quote_at_most_40_characters(tmp_path, ibug_rows):
+    lines = _pts_text(ibug_rows).splitlines()
+    lines[5] = "q" * 10**6
+    with pytest.raises(
+        KabukiInputError, match=r"line 6: expected two numbers 'x y', got 'qqq"
+    ) as e:
+        read_points(_write(tmp_path, "long.pts", "\n".join(lines)))
+    assert len(str(e.value)) < len(str(tmp_path)) + 150
+
+
+def test_quoted():
+    from kabuki_jax.io import quoted
+
+    assert quoted("abc") == "'abc'"
+    cut = quoted("a" * 200)
+    assert cut == "'" + "a" * 79 + "…'" and len(cut) == 82
+    assert quoted("\ud800") == "'\\ud800'"
+    assert quoted(list(range(1000))) == "a list of 1000 items"
+    assert quoted(10**1000) == "an integer of about 1000 digits"
+    assert quoted(3) == "3" and quoted(None) == "None"
+
+
+@pytest.mark.parametrize(
+    ("name", "match"),
+    [
+        ("\\ud800", r"'\\ud800' is not valid Unicode \(a lone surrogate at 0\)"),
+        ("ok\\udfffok", r"is not valid Unicode \(a lone surrogate at 2\)"),
+        ("a" * 101, "has 101 characters; at most 100"),
+        ("tab\\tname", r"holds a control character '\\t'"),
+        ("nul\\u0000", r"holds a control character '\\x00'"),
+    ],
+)
+def test_unencodable_and_unreasonable_names_are_refused_when_read(tmp_path, name, match):
+    # Issue 12, problem 8: a lone surrogate passed, and the CLI failed after the whole fit.
+    text = _face_text()[:-1] + f', "extra": [{{"name": "{name}", "vertex": 1, "xy": [1, 2]}}]}}'
+    with pytest.raises(KabukiInputError, match=match):
+        read_points(_write(tmp_path, "names.json", text))
+
+
+def test_reasonable_names_are_kept(tmp_path):
+    names = ["a" * 100, "ほくろ", "mole (left) — 2", "emoji 🎭"]
+    extra = [{"name": n, "vertex": i, "xy": [10 + i, 20 + 3 * i]} for i, n in enumerate(names)]
+    fp = read_points(_points_json(tmp_path, {"points": FACE, "extra": extra}))
+    assert [e.name for e in fp.extra] == names
+    back = read_points(write_points(tmp_path / "back.json", fp))
+    assert [e.name for e in back.extra] == names

@@ -3,7 +3,9 @@
 from __future__ import annotations
 
 import os
+import stat
 from pathlib import Path
+from typing import BinaryIO
 
 __all__ = [
     "QUOTE_LIMIT",
@@ -58,8 +60,8 @@ def read_input_bytes(
     """Read a user's input file whole, turning OS errors into one-line input errors.
 
     ``what`` names the kind of file ("points file", "image") for the message. With
-    ``max_bytes``, a file larger than that is refused after reading at most ``max_bytes + 1``
-    bytes, so neither a huge file nor an endless one (a device, a pipe) is read whole.
+    ``max_bytes``, a larger file is refused unread, and a pipe or device is read no further
+    than one byte past the limit, so neither a huge file nor an endless one is read whole.
     """
     path = Path(path)
     if not path.exists():
@@ -67,12 +69,8 @@ def read_input_bytes(
     if path.is_dir():
         raise KabukiInputError(f"{path}: {what} is a directory, not a file")
     try:
-        if max_bytes is not None and path.stat().st_size > max_bytes:
-            raise _too_large(path, what, max_bytes)
         with path.open("rb") as f:
-            data = f.read() if max_bytes is None else f.read(max_bytes + 1)
-        if max_bytes is not None and len(data) > max_bytes:
-            raise _too_large(path, what, max_bytes)
+            data = f.read() if max_bytes is None else _read_at_most(f, path, what, max_bytes)
     except OSError as err:
         # PermissionError and friends: the strerror is the part a user can act on.
         raise KabukiInputError(
@@ -81,6 +79,29 @@ def read_input_bytes(
     if not data:
         raise KabukiInputError(f"{path}: {what} is empty (0 bytes)")
     return path, data
+
+
+def _read_at_most(f: BinaryIO, path: Path, what: str, max_bytes: int) -> bytes:
+    info = os.fstat(f.fileno())
+    if stat.S_ISREG(info.st_mode):
+        # read(n) allocates n bytes up front, so n is the file's size, not the limit.
+        if info.st_size > max_bytes:
+            raise _too_large(path, what, max_bytes)
+        data = f.read(info.st_size + 1)
+        if len(data) > info.st_size:
+            raise KabukiInputError(f"{path}: {what} grew while it was read")
+        return data
+    # A pipe or a device has no size: read it in pieces up to one byte past the limit.
+    chunks, total = [], 0
+    while total <= max_bytes:
+        chunk = f.read(min(2**20, max_bytes + 1 - total))
+        if not chunk:
+            break
+        chunks.append(chunk)
+        total += len(chunk)
+    if total > max_bytes:
+        raise _too_large(path, what, max_bytes)
+    return b"".join(chunks)
 
 
 def _too_large(path: Path, what: str, max_bytes: int) -> KabukiInputError:

@@ -31,8 +31,8 @@ _TIFF_MAGIC = (b"II*\x00", b"MM\x00*", b"II+\x00", b"MM\x00+")
 # stay near 64 MiB however large the image.
 _BLOCK_VALUES = 2**24
 
-# Pillow keeps its own bomb limit in a module global; it is raised, under this lock, only
-# while a header larger than it is read for a caller who raised ours past it.
+# Pillow keeps its own bomb limit in a module global; it is lifted, under this lock, only while
+# the header of an image past it is read.
 _PILLOW_LIMIT = threading.Lock()
 
 
@@ -94,7 +94,7 @@ def read_image(
     """
     max_pixels = check_max_pixels(max_pixels)
     path, data = read_input_bytes(path, "image", max_bytes=image_file_byte_limit(max_pixels))
-    width, height = _declared_size(data, path, max_pixels)
+    width, height = _declared_size(data, path)
     if width * height > max_pixels:
         raise _too_many_pixels(path, f"is {width}×{height} = {width * height:,} pixels", max_pixels)
     # Only IMREAD_UNCHANGED keeps an alpha channel, and only the other flags apply the EXIF
@@ -144,7 +144,7 @@ def _open_header(data: bytes) -> tuple[int, int]:
     return int(ifd[256]), int(ifd[257])  # ImageWidth, ImageLength
 
 
-def _declared_size(data: bytes, path: Path, max_pixels: int) -> tuple[int, int]:
+def _declared_size(data: bytes, path: Path) -> tuple[int, int]:
     """(width, height) from the image's header, without decoding its pixels."""
     try:
         with warnings.catch_warnings():
@@ -153,23 +153,15 @@ def _declared_size(data: bytes, path: Path, max_pixels: int) -> tuple[int, int]:
             try:
                 width, height = _open_header(data)
             except Image.DecompressionBombError:
-                pillow = Image.MAX_IMAGE_PIXELS
-                if pillow is None or max_pixels <= 2 * pillow:
-                    raise _too_many_pixels(
-                        path, f"declares more than {2 * (pillow or 0):,} pixels", max_pixels
-                    ) from None
+                # Past twice its limit Pillow will not even open the file. Nothing is decoded
+                # here, so its limit is lifted for this one header read (under a lock, and
+                # restored at once) to learn the size that the message reports.
                 with _PILLOW_LIMIT:
-                    Image.MAX_IMAGE_PIXELS = max_pixels
+                    saved, Image.MAX_IMAGE_PIXELS = Image.MAX_IMAGE_PIXELS, None
                     try:
                         width, height = _open_header(data)
-                    except Image.DecompressionBombError:
-                        raise _too_many_pixels(
-                            path, f"declares more than {2 * max_pixels:,} pixels", max_pixels
-                        ) from None
                     finally:
-                        Image.MAX_IMAGE_PIXELS = pillow
-    except KabukiInputError:
-        raise
+                        Image.MAX_IMAGE_PIXELS = saved
     except MemoryError:
         raise
     except Exception:
