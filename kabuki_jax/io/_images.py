@@ -6,11 +6,16 @@ size), and an image of more pixels than the limit is refused before OpenCV alloc
 
 from __future__ import annotations
 
+import contextlib
 import io
 import operator
 import os
+import re
+import sys
+import tempfile
 import threading
 import warnings
+from collections.abc import Iterator
 from pathlib import Path
 
 import cv2
@@ -19,7 +24,7 @@ from jaxtyping import UInt8
 from PIL import Image, TiffImagePlugin
 
 from ._atomic import atomic_write_bytes
-from ._errors import KabukiInputError, read_input_bytes
+from ._errors import KabukiInputError, quoted, read_input_bytes
 from ._limits import MAX_IMAGE_PIXELS, MAX_PIXELS_CEILING, image_file_byte_limit
 
 __all__ = ["check_max_pixels", "read_image", "write_image"]
@@ -103,21 +108,62 @@ def read_image(
         flags = cv2.IMREAD_ANYDEPTH | cv2.IMREAD_ANYCOLOR
     else:
         flags = cv2.IMREAD_UNCHANGED
-    try:
-        img = cv2.imdecode(np.frombuffer(data, dtype=np.uint8), flags)
-    except cv2.error:
-        img = None
+    with _native_stderr() as said:
+        try:
+            img = cv2.imdecode(np.frombuffer(data, dtype=np.uint8), flags)
+        except cv2.error:
+            img = None
     del data
     if img is None:
+        cause = _last_complaint(said)
         raise KabukiInputError(
             f"{path}: the {width}×{height} image cannot be decoded (truncated or corrupt, or "
-            "a variant OpenCV does not read)"
+            f"a variant OpenCV does not read){f': {quoted(cause)}' if cause else ''}"
         )
     if img.size == 0:
         raise KabukiInputError(f"{path}: the image is empty (shape {img.shape})")
     if img.shape[0] * img.shape[1] > max_pixels:  # the decoder disagreed with the header
         raise _too_many_pixels(path, f"decodes to {img.shape[1]}×{img.shape[0]} pixels", max_pixels)
     return _to_rgb8(img, path)
+
+
+@contextlib.contextmanager
+def _native_stderr() -> Iterator[list[str]]:
+    """Catch what C libraries write to file descriptor 2 while the block runs.
+
+    libpng, libtiff and OpenCV's logger print their complaints about a corrupt file straight
+    to the process's stderr, past Python; a one-line error (and a notebook's output) would
+    get their lines too. They are collected instead, and the caller may quote the cause.
+    The list is filled when the block ends.
+    """
+    said: list[str] = []
+    try:
+        sys.stderr.flush()
+        saved = os.dup(2)
+    except (AttributeError, OSError, ValueError):  # no usable descriptor 2: nothing to catch
+        yield said
+        return
+    with tempfile.TemporaryFile() as sink:
+        os.dup2(sink.fileno(), 2)
+        try:
+            yield said
+        finally:
+            os.dup2(saved, 2)
+            os.close(saved)
+            sink.seek(0)
+            text = sink.read(_MAX_COMPLAINT_BYTES).decode("utf-8", "replace")
+            said.extend(line for line in text.splitlines() if line.strip())
+
+
+_MAX_COMPLAINT_BYTES = 2**16
+# OpenCV's log prefix, "[ERROR:0@0.054] global grfmt_tiff.cpp:117 ", says nothing to a user.
+_LOG_PREFIX = re.compile(r"^\[\s*\w+:\d+@[\d.]+\]\s+(global\s+)?\S+:\d+\s+")
+
+
+def _last_complaint(said: list[str]) -> str:
+    """The last line a decoding library wrote, unless it is about OpenCV's own internals."""
+    lines = [_LOG_PREFIX.sub("", line).strip() for line in said]
+    return next((line for line in reversed(lines) if "OpenCV(" not in line), "")
 
 
 def _too_many_pixels(path: Path, what: str, max_pixels: int) -> KabukiInputError:
@@ -148,8 +194,9 @@ def _declared_size(data: bytes, path: Path) -> tuple[int, int]:
     """(width, height) from the image's header, without decoding its pixels."""
     try:
         with warnings.catch_warnings():
-            # Pillow warns past its own limit; ours decides, and the message says so.
-            warnings.simplefilter("ignore", Image.DecompressionBombWarning)
+            # Pillow warns past its own limit (ours decides, and the message says so) and about
+            # odd metadata; neither may add lines to a one-line error.
+            warnings.simplefilter("ignore")
             try:
                 width, height = _open_header(data)
             except Image.DecompressionBombError:
