@@ -25,6 +25,7 @@ from ._json import write_json as write_json
 from ._limits import COLLINEAR_RTOL as COLLINEAR_RTOL
 from ._limits import MAX_COORDINATE as MAX_COORDINATE
 from ._limits import MAX_IMAGE_PIXELS as MAX_IMAGE_PIXELS
+from ._limits import MAX_JSON_CONTAINERS as MAX_JSON_CONTAINERS
 from ._limits import MAX_JSON_DEPTH as MAX_JSON_DEPTH
 from ._limits import MAX_NAME_LENGTH as MAX_NAME_LENGTH
 from ._limits import MAX_NUMBER_LENGTH as MAX_NUMBER_LENGTH

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import os
+import reprlib
 import stat
 from pathlib import Path
 from typing import BinaryIO
@@ -44,14 +45,29 @@ def quoted(value: object, limit: int = QUOTE_LIMIT) -> str:
     so the result is still a quoted string (``'abc…'``); other values are cut after ``repr``.
     """
     if isinstance(value, str):
-        return repr(value if len(value) <= limit else value[: limit - 1] + "…")
-    # reprlib-style: never build the repr of a huge container or number only to cut it.
+        text = repr(value[: limit + 1])
+        if len(value) <= limit and len(text) <= limit + 2:
+            return text
+        # Escapes make repr longer than the text (\U0001f3ad is ten characters for one).
+        keep = limit - 1
+        while keep and len(repr(value[:keep])) > limit + 1:
+            keep = keep * 3 // 4
+        return repr(value[:keep] + "…")
+    # Never build the whole repr of a huge number or container only to cut it (and str() of
+    # an int past 4300 digits raises).
     if isinstance(value, int) and not isinstance(value, bool) and value.bit_length() > 4 * limit:
         return f"an integer of about {int(value.bit_length() * 0.30103)} digits"
     if isinstance(value, (list, tuple, dict)) and len(value) > limit:
         return f"a {type(value).__name__} of {len(value)} items"
-    text = repr(value)
+    text = _SHORT_REPR.repr(value)
     return text if len(text) <= limit else text[: limit - 1] + "…"
+
+
+# Nested values print a few items per level, a few levels deep; reprlib cuts the rest ("...").
+_SHORT_REPR = reprlib.Repr()
+_SHORT_REPR.maxlevel, _SHORT_REPR.maxlist, _SHORT_REPR.maxtuple = 3, 6, 6
+_SHORT_REPR.maxdict, _SHORT_REPR.maxstring, _SHORT_REPR.maxlong = 4, 40, 40
+_SHORT_REPR.maxother = 80
 
 
 def read_input_bytes(

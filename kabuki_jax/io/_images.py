@@ -32,9 +32,9 @@ __all__ = ["check_max_pixels", "read_image", "write_image"]
 _JPEG_MAGIC = b"\xff\xd8\xff"
 _TIFF_MAGIC = (b"II*\x00", b"MM\x00*", b"II+\x00", b"MM\x00+")
 
-# Rows converted at a time from 16 bits or with alpha: the float32 temporaries of one block
-# stay near 64 MiB however large the image.
-_BLOCK_VALUES = 2**24
+# Values converted at a time from 16 bits or with alpha: the float32 temporaries of one block
+# stay below 8 MiB however large the image.
+_BLOCK_VALUES = 2**20
 
 # Pillow keeps its own bomb limit in a module global; it is lifted, under this lock, only while
 # the header of an image past it is read.
@@ -75,7 +75,7 @@ def read_image(
     image of more pixels is refused before it is decoded (a small file can declare a huge
     image). A file larger than ``8 · max_pixels`` bytes + 16 MiB (an uncompressed 16-bit RGBA
     image and its metadata) is refused before it is read whole. Reading then peaks at about
-    6 bytes a pixel (11 for 16-bit or transparent images) above the file's own size.
+    6 bytes a pixel above the file's own size for 8-bit RGB, and at most 16 (16-bit RGBA).
 
     Parameters
     ----------
@@ -253,11 +253,16 @@ def _to_rgb8(img: np.ndarray, path: Path) -> np.ndarray:
         block = slice(r, r + rows)
         # float32 is ample: a 16-bit value's distance from a rounding boundary of the 8-bit
         # scale is at least 0.5/257 ≈ 2e-3, far above float32 round-off on values ≤ 255.
-        value = colour[block].astype(np.float32) / top
+        # In place, so that a block's temporaries are its value array and two alpha planes.
+        value = colour[block].astype(np.float32)
+        value /= top
         if alpha is not None:
-            a = alpha[block, :, None].astype(np.float32) / top
-            value = value * a + (1.0 - a)
-        out[block] = np.rint(value * 255.0)
+            a = alpha[block, :, None].astype(np.float32)
+            a /= top
+            value *= a
+            value += 1.0 - a
+        value *= 255.0
+        out[block] = np.rint(value, out=value)
     return out
 
 

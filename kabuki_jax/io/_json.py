@@ -14,7 +14,7 @@ import numpy as np
 
 from ._atomic import atomic_write_text
 from ._errors import KabukiInputError, quoted
-from ._limits import MAX_JSON_DEPTH, MAX_NUMBER_LENGTH
+from ._limits import MAX_JSON_CONTAINERS, MAX_JSON_DEPTH, MAX_NUMBER_LENGTH
 
 __all__ = ["decode_text", "parse_json", "to_jsonable", "write_json"]
 
@@ -70,20 +70,21 @@ def _unique_keys(pairs: list[tuple[str, Any]]) -> dict[str, Any]:
 # What is left of a string once its escapes are gone: a quote, anything but a quote, and the
 # closing quote (absent when the file ends inside the string). Linear: nothing backtracks.
 _STRING = re.compile(rb'"[^"]*"?')
-_DEPTH_CHUNK = 2**20
+_DEPTH_CHUNK = 2**18
 
 
-def _nesting_depth(data: bytes) -> int:
-    r"""The deepest nesting of ``[`` and ``{`` outside strings, in O(n) time.
+def _structure(data: bytes) -> tuple[int, int]:
+    r"""The deepest nesting of ``[`` and ``{`` outside strings, and their number, in O(n).
 
     Python's JSON decoder recurses once per level and fails with ``RecursionError`` near a
-    thousand; counting first refuses such a file before the decoder sees it. Every ``\\`` pair
-    goes first and then every ``\"``, left to right, as a JSON string reads them; what
-    remains of a quote then delimits a string. Up to the first syntax error this agrees with
-    the decoder, and the decoder goes no further, so it never nests deeper than counted.
+    thousand levels, and a file of ``[]`` pairs holds a list for every two bytes. Counting
+    first refuses such files before the decoder sees them. Every ``\`` pair goes first and
+    then every ``"``, left to right, as a JSON string reads them; what remains of a quote then
+    delimits a string. Up to the first syntax error this agrees with the decoder, and the
+    decoder goes no further, so it never nests deeper, or builds more, than counted.
     """
     if data.count(b"[") + data.count(b"{") <= MAX_JSON_DEPTH:
-        return 0  # too few brackets to nest too deep: the common small file costs nothing
+        return 0, 0  # too few brackets to matter: the common small file costs nothing
     bare = _STRING.sub(b"", data.replace(b"\\\\", b"").replace(b'\\"', b""))
     arr = np.frombuffer(bare, np.uint8)
     depth = deepest = 0
@@ -93,22 +94,28 @@ def _nesting_depth(data: bytes) -> int:
         step = opens - (a == ord("]")) - (a == ord("}"))
         run = np.cumsum(step, dtype=np.int64) + depth
         deepest, depth = max(deepest, int(run.max())), int(run[-1])
-    return deepest
+    return deepest, bare.count(b"[") + bare.count(b"{")
 
 
 def parse_json(source: object, data: bytes) -> Any:
     """Parse a user's JSON file with bounded time, memory and recursion.
 
-    Beyond `json.loads`: the text must be UTF-8, nesting is at most ``MAX_JSON_DEPTH``,
-    numbers are at most ``MAX_NUMBER_LENGTH`` characters, and no object repeats a key. (The
+    Beyond `json.loads`: the text must be UTF-8, nesting is at most ``MAX_JSON_DEPTH``, there
+    are at most ``MAX_JSON_CONTAINERS`` arrays and objects, numbers are at most
+    ``MAX_NUMBER_LENGTH`` characters, and no object repeats a key. (The
     file's size is bounded by its reader.) Every failure is a one-line `KabukiInputError`
     naming ``source``.
     """
     text = decode_text(source, data)
-    depth = _nesting_depth(data)
+    depth, containers = _structure(data)
     if depth > MAX_JSON_DEPTH:
         raise KabukiInputError(
             f"{source}: JSON nested {depth} levels deep; at most {MAX_JSON_DEPTH} are read"
+        )
+    if containers > MAX_JSON_CONTAINERS:
+        raise KabukiInputError(
+            f"{source}: JSON with {containers:,} arrays and objects; a points file needs at "
+            f"most {MAX_JSON_CONTAINERS:,}"
         )
     try:
         return json.loads(text, object_pairs_hook=_unique_keys, parse_int=_int, parse_float=_float)

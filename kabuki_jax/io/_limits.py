@@ -11,6 +11,7 @@ __all__ = [
     "COLLINEAR_RTOL",
     "MAX_COORDINATE",
     "MAX_IMAGE_PIXELS",
+    "MAX_JSON_CONTAINERS",
     "MAX_JSON_DEPTH",
     "MAX_NAME_LENGTH",
     "MAX_NUMBER_LENGTH",
@@ -25,17 +26,21 @@ __all__ = [
 MAX_POINTS_FILE_BYTES = 2 * 2**20
 """A points file larger than this (2 MiB) is refused before it is read whole."""
 
-MAX_JSON_DEPTH = 32
-"""The deepest nesting of JSON arrays and objects read (a points file needs 4)."""
-
-MAX_NUMBER_LENGTH = 100
-"""The longest JSON number, in characters (a float64 needs at most 24)."""
-
 MAX_POINTS = 1000
 """The most feature points in one file, MPEG-4 and extra together."""
 
 MAX_OUTLINE_POINTS = 10_000
 """The most vertices of a drawn outline."""
+
+MAX_JSON_DEPTH = 32
+"""The deepest nesting of JSON arrays and objects read (a points file needs 4)."""
+
+MAX_JSON_CONTAINERS = 3 * MAX_POINTS + MAX_OUTLINE_POINTS + 16
+"""The most JSON arrays and objects in one file (13,016): as many as a file at the point and
+outline limits needs. Counted before parsing, it bounds the parse's memory."""
+
+MAX_NUMBER_LENGTH = 100
+"""The longest JSON number, in characters (a float64 needs at most 24)."""
 
 MAX_NAME_LENGTH = 100
 """The longest name of an extra point, in characters."""

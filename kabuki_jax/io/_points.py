@@ -24,11 +24,11 @@ reading any file costs bounded time and memory.
 from __future__ import annotations
 
 import dataclasses
-import io
 import itertools
 import json
 import math
 import os
+import re
 import unicodedata
 from collections.abc import Iterable, Mapping
 from pathlib import Path
@@ -104,6 +104,8 @@ def _describe(value: object) -> str:
     if isinstance(value, (bool, np.bool_)):
         return f"the boolean {str(bool(value)).lower()}"
     kind = next((k for t, k in kinds.items() if isinstance(value, t)), type(value).__name__)
+    if isinstance(value, (list, tuple, dict)) and len(value) > 40:
+        return f"{kind} of {len(value)} items"
     return f"{kind} {quoted(value, 40)}"
 
 
@@ -667,6 +669,9 @@ def _may_coincide(names: tuple[str, ...], i: int, j: int) -> bool:
     return frozenset((names[i], names[j])) in _MAY_COINCIDE
 
 
+_PTS_LINE = re.compile(r"\S[^\n]*")
+
+
 def _pts_number(token: str) -> float:
     if len(token) > MAX_NUMBER_LENGTH:
         raise ValueError
@@ -678,11 +683,14 @@ def _read_pts(path: Path, text: str) -> tuple[list[str], list[tuple[float, float
     header: dict[str, str] = {}
     rows: list[tuple[float, float]] = []
     state = "header"
-    # Line by line without a list of all lines: a file of blank lines costs no memory.
-    for lineno, raw in enumerate(io.StringIO(text, newline=None), start=1):
-        line = raw.strip()
-        if not line:
-            continue
+    text = text.replace("\r\n", "\n").replace("\r", "\n")
+    # The regular expression skips blank space in C, so that a file of blank lines costs
+    # neither time nor memory; the loop itself ends after at most 3 + 68 + 2 lines.
+    lineno, counted = 1, 0
+    for match in _PTS_LINE.finditer(text):
+        lineno += text.count("\n", counted, match.start())
+        counted = match.start()
+        line = match.group().strip()
         where = f"line {lineno}"
         if state == "header":
             if line == "{":
