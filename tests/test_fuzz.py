@@ -28,7 +28,7 @@ from pathlib import Path
 
 import cv2
 import numpy as np
-from hypothesis import HealthCheck, given, settings
+from hypothesis import HealthCheck, event, given, settings
 from hypothesis import strategies as st
 
 from kabuki_jax.face import FDP_TABLE
@@ -115,6 +115,9 @@ DOCUMENT = st.one_of(
 )
 
 
+PLAIN_NAME = st.text(st.characters(categories=["L", "N", "Zs", "Pd"]), min_size=1, max_size=12)
+
+
 @st.composite
 def plausible_documents(draw):
     """Mostly valid files: a random face of 4–14 points, maybe extras and an outline."""
@@ -124,7 +127,7 @@ def plausible_documents(draw):
     if draw(st.booleans()):
         doc["extra"] = [
             {
-                "name": draw(st.text(min_size=1, max_size=12)),
+                "name": draw(PLAIN_NAME),
                 "vertex": draw(st.integers(0, 9999)),
                 "xy": draw(xy),
             }
@@ -140,7 +143,7 @@ def plausible_documents(draw):
 @st.composite
 def mutated(draw, data: bytes) -> bytes:
     """``data`` truncated, spliced, bit-flipped, or flooded with brackets and digits."""
-    how = draw(st.sampled_from(["keep", "cut", "flip", "insert", "splice", "flood"]))
+    how = draw(st.sampled_from(["keep"] * 5 + ["cut", "flip", "insert", "splice", "flood"]))
     if how == "keep" or not data:
         return data
     at = draw(st.integers(0, len(data) - 1))
@@ -177,8 +180,8 @@ PTS_TOKEN = st.one_of(
 
 @st.composite
 def pts_bytes(draw) -> bytes:
-    n = draw(st.sampled_from([68, 68, 68, 67, 69, 0, 5]))
-    if draw(st.integers(0, 3)) == 0:  # hostile rows
+    n = draw(st.sampled_from([68] * 6 + [67, 69, 0, 5]))
+    if draw(st.integers(0, 4)) == 0:  # hostile rows
         rows = [" ".join(draw(st.lists(PTS_TOKEN, max_size=3))) for _ in range(n)]
     else:
         rows = [
@@ -187,7 +190,7 @@ def pts_bytes(draw) -> bytes:
     header = draw(
         st.sampled_from(
             [
-                f"version: 1\nn_points: {n}\n",
+                *[f"version: 1\nn_points: {n}\n"] * 4,
                 f"n_points: {n}\n",
                 "version: 2\nn_points: 68\n",
                 "version: 1\nn_points: 68\nn_points: 68\n",
@@ -257,13 +260,15 @@ def _read_points_case(data: bytes, suffix: str, image_size) -> None:
             fp, peak = _traced(lambda: read_points(path, image_size=image_size))
         except KabukiInputError as err:
             _one_line_naming(err, path)
+            event("refused")
             return
+        event("accepted")
         # The inputs here are at most a few hundred KB; reading one costs a few MB at most.
         assert peak < 32 * 2**20, peak
         _assert_valid_points(fp, image_size, tmp)
 
 
-IMAGE_SIZE = st.sampled_from([None, (WIDTH, HEIGHT), (50, 50)])
+IMAGE_SIZE = st.sampled_from([None, (WIDTH, HEIGHT), (WIDTH, HEIGHT), (50, 50)])
 
 
 @FUZZ
@@ -359,7 +364,9 @@ def test_fuzz_read_image(data, capfd):
             img, peak = _traced(lambda: read_image(path, max_pixels=MAX_FUZZ_PIXELS))
         except KabukiInputError as err:
             _one_line_naming(err, path)
+            event("refused")
         else:
+            event("accepted")
             assert isinstance(img, np.ndarray) and img.dtype == np.uint8
             assert img.ndim == 3 and img.shape[2] == 3 and img.flags.c_contiguous
             assert 0 < img.shape[0] * img.shape[1] <= MAX_FUZZ_PIXELS
