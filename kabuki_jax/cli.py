@@ -24,6 +24,7 @@ points file format (JSON; pixel coordinates, origin top-left, x right, y down):
     outer eye corners, 9.3 nose tip, 8.4/8.3 right/left mouth corners, ... Left and right are
     the subject's own (the subject's left is on the viewer's right in a frontal drawing);
   - "extra" (optional) pins any head vertex by index to a pixel;
+  - "outline" (optional): the drawn face contour, [[x, y], ...] in order (no names);
   - "view" (optional): "auto", "front", "left" or "right" (the side of the subject shown);
   - iBUG-68 .pts files are read too (19 of their landmarks map to FDPs);
   - at least 4 points, not all on one line; a profile showing one eye is fine.
