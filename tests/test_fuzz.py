@@ -251,21 +251,28 @@ def _traced(fn):
         tracemalloc.stop()
 
 
+def _read_or_refuse(read, data: bytes, name: str, tmp: Path):
+    """Read ``data`` as the file ``tmp/name``: (result, traced peak), or (None, 0) if refused."""
+    path = tmp / name
+    path.write_bytes(data)
+    try:
+        result, peak = _traced(lambda: read(path))
+    except KabukiInputError as err:
+        _one_line_naming(err, path)
+        event("refused")
+        return None, 0
+    event("accepted")
+    return result, peak
+
+
 def _read_points_case(data: bytes, suffix: str, image_size) -> None:
     with tempfile.TemporaryDirectory() as tmp:
-        tmp = Path(tmp)
-        path = tmp / f"fuzz{suffix}"
-        path.write_bytes(data)
-        try:
-            fp, peak = _traced(lambda: read_points(path, image_size=image_size))
-        except KabukiInputError as err:
-            _one_line_naming(err, path)
-            event("refused")
-            return
-        event("accepted")
-        # The inputs here are at most a few hundred KB; reading one costs a few MB at most.
-        assert peak < 32 * 2**20, peak
-        _assert_valid_points(fp, image_size, tmp)
+        read = lambda path: read_points(path, image_size=image_size)
+        fp, peak = _read_or_refuse(read, data, f"fuzz{suffix}", Path(tmp))
+        if fp is not None:
+            # The inputs here are at most a few hundred KB; reading one costs a few MB at most.
+            assert peak < 32 * 2**20, peak
+            _assert_valid_points(fp, image_size, Path(tmp))
 
 
 IMAGE_SIZE = st.sampled_from([None, (WIDTH, HEIGHT), (WIDTH, HEIGHT), (50, 50)])
@@ -358,15 +365,9 @@ MAX_FUZZ_PIXELS = 4096  # so that a forged header within the limit stays cheap t
 @given(data=image_bytes())
 def test_fuzz_read_image(data, capfd):
     with tempfile.TemporaryDirectory() as tmp:
-        path = Path(tmp) / "fuzz.img"
-        path.write_bytes(data)
-        try:
-            img, peak = _traced(lambda: read_image(path, max_pixels=MAX_FUZZ_PIXELS))
-        except KabukiInputError as err:
-            _one_line_naming(err, path)
-            event("refused")
-        else:
-            event("accepted")
+        read = lambda path: read_image(path, max_pixels=MAX_FUZZ_PIXELS)
+        img, peak = _read_or_refuse(read, data, "fuzz.img", Path(tmp))
+        if img is not None:
             assert isinstance(img, np.ndarray) and img.dtype == np.uint8
             assert img.ndim == 3 and img.shape[2] == 3 and img.flags.c_contiguous
             assert 0 < img.shape[0] * img.shape[1] <= MAX_FUZZ_PIXELS
@@ -451,19 +452,23 @@ WORST_CASE_CHILD = textwrap.dedent(
 )
 
 
+def png_bytes(width: int, height: int, idat: bytes = b"", colour_type: int = 0) -> bytes:
+    """An 8-bit PNG declaring width × height; its pixel data ``idat`` may be anything."""
+
+    def chunk(kind: bytes, data: bytes) -> bytes:
+        crc = zlib.crc32(kind + data)
+        return struct.pack(">I", len(data)) + kind + data + struct.pack(">I", crc)
+
+    ihdr = struct.pack(">IIBBBBB", width, height, 8, colour_type, 0, 0, 0)
+    idat = idat or zlib.compress(b"\0" * 64)
+    return b"\x89PNG\r\n\x1a\n" + chunk(b"IHDR", ihdr) + chunk(b"IDAT", idat) + chunk(b"IEND", b"")
+
+
 def _png_bomb(side: int) -> bytes:
     """A real PNG of side × side zero pixels (grey), compressed about 1000 : 1."""
     z = zlib.compressobj(6)
     row = b"\0" * (side + 1)
-    body = b"".join(z.compress(row) for _ in range(side)) + z.flush()
-
-    def chunk(kind: bytes, data: bytes) -> bytes:
-        return (
-            struct.pack(">I", len(data)) + kind + data + struct.pack(">I", zlib.crc32(kind + data))
-        )
-
-    ihdr = struct.pack(">IIBBBBB", side, side, 8, 0, 0, 0, 0)
-    return b"\x89PNG\r\n\x1a\n" + chunk(b"IHDR", ihdr) + chunk(b"IDAT", body) + chunk(b"IEND", b"")
+    return png_bytes(side, side, b"".join(z.compress(row) for _ in range(side)) + z.flush())
 
 
 def test_worst_case_files_stay_within_bounds(tmp_path):

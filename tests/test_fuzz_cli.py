@@ -28,9 +28,11 @@ from test_fuzz import (
     FUZZ_WITH_FIXTURE,
     image_bytes,
     plausible_documents,
+    png_bytes,
     points_json_bytes,
     pts_bytes,
 )
+from test_io import FACE
 
 import kabuki_jax.pipeline
 from kabuki_jax.cli import main
@@ -43,14 +45,6 @@ from kabuki_jax.io import (
 )
 
 WIDTH, HEIGHT = 640, 480
-FACE = {
-    "3.12": [250.0, 200.0],
-    "3.7": [390.0, 200.0],
-    "9.3": [320.0, 280.0],
-    "8.4": [280.0, 330.0],
-    "8.3": [360.0, 330.0],
-    "2.1": [320.0, 410.0],
-}
 
 
 class _ReachedFit(Exception):
@@ -141,7 +135,7 @@ REGRESSIONS = {
                 "extra": [{"name": f"e{i}", "vertex": i, "xy": [1, 2]} for i in range(6000)],
             }
         ),
-        r"has 6 \+ 6000 points and extra points; at most 1000",
+        r"has 8 \+ 6000 points and extra points; at most 1000",
     ),
     # problem 7: a 1 MB unknown key
     "megabyte-key": (
@@ -167,23 +161,10 @@ def test_issue_12_failures_are_one_line_errors(case, tmp_path, capfd):
     assert re.search(pattern, line), line
 
 
-def _png_header(width: int, height: int) -> bytes:
-    import struct
-    import zlib
-
-    def chunk(kind: bytes, data: bytes) -> bytes:
-        crc = zlib.crc32(kind + data)
-        return struct.pack(">I", len(data)) + kind + data + struct.pack(">I", crc)
-
-    ihdr = struct.pack(">IIBBBBB", width, height, 8, 0, 0, 0, 0)
-    idat = zlib.compress(b"\0" * 64)
-    return b"\x89PNG\r\n\x1a\n" + chunk(b"IHDR", ihdr) + chunk(b"IDAT", idat) + chunk(b"IEND", b"")
-
-
 def test_decompression_bomb_and_max_pixels(tmp_path, capfd):
     # Issue 12, failure 5: refused from the header, with the cause and the flag to raise it.
     bomb = tmp_path / "bomb.png"
-    bomb.write_bytes(_png_header(20_000, 20_000))
+    bomb.write_bytes(png_bytes(20_000, 20_000))
     points = _points_text(tmp_path, "p.json", json.dumps({"points": FACE}))
     _, line = _run(capfd, _fit_argv(bomb, points, tmp_path), tmp_path)
     assert line.endswith(

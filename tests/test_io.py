@@ -8,12 +8,12 @@ import re
 import struct
 import threading
 import tracemalloc
-import zlib
 from pathlib import Path
 
 import cv2
 import numpy as np
 import pytest
+from test_fuzz import png_bytes
 
 from kabuki_jax.face import IBUG68_TO_MPEG4
 from kabuki_jax.io import (
@@ -586,7 +586,7 @@ def test_write_image_errors(tmp_path, image, match):
     assert not any(tmp_path.iterdir())
 
 
-def test_write_image_needs_png(tmp_path):
+def test_write_image_needspng_bytes(tmp_path):
     with pytest.raises(KabukiInputError, match=r"must end in \.png"):
         write_image(tmp_path / "o.jpg", np.zeros((2, 2, 3), np.uint8))
     with pytest.raises(KabukiInputError, match="does not exist"):
@@ -1134,27 +1134,11 @@ def test_degeneracy_check_is_linear_in_memory():
         check_degenerate([[0.0, 1.0], [np.nan, 2.0]], ["a", "b"])
 
 
-def _png(width: int, height: int, colour_type: int = 0, idat: bytes = b"") -> bytes:
-    """A PNG file declaring width × height; its pixel data may be anything (or nothing)."""
-
-    def chunk(kind: bytes, data: bytes) -> bytes:
-        crc = zlib.crc32(kind + data)
-        return struct.pack(">I", len(data)) + kind + data + struct.pack(">I", crc)
-
-    ihdr = struct.pack(">IIBBBBB", width, height, 8, colour_type, 0, 0, 0)
-    return (
-        b"\x89PNG\r\n\x1a\n"
-        + chunk(b"IHDR", ihdr)
-        + chunk(b"IDAT", idat or zlib.compress(b"\0" * 64))
-        + chunk(b"IEND", b"")
-    )
-
-
 @pytest.mark.parametrize("colour_type", [0, 2, 6])  # grey, RGB, RGBA
 def test_decompression_bomb_is_refused_from_its_header(tmp_path, colour_type):
     # Issue 12, failure 5: a 389 KB PNG declaring 20,000² pixels peaked at 1.75 GB, and under
     # a memory cap the message blamed the format.
-    path = _write(tmp_path, "bomb.png", _png(20_000, 20_000, colour_type))
+    path = _write(tmp_path, "bomb.png", png_bytes(20_000, 20_000, colour_type=colour_type))
     tracemalloc.start()
     try:
         with pytest.raises(
@@ -1182,12 +1166,12 @@ def test_max_pixels_lowers_and_raises_the_limit(tmp_path):
     # Past Pillow's own bomb limit (2 × 89,478,485) the header is still read, and Pillow's
     # limit is as it was afterwards. The pixels here are garbage, so decoding then fails.
     before = Image.MAX_IMAGE_PIXELS
-    bomb = _write(tmp_path, "bomb.png", _png(20_000, 20_000))
+    bomb = _write(tmp_path, "bomb.png", png_bytes(20_000, 20_000))
     with pytest.raises(KabukiInputError, match=r"the 20000×20000 image cannot be decoded"):
         read_image(bomb, max_pixels=400_000_000)
     assert Image.MAX_IMAGE_PIXELS == before
     with pytest.raises(KabukiInputError, match=r"is 30000×30000 = 900,000,000 pixels, more than"):
-        read_image(_write(tmp_path, "b2.png", _png(30_000, 30_000)), max_pixels=200_000_000)
+        read_image(_write(tmp_path, "b2.png", png_bytes(30_000, 30_000)), max_pixels=200_000_000)
     assert Image.MAX_IMAGE_PIXELS == before
     for bad in (0, -1, 2**30 + 1, 1.5, True, "10"):
         with pytest.raises(ValueError, match="max_pixels must"):
@@ -1196,7 +1180,7 @@ def test_max_pixels_lowers_and_raises_the_limit(tmp_path):
 
 def test_image_files_are_bounded_in_bytes(tmp_path):
     # Eight bytes a pixel and 16 MiB: with max_pixels=1 a file of 16 MiB + 9 bytes is refused.
-    path = _write(tmp_path, "big.png", _png(1, 1) + b"\0" * (16 * 2**20))
+    path = _write(tmp_path, "big.png", png_bytes(1, 1) + b"\0" * (16 * 2**20))
     with pytest.raises(KabukiInputError, match=r"big\.png: image is larger than the limit of 16"):
         read_image(path, max_pixels=1)
 
