@@ -1282,3 +1282,19 @@ def test_reasonable_names_are_kept(tmp_path):
     assert [e.name for e in fp.extra] == names
     back = read_points(write_points(tmp_path / "back.json", fp))
     assert [e.name for e in back.extra] == names
+
+
+def test_extra_points_built_in_code_are_checked_too():
+    e = ExtraPoint("mole", np.int64(3), (np.float32(1.5), 2))
+    assert e == ExtraPoint("mole", 3, (1.5, 2.0)) and type(e.vertex) is int
+    for args, match in [
+        (("\ud800", 1, (1, 2)), "not valid Unicode"),
+        (("a" * 101, 1, (1, 2)), "has 101 characters"),
+        (("", 1, (1, 2)), "must be a non-empty string"),
+        (("a", -1, (1, 2)), r"must lie in \[0, 2147483647\], not -1"),
+        (("a", True, (1, 2)), "vertex must be an integer, not True"),
+        (("a", 1, (1, float("nan"))), "xy must be two finite numbers"),
+        (("a", 1, (1,)), "xy must be two finite numbers"),
+    ]:
+        with pytest.raises(ValueError, match=match):
+            ExtraPoint(*args)

@@ -160,27 +160,29 @@ def _float_or_inf(v: object) -> float:
         return math.inf if v > 0 else -math.inf  # type: ignore[operator]
 
 
-def _check_name(name: object, where: str, source: object) -> str:
-    """An extra point's name: a short, printable string that UTF-8 can hold."""
+def _name_problem(name: object) -> str | None:
+    """What is wrong with an extra point's name, if anything: it must be a short, printable
+    string that UTF-8 can hold."""
     if not isinstance(name, str) or not name.strip():
-        raise _fail(source, f"{where} must be a non-empty string, not {_describe(name)}")
+        return f"must be a non-empty string, not {_describe(name)}"
     if len(name) > MAX_NAME_LENGTH:
-        raise _fail(
-            source,
-            f"{where} {quoted(name)} has {len(name)} characters; at most {MAX_NAME_LENGTH}",
-        )
+        return f"{quoted(name)} has {len(name)} characters; at most {MAX_NAME_LENGTH}"
     try:
         name.encode("utf-8")
     except UnicodeEncodeError as err:
         # A JSON "\ud800" escape decodes to a lone surrogate, which no file can hold.
-        raise _fail(
-            source,
-            f"{where} {quoted(name)} is not valid Unicode (a lone surrogate at {err.start})",
-        ) from None
+        return f"{quoted(name)} is not valid Unicode (a lone surrogate at {err.start})"
     control = next((c for c in name if unicodedata.category(c) == "Cc"), None)
     if control is not None:
-        raise _fail(source, f"{where} {quoted(name)} holds a control character {control!r}")
-    return name
+        return f"{quoted(name)} holds a control character {control!r}"
+    return None
+
+
+def _check_name(name: object, where: str, source: object) -> str:
+    problem = _name_problem(name)
+    if problem is not None:
+        raise _fail(source, f"{where} {problem}")
+    return name  # type: ignore[return-value]
 
 
 @dataclasses.dataclass(frozen=True)
@@ -194,6 +196,24 @@ class ExtraPoint:
     name: str
     vertex: int
     xy: tuple[float, float]
+
+    def __post_init__(self) -> None:
+        # The same rules as a points file, for points built in code.
+        problem = _name_problem(self.name)
+        if problem is not None:
+            raise ValueError(f"ExtraPoint name {problem}")
+        v = self.vertex
+        if isinstance(v, (bool, np.bool_)) or not isinstance(v, (int, np.integer)):
+            raise ValueError(f"ExtraPoint vertex must be an integer, not {quoted(v)}")
+        if not 0 <= v <= MAX_VERTEX_INDEX:
+            raise ValueError(
+                f"ExtraPoint vertex must lie in [0, {MAX_VERTEX_INDEX}], not {quoted(v)}"
+            )
+        xy = tuple(self.xy)
+        if len(xy) != 2 or not all(_is_number(c) and math.isfinite(_float_or_inf(c)) for c in xy):
+            raise ValueError(f"ExtraPoint xy must be two finite numbers, not {quoted(self.xy)}")
+        object.__setattr__(self, "vertex", int(v))
+        object.__setattr__(self, "xy", (float(xy[0]), float(xy[1])))
 
 
 @dataclasses.dataclass(frozen=True, eq=False)
