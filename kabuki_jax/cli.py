@@ -145,9 +145,11 @@ def _fit_kwargs(args: argparse.Namespace) -> dict:
         raise KabukiInputError(f"--shrink should lie in (0, 1), got {args.shrink}")
     if args.max_levels < 1:
         raise KabukiInputError(f"--max-levels should be ≥ 1, got {args.max_levels}")
-    if not 0 <= args.texture_size <= MAX_TEXTURE_SIZE:
+    # 1 passed here once and failed in the texture code after the whole fit (issue 12).
+    if not 0 <= args.texture_size <= MAX_TEXTURE_SIZE or args.texture_size == 1:
         raise KabukiInputError(
-            f"--texture-size should lie in [0, {MAX_TEXTURE_SIZE}] texels, got {args.texture_size}"
+            f"--texture-size should lie in [0, {MAX_TEXTURE_SIZE}] texels, and be 0 (no "
+            f"texture) or at least 2, got {args.texture_size}"
         )
     from .rbf import KERNELS
 
