@@ -1298,3 +1298,30 @@ def test_extra_points_built_in_code_are_checked_too():
     ]:
         with pytest.raises(ValueError, match=match):
             ExtraPoint(*args)
+
+
+def test_decoder_complaints_are_caught_also_from_threads(tmp_path, capfd):
+    # libpng prints "libpng error: ..." to the process's stderr; it becomes the quoted cause,
+    # also when several threads decode at once (one shared redirection of descriptor 2).
+    good = tmp_path / "good.png"
+    write_image(good, np.random.default_rng(7).integers(0, 255, (64, 64, 3), dtype=np.uint8))
+    data = good.read_bytes()
+    bad = _write(tmp_path, "bad.png", data[:100] + b"x" * 10 + data[110:])
+    errors = []
+
+    def work(i: int) -> None:
+        for k in range(10):
+            try:
+                read_image(bad if (i + k) % 2 else good)
+            except KabukiInputError as err:
+                errors.append(str(err))
+
+    threads = [threading.Thread(target=work, args=(i,)) for i in range(4)]
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join()
+    assert len(errors) == 20
+    assert all(e.endswith("'libpng error: IDAT: CRC error'") for e in errors), errors[0]
+    os.write(2, b"after\n")  # descriptor 2 is the process's stderr again
+    assert capfd.readouterr().err == "after\n"

@@ -17,6 +17,7 @@ import threading
 import warnings
 from collections.abc import Iterator
 from pathlib import Path
+from typing import Any
 
 import cv2
 import numpy as np
@@ -127,34 +128,65 @@ def read_image(
     return _to_rgb8(img, path)
 
 
-@contextlib.contextmanager
-def _native_stderr() -> Iterator[list[str]]:
-    """Catch what C libraries write to file descriptor 2 while the block runs.
+class _NativeStderr:
+    """Catch what C libraries write to file descriptor 2 while decoding.
 
     libpng, libtiff and OpenCV's logger print their complaints about a corrupt file straight
     to the process's stderr, past Python; a one-line error (and a notebook's output) would
-    get their lines too. They are collected instead, and the caller may quote the cause.
-    The list is filled when the block ends.
+    get their lines too. While any decode runs, descriptor 2 points to a temporary file
+    instead, and each decode reads back what was written during it, so the caller may quote
+    the cause. Decodes in several threads share one redirection (the first sets it up, the
+    last takes it down), since descriptor 2 belongs to the whole process; a line written by
+    another thread meanwhile lands there too.
     """
-    said: list[str] = []
-    try:
-        sys.stderr.flush()
-        saved = os.dup(2)
-    except (AttributeError, OSError, ValueError):  # no usable descriptor 2: nothing to catch
-        yield said
-        return
-    with tempfile.TemporaryFile() as sink:
-        os.dup2(sink.fileno(), 2)
+
+    def __init__(self) -> None:
+        self._lock = threading.Lock()
+        self._users = 0
+        self._saved = -1
+        self._sink: Any = None
+
+    @contextlib.contextmanager
+    def __call__(self) -> Iterator[list[str]]:
+        said: list[str] = []
+        start = self._enter()
         try:
             yield said
         finally:
-            os.dup2(saved, 2)
-            os.close(saved)
-            sink.seek(0)
-            text = sink.read(_MAX_COMPLAINT_BYTES).decode("utf-8", "replace")
-            said.extend(line for line in text.splitlines() if line.strip())
+            said.extend(self._leave(start))
+
+    def _enter(self) -> int | None:
+        with self._lock:
+            if self._users == 0:
+                if not hasattr(os, "pread"):  # reading back needs pread (not on Windows)
+                    return None
+                try:
+                    sys.stderr.flush()
+                    saved = os.dup(2)
+                except (AttributeError, OSError, ValueError):  # no usable descriptor 2
+                    return None
+                self._sink = tempfile.TemporaryFile()
+                os.dup2(self._sink.fileno(), 2)
+                self._saved = saved
+            self._users += 1
+            return os.lseek(self._sink.fileno(), 0, os.SEEK_END)
+
+    def _leave(self, start: int | None) -> list[str]:
+        if start is None:
+            return []
+        with self._lock:
+            end = os.lseek(self._sink.fileno(), 0, os.SEEK_END)
+            text = os.pread(self._sink.fileno(), min(end - start, _MAX_COMPLAINT_BYTES), start)
+            self._users -= 1
+            if self._users == 0:
+                os.dup2(self._saved, 2)
+                os.close(self._saved)
+                self._sink.close()
+                self._sink = None
+        return [line for line in text.decode("utf-8", "replace").splitlines() if line.strip()]
 
 
+_native_stderr = _NativeStderr()
 _MAX_COMPLAINT_BYTES = 2**16
 # OpenCV's log prefix, "[ERROR:0@0.054] global grfmt_tiff.cpp:117 ", says nothing to a user.
 _LOG_PREFIX = re.compile(r"^\[\s*\w+:\d+@[\d.]+\]\s+(global\s+)?\S+:\d+\s+")
