@@ -17,8 +17,8 @@ becomes the outline.
 Coordinates are image pixels with the origin at the top-left corner, x to the right and y
 down, the convention of the whole project. Every check happens here, at the boundary, so the
 numeric core can assume clean input; each failure is a `KabukiInputError` whose one-line
-message starts with the file. What a file may hold is bounded (`kabuki_jax.io._limits`), so
-reading any file costs bounded time and memory.
+message starts with the file. What a file may hold is bounded (the ``kabuki_jax.io.MAX_*``
+limits), so reading any file costs bounded time and memory.
 """
 
 from __future__ import annotations
