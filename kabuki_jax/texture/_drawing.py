@@ -23,22 +23,19 @@ import numpy as np
 from jaxtyping import Bool, Float, Float32, Int, UInt8
 
 from ..camera import Pose
-from ..render import (
-    camera_from_pose,
-    points_visible,
-    rasterize,
-    vertex_normals,
-    visible_vertices,
-)
+from ..render import Camera, camera_from_pose, points_visible, vertex_normals
+from ..render._raster import _scan, screen_triangles
 from ._texels import (
+    area_factor,
     check_faces,
     check_image,
     check_size,
     check_uvs,
     check_vertices,
-    dilate_texture,
-    sample_image,
-    texel_surface,
+    downscale,
+    on_image,
+    remap,
+    texel_layout,
 )
 
 __all__ = ["DrawingTexture", "bake_drawing_texture"]
@@ -75,6 +72,9 @@ class DrawingTexture(eqx.Module):
     mirrored
         (size, size) bool: the part of ``filled`` mostly taken from the mirror image
         (``mirror_weight >= 1/2``).
+    image_factor
+        The drawing was averaged over ``image_factor × image_factor`` pixel blocks before it
+        was sampled (1: sampled as given); see :func:`bake_drawing_texture`.
     """
 
     texture: UInt8[np.ndarray, "size size 3"]
@@ -84,6 +84,7 @@ class DrawingTexture(eqx.Module):
     coverage: Bool[np.ndarray, "size size"]
     filled: Bool[np.ndarray, "size size"]
     mirrored: Bool[np.ndarray, "size size"]
+    image_factor: int = 1
 
 
 @functools.cache
@@ -141,22 +142,6 @@ def _front_faces(vertices: np.ndarray, faces: np.ndarray, camera) -> np.ndarray:
     if camera.kind == "perspective":
         front &= np.all(depth[faces] > 0, axis=1)
     return front
-
-
-def _view_cosine(points: np.ndarray, normals: np.ndarray, camera) -> np.ndarray:
-    """(n,) cosine between each point's surface normal and the direction to the camera.
-
-    ``normals`` need not be unit length (barycentric blends of unit vertex normals are
-    shorter); a zero normal gives a cosine of 0, i.e. a grazing view.
-    """
-    if camera.kind == "perspective":
-        to_camera = camera.eye - points
-        to_camera /= np.maximum(np.linalg.norm(to_camera, axis=1, keepdims=True), 1e-300)
-    else:
-        to_camera = np.broadcast_to(-camera.forward, points.shape)
-    length = np.linalg.norm(normals, axis=1)
-    dot = np.sum(normals * to_camera, axis=1)
-    return np.divide(dot, length, out=np.zeros_like(dot), where=length > 0)
 
 
 def _angle_weight(cosine: np.ndarray, min_cos: float, cos_ramp: float) -> np.ndarray:
@@ -282,58 +267,201 @@ def bake_drawing_texture(
     min_cos, cos_ramp = float(min_cos), float(cos_ramp)
     mirror_map = _check_mirror(mirror, n) if fill == "mirror" else None
 
+    layout = texel_layout(tris, uv, size)
     camera = camera_from_pose(pose, (img.shape[1], img.shape[0]))
-    raster = rasterize(verts, tris, camera, backface_culling=True)
+    factor = area_factor(camera.project(verts)[0][tris], uv[tris], size)
+    if factor > 1:
+        img = downscale(img, factor)
+        camera = _shrunk(camera, factor, img.shape)
+    screen = screen_triangles(verts, tris, camera)
+    depth = _depth_buffer(screen, camera)
+    view = _DrawingView(verts, tris, camera, img, depth, occlusion_tol, min_cos, cos_ramp)
     front = _front_faces(verts, tris, camera)
-
-    normals = vertex_normals(verts, tris)
-    mesh_mask = raster.mask.astype(np.float32)
-
-    def drawing_sample(points: np.ndarray, point_normals: np.ndarray, facing: np.ndarray):
-        """The drawing's colour at surface points and its weight there (0 where not seen)."""
-        seen = facing & points_visible(points, raster.depth, camera, tol=float(occlusion_tol))
-        pixels = camera.project(points)[0]
-        colour, on_image = sample_image(img, pixels)
-        # Near the silhouette a bilinear lookup mixes in the paper around the head; a texel
-        # only counts as seen when all four pixels it blends show the mesh.
-        on_mesh = sample_image(mesh_mask, pixels)[0] > 1.0 - 1e-6
-        seen &= on_image & on_mesh
-        cosine = _view_cosine(points, point_normals, camera)
-        return colour, np.where(seen, _angle_weight(cosine, min_cos, cos_ramp), 0.0)
-
-    texels = texel_surface(tris, uv, size)
-    colour, weight = drawing_sample(
-        texels.interpolate(verts, tris), texels.interpolate(normals, tris), front[texels.face]
-    )
-    fill_colour = np.broadcast_to(skin, colour.shape).copy()
-    mirror_weight = np.zeros_like(weight)
+    # The mirror image of a triangle is wound the other way round; swapping two corners makes
+    # its front-facing test read as the original's.
+    mirror_front = None
     if mirror_map is not None:
-        partial = np.flatnonzero(weight < 1.0)
-        # The mirror image of a triangle is wound the other way round; swapping two corners
-        # makes its front-facing test read as the original's.
-        mirror_tris = mirror_map[tris][:, [0, 2, 1]]
-        mirror_front = _front_faces(verts, mirror_tris, camera)
-        sub = texels.subset(partial)
-        corners = mirror_map[tris]
-        m_colour, m_weight = drawing_sample(
-            sub.interpolate(verts, corners), sub.interpolate(normals, corners),
-            mirror_front[sub.face],
-        )  # fmt: skip
-        fill_colour[partial] = m_weight[:, None] * m_colour + (1.0 - m_weight[:, None]) * skin
-        mirror_weight[partial] = m_weight
-    colour = weight[:, None] * colour + (1.0 - weight[:, None]) * fill_colour
+        mirror_front = _front_faces(verts, mirror_map[tris][:, [0, 2, 1]], camera)
 
-    tex = texels.scatter(colour.astype(np.float32), skin.astype(np.float32))
-    covered = texels.mask
-    tex, _ = dilate_texture(tex, covered, dilate)
-    out = np.clip(np.rint(tex), 0, 255).astype(np.uint8)
-    direct = weight >= 0.5
+    surface_data = view.surface_data(verts, tris)
+    direct = _Pass(layout.coefficients(surface_data, tris), front)
+    mirrored = None
+    if mirror_map is not None:
+        mirrored = _Pass(layout.coefficients(surface_data, mirror_map[tris]), mirror_front)
+    # Per texel in triangle order, one contiguous row per channel while baking.
+    count = layout.flat.size
+    weight = np.empty(count)
+    mirror_weight = np.zeros(count)
+    colour = np.empty((3, count))
+    skin_col = skin[:, None]
+    for f0, f1 in layout.chunks:
+        lo, hi = layout.start[f0], layout.start[f1]
+        face = layout.face[lo:hi]
+        w, shown, drawn = view.sample(layout, direct, lo, direct.facing[face])
+        # colour = w·drawing + (1 − w)·fill, fill = m·mirror + (1 − m)·skin (only where w < 1)
+        fill = colour[:, lo:hi]
+        fill[...] = skin_col
+        if mirrored is not None:
+            m_w, m_shown, m_drawn = view.sample(
+                layout, mirrored, lo, mirrored.facing[face] & (w < 1.0)
+            )
+            m = m_w[m_shown]
+            fill[:, m_shown] = m * m_drawn + (1.0 - m) * skin_col
+            mirror_weight[lo:hi] = m_w
+        d = w[shown]
+        fill[:, shown] = d * drawn + (1.0 - d) * fill[:, shown]
+        weight[lo:hi] = w
+    tex = np.empty((3, size * size), dtype=np.float32)
+    for plane, value, background in zip(tex, colour, skin, strict=True):
+        plane[...] = background
+        plane[layout.flat] = value
+    weight = layout.scatter(weight)
+    mirror_weight = layout.scatter(mirror_weight)
+    layout.bleed(dilate).apply(tex)
+    np.rint(tex, out=tex)
+    np.clip(tex, 0, 255, out=tex)
+    out = np.ascontiguousarray(tex.astype(np.uint8).T).reshape(size, size, 3)
+    seen = weight >= 0.5
+    filled = layout.mask & ~seen
     return DrawingTexture(
         texture=out,
-        visible=visible_vertices(verts, tris, camera, tol=float(occlusion_tol), raster=raster),
-        weight=texels.scatter(weight.astype(np.float32), np.float32(0.0)),
-        mirror_weight=texels.scatter(mirror_weight.astype(np.float32), np.float32(0.0)),
-        coverage=texels.scatter(direct, False),
-        filled=texels.scatter(~direct, False),
-        mirrored=texels.scatter(~direct & (mirror_weight >= 0.5), False),
+        visible=_visible_vertices(verts, tris, screen, depth, camera, float(occlusion_tol)),
+        weight=weight.astype(np.float32),
+        mirror_weight=mirror_weight.astype(np.float32),
+        coverage=seen,
+        filled=filled,
+        mirrored=filled & (mirror_weight >= 0.5),
+        image_factor=factor,
     )
+
+
+class _Pass(eqx.Module):
+    """One way of looking up texels in the drawing: the surface (points and normals) as
+    per-triangle texel-affine coefficients, and which triangles face the camera."""
+
+    coefficients: Float[np.ndarray, "3 6 F"]
+    facing: Bool[np.ndarray, " F"]
+
+
+def _depth_buffer(screen, camera: Camera) -> Float[np.ndarray, "h w"]:
+    """The z-buffer of the front faces (``inf`` where the mesh is not drawn).
+
+    The renderer's scanline pass alone (:func:`kabuki_jax.render.rasterize` without the
+    per-pixel barycentrics, which the baker does not need, and which cost as much again): its
+    depth key is the depth itself for an orthographic camera and −1/depth for a pinhole.
+    """
+    width, height = camera.size
+    key = np.full(width * height, np.inf)
+    face = np.full(width * height, -1, dtype=np.int64)
+    ids = np.flatnonzero(screen.drawable & screen.front)
+    if ids.size:
+        _scan(screen, ids, camera, key, face)
+    if camera.kind == "perspective":
+        with np.errstate(divide="ignore"):
+            key = np.where(face >= 0, -1.0 / key, np.inf)
+    return key.reshape(height, width)
+
+
+def _visible_vertices(verts, tris, screen, depth, camera, tol) -> Bool[np.ndarray, " V"]:
+    """:func:`kabuki_jax.render.visible_vertices` on the z-buffer at hand: vertices of a
+    drawable front face that the z-buffer does not hide."""
+    has_front = np.zeros(len(verts), dtype=bool)
+    has_front[tris[screen.drawable & screen.front].ravel()] = True
+    return has_front & points_visible(verts, depth, camera, tol=tol)
+
+
+def _shrunk(camera: Camera, factor: int, shape: tuple[int, ...]) -> Camera:
+    """``camera`` for its image averaged over ``factor``² blocks (:func:`downscale`): a
+    position ``p`` moves to ``(p + ½)/factor − ½``; depths stay."""
+    cx, cy = camera.principal
+    return Camera(
+        camera.rotation,
+        camera.translation,
+        kind=camera.kind,  # type: ignore[arg-type]
+        scale=camera.scale / factor,
+        size=(shape[1], shape[0]),
+        principal=((cx + 0.5) / factor - 0.5, (cy + 0.5) / factor - 0.5),
+    )
+
+
+class _DrawingView:
+    """The drawing as the baker sees it, with the mesh in the drawing's camera frame.
+
+    Per vertex it keeps the pixel position and depth (orthographic: both are affine in the
+    model point, so they interpolate exactly) or the camera-frame point (pinhole), and the
+    smooth normal in camera axes; per pixel the colours and the mesh mask, as one float32
+    image, so that one bilinear lookup gives both, and the z-buffer.
+    """
+
+    def __init__(self, verts, tris, camera, img, depth, tol, min_cos, cos_ramp):
+        self.camera = camera
+        h, w = img.shape[:2]
+        self.source = np.empty((h, w, 4), dtype=np.float32)
+        self.source[..., :3] = img
+        self.source[..., 3] = np.isfinite(depth)
+        self.depth = np.ascontiguousarray(depth, dtype=np.float64).ravel()
+        self.tol, self.min_cos, self.cos_ramp = float(tol), float(min_cos), float(cos_ramp)
+
+    def surface_data(self, verts, tris) -> Float[np.ndarray, "V 6"]:
+        """Per vertex: pixel position and depth (orthographic: both affine in the model point,
+        so they interpolate exactly) or the camera-frame point (pinhole); then the smooth
+        normal in camera axes."""
+        camera = self.camera
+        cam = camera.to_camera(verts)
+        if camera.kind == "ortho":
+            cam[:, :2] = camera.scale * cam[:, :2] + np.asarray(camera.principal)
+        normals = vertex_normals(verts, tris) @ camera.rotation.T
+        return np.concatenate([cam, normals], axis=1)
+
+    def sample(
+        self, layout, look: _Pass, lo: int, select: Bool[np.ndarray, " n"]
+    ) -> tuple[Float[np.ndarray, " n"], Int[np.ndarray, " k"], Float[np.ndarray, "3 k"]]:
+        """For the texels ``lo + i`` (triangle order) with ``select[i]``: the drawing's weight
+        (0 where it does not see the point, and for the others), which texels (``i``) have a
+        weight above 0, and the drawing's colour at those."""
+        weight = np.zeros(select.size)
+        pos = np.flatnonzero(select)
+        blend = layout.evaluate(look.coefficients, lo, pos)
+        camera = self.camera
+        width, height = camera.size
+        z, normal = blend[2], blend[3:]
+        length = np.sqrt(normal[0] * normal[0] + normal[1] * normal[1] + normal[2] * normal[2])
+        if camera.kind == "ortho":
+            x, y = blend[0], blend[1]
+            dot = -normal[2]
+        else:
+            ahead = z > 0
+            with np.errstate(divide="ignore", invalid="ignore"):
+                x = np.where(ahead, camera.scale * blend[0] / z + camera.principal[0], np.nan)
+                y = np.where(ahead, camera.scale * blend[1] / z + camera.principal[1], np.nan)
+            # The direction to the camera is −p/|p| in its own frame.
+            p = blend[:3]
+            distance = np.sqrt(p[0] * p[0] + p[1] * p[1] + p[2] * p[2])
+            dot = -(normal[0] * p[0] + normal[1] * p[1] + normal[2] * p[2])
+            dot /= np.maximum(distance, 1e-300)
+        # The occlusion test of render.points_visible: the z-buffer at the nearest pixel is no
+        # more than `tol` nearer than the point.
+        cx, cy = (
+            (x, y)
+            if camera.kind == "ortho"
+            else (np.nan_to_num(x, nan=-1.0), np.nan_to_num(y, nan=-1.0))
+        )
+        col = np.rint(cx).astype(np.intp)
+        row = np.rint(cy).astype(np.intp)
+        # On the image, rint(x) >= 0 already; rint(w − ½) may round up to w.
+        seen = on_image(x, y, (height, width)) & (col < width) & (row < height) & (z > 0)
+        np.clip(col, 0, width - 1, out=col)
+        np.clip(row, 0, height - 1, out=row)
+        row *= width
+        row += col
+        seen &= self.depth[row] >= z - self.tol
+        cosine = np.divide(dot, length, out=np.zeros_like(dot), where=length > 0)
+        angle = _angle_weight(cosine, self.min_cos, self.cos_ramp)
+        shown = np.flatnonzero(seen & (angle > 0))
+        sampled = remap(self.source, x[shown], y[shown])
+        # Near the silhouette a bilinear lookup mixes in the paper around the head; a point
+        # only counts as seen when all four pixels it blends show the mesh.
+        on_mesh = np.flatnonzero(sampled[:, 3] > 1.0 - 1e-6)
+        keep = shown[on_mesh]
+        weight[pos[keep]] = angle[keep]
+        return weight, pos[keep], sampled[on_mesh, :3].T.astype(np.float64)

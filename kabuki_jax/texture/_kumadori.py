@@ -36,9 +36,9 @@ from ._texels import (
     check_size,
     check_uvs,
     check_vertices,
-    dilate_texture,
-    sample_image,
-    texel_surface,
+    on_image,
+    remap,
+    texel_layout,
 )
 
 __all__ = [
@@ -458,13 +458,19 @@ def bake_kumadori(
         raise ValueError(f"`dilate` should be a non-negative integer, got {dilate!r}")
     out = _base_texture(base, size)
 
-    texels = texel_surface(tris, uv, size)
-    inside = texels.interpolate(np.asarray(kumadori.region, np.float64), tris)
-    painted = np.flatnonzero(inside > 0)
-    sub = texels.subset(painted)
+    layout = texel_layout(tris, uv, size)
+    region = np.asarray(kumadori.region, np.float64)
+    # Only triangles with a corner in the region get any make-up.
+    touched = np.flatnonzero(np.any(region[tris] > 0, axis=1)[layout.face])
+    blend = layout.evaluate(layout.coefficients(np.column_stack([region, verts]), tris), 0, touched)
+    painted = np.flatnonzero(blend[0] > 0)
+    inside = blend[0, painted]
     dtype = kumadori.targets.dtype
-    pixels = np.asarray(kumadori(jnp.asarray(sub.interpolate(verts, tris), dtype)), np.float64)
-    colour, on_image = sample_image(img, pixels)
+    points = np.ascontiguousarray(blend[1:, painted].T)
+    pixels = np.asarray(kumadori(jnp.asarray(points, dtype)), np.float64)
+    x, y = pixels[:, 0], pixels[:, 1]
+    shown = on_image(x, y, img.shape[:2])
+    colour = remap(img.astype(np.float32), x, y).astype(np.float64)
     if white_transparent:
         scale = np.maximum(paper, 1.0)
         strength = np.clip(np.max((paper - colour) / scale, axis=1), 0.0, 1.0)
@@ -475,13 +481,10 @@ def bake_kumadori(
         alpha = np.clip((strength - threshold) / (opaque - threshold), 0.0, 1.0)
     else:
         ink, alpha = colour, np.ones(len(colour))
-    alpha = alpha * np.clip(inside[painted], 0.0, 1.0) * on_image
+    alpha = alpha * np.clip(inside, 0.0, 1.0) * shown
     flat = out.reshape(-1, 3)
-    index = texels.flat[painted]
+    index = layout.flat[touched[painted]]
     flat[index] = (1.0 - alpha[:, None]) * flat[index] + alpha[:, None] * ink
     # Re-bleed the islands' edges from the painted texture, so that seams carry the make-up.
-    covered = texels.mask
-    bled, grown = dilate_texture(out, covered, dilate)
-    band = grown & ~covered
-    out[band] = bled[band]
+    layout.bleed(dilate).apply(flat.T)
     return np.clip(np.rint(out), 0, 255).astype(np.uint8)
