@@ -12,9 +12,11 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+import texture_reference as reference
 import trimesh
 from PIL import Image
 
+from kabuki_jax import demo
 from kabuki_jax.camera import Pose, project, view_depth
 from kabuki_jax.face import load_head
 from kabuki_jax.io import ExtraPoint, FeaturePoints
@@ -30,6 +32,7 @@ from kabuki_jax.texture import (
     map_kumadori,
     texel_surface,
 )
+from kabuki_jax.texture._texels import area_factor, dilate_texture
 
 SIZE = 256
 DRAWING = (400, 400)
@@ -821,3 +824,170 @@ def test_silhouette_ink_stays_off_surfaces_seen_edge_on(verts, head, yaw):
     # … with it, none of it does.
     assert not np.any(dark[edge_on])
     assert np.all(baked.weight.ravel()[surface.flat][edge_on] < 0.05)
+
+
+# --- the fast bakers against the original ones ----------------------------------------------
+
+
+def _edge_texels(texels) -> np.ndarray:
+    """(S, S) bool: texels whose 3 × 3 neighbourhood holds another triangle or the background
+    (where rounding may move a texel centre from one triangle, or from outside, to another)."""
+    tri = texels.scatter(texels.face, -1)
+    padded = np.pad(tri, 1, constant_values=-2)
+    s = tri.shape[0]
+    edge = np.zeros(tri.shape, bool)
+    for dy in (0, 1, 2):
+        for dx in (0, 1, 2):
+            edge |= padded[dy : dy + s, dx : dx + s] != tri
+    return edge
+
+
+def _assert_matches_reference(new, old, size, head):
+    """Within one intensity level away from triangle edges; masks and weights alike."""
+    interior = ~_edge_texels(reference.Texels(head.faces, head.uvs.astype(np.float64), size))
+    assert interior.sum() > 0.5 * size * size
+    diff = np.abs(new.texture.astype(int) - old["texture"].astype(int)).max(axis=2)
+    assert diff[interior].max() <= 1
+    assert np.mean(diff > 0) < 1e-3
+    for name in ("weight", "mirror_weight"):
+        np.testing.assert_allclose(getattr(new, name)[interior], old[name][interior], atol=1e-5)
+    for name in ("coverage", "filled", "mirrored"):
+        np.testing.assert_array_equal(getattr(new, name)[interior], old[name][interior])
+    np.testing.assert_array_equal(new.visible, old["visible"])
+
+
+@pytest.mark.parametrize(
+    "view, size, options",
+    [
+        ("three_quarter", 512, {}),
+        ("profile", 256, {"fill": "skin"}),
+        ("front", 256, {"min_cos": 0.0, "cos_ramp": 0.0, "dilate": 7}),
+    ],
+)
+def test_bake_matches_the_original_bake_on_the_demo(head, view, size, options):
+    drawing = demo.draw_kabuki(view, size=(300, 400))
+    verts = np.asarray(drawing.vertices, np.float64)
+    args = (verts, head.faces, head.uvs, drawing.pose, drawing.image)
+    new = bake_drawing_texture(*args, size=size, **options)
+    old = reference.bake_drawing_texture(*args, size=size, mirror=head.mirror, **options)
+    _save(f"demo_{view}_{size}", new.texture)
+    assert new.image_factor == 1
+    assert new.coverage.sum() > 0.05 * new.coverage.size
+    _assert_matches_reference(new, old, size, head)
+
+
+def test_bake_matches_the_original_bake_in_perspective(verts, head, known_texture):
+    pose = Pose.from_yaw_pitch_roll(
+        -50.0, 15.0, 5.0, t=(200.0, 220.0), scale=1500.0, focal=500.0, principal_point=(210, 190)
+    )
+    image = render(
+        verts, head.faces, camera_from_pose(pose, DRAWING), uvs=head.uvs, texture=known_texture,
+        ambient=1.0,
+    )  # fmt: skip
+    args = (verts, head.faces, head.uvs, pose, image)
+    new = bake_drawing_texture(*args, size=SIZE)
+    old = reference.bake_drawing_texture(*args, size=SIZE, mirror=head.mirror)
+    assert new.mirrored.sum() > 1000
+    _assert_matches_reference(new, old, SIZE, head)
+
+
+def test_kumadori_matches_the_original_compositing(verts, head, multilevel, front_bake):
+    makeup = _smooth_makeup()
+    cv2.circle(makeup, (250, 240), 50, (255, 255, 255), -1)
+    cv2.line(makeup, (150, 150), (350, 330), (20, 30, 200), 7)
+    for transparent in (True, False):
+        base = front_bake[2].texture
+        args = (verts, head.faces, head.uvs, multilevel, makeup)
+        new = bake_kumadori(*args, base=base, white_transparent=transparent, size=SIZE)
+        old = reference.bake_kumadori(*args, base=base, white_transparent=transparent, size=SIZE)
+        interior = ~_edge_texels(reference.Texels(head.faces, head.uvs.astype(float), SIZE))
+        diff = np.abs(new.astype(int) - old.astype(int)).max(axis=2)
+        assert np.any(new != base)
+        assert diff[interior].max() <= 1 and np.mean(diff > 0) < 1e-3
+
+
+def test_seam_bleeding_matches_the_filter_formulation():
+    rng = np.random.default_rng(5)
+    known = cv2.dilate((rng.random((96, 96)) > 0.995).astype(np.uint8), np.ones((5, 5))) > 0
+    texture = rng.uniform(0, 255, (96, 96, 3)).astype(np.float32)
+    texture[~known] = -1000.0  # unknown values must never leak in
+    for steps in (0, 1, 3, 40):
+        got, grown = dilate_texture(texture, known, steps)
+        want, want_grown = reference.dilate_texture(texture, known, steps)
+        np.testing.assert_array_equal(grown, want_grown)
+        np.testing.assert_allclose(got, want, rtol=1e-5, atol=1e-3)
+    assert want_grown.all() and not known.all()
+
+
+# --- large prints ---------------------------------------------------------------------------
+
+
+def test_area_factor_reads_the_footprint():
+    """Two triangles covering the whole UV square, drawn over 1000 × 600 pixels: √(600000 px /
+    64² texels) ≈ 12.1 pixels per texel, so a 64² texture needs the print only 3× smaller
+    (4 pixels per texel kept), a 256² one not at all."""
+    uvs = np.array([[0.0, 0.0], [1.0, 0.0], [1.0, 1.0], [0.0, 1.0]])
+    tris = np.array([[0, 1, 2], [0, 2, 3]])
+    pixels = uvs * [1000.0, 600.0]
+    assert area_factor(pixels[tris], uvs[tris], 64) == 3
+    assert area_factor(pixels[tris], uvs[tris], 16) == 12
+    assert area_factor(pixels[tris], uvs[tris], 256) == 1
+    # Triangles the image does not show (NaN corners) do not count; none at all: no factor.
+    hidden = pixels[tris].copy()
+    hidden[1] = np.nan
+    assert area_factor(hidden, uvs[tris], 64) == 3
+    assert area_factor(np.full((2, 3, 2), np.nan), uvs[tris], 64) == 1
+
+
+def test_large_print_is_averaged_down_before_baking(verts, head, known_texture):
+    """A drawing scanned 16× larger (6400² pixels) for a 64² texture: it is averaged down to
+    what the texture can use, the result is the bake of that smaller print, and the bake never
+    holds a full-resolution float copy of it."""
+    import tracemalloc
+
+    pose, small = _drawing(verts, head, known_texture, 30.0)
+    k = 16
+    big = cv2.resize(small, None, fx=k, fy=k, interpolation=cv2.INTER_NEAREST)
+    big_pose = Pose.from_yaw_pitch_roll(
+        30.0, 0.0, 0.0, t=(k * 200.0 + (k - 1) / 2, k * 220.0 + (k - 1) / 2), scale=1500.0 * k
+    )
+    tracemalloc.start()
+    try:
+        baked = bake_drawing_texture(verts, head.faces, head.uvs, big_pose, big, size=64)
+        peak = tracemalloc.get_traced_memory()[1]
+    finally:
+        tracemalloc.stop()
+    assert big.nbytes > 100e6 and peak < 0.25 * big.nbytes
+    factor = baked.image_factor
+    assert 16 <= factor <= 64
+    # The same bake from the print averaged by hand, with the pose moved to match.
+    h, w = big.shape[0] // factor, big.shape[1] // factor
+    by_hand = cv2.resize(big[: h * factor, : w * factor], (w, h), interpolation=cv2.INTER_AREA)
+    scale = lambda p: (p + 0.5) / factor - 0.5
+    hand_pose = Pose.from_yaw_pitch_roll(
+        30.0, 0.0, 0.0, t=scale(np.array([k * 200.0 + (k - 1) / 2, k * 220.0 + (k - 1) / 2])),
+        scale=1500.0 * k / factor,
+    )  # fmt: skip
+    expected = bake_drawing_texture(verts, head.faces, head.uvs, hand_pose, by_hand, size=64)
+    assert expected.image_factor == 1
+    diff = np.abs(baked.texture.astype(int) - expected.texture.astype(int))
+    assert diff.max() <= 1
+    # And it is still the drawing: the small original baked at 64² agrees where both see it.
+    original = bake_drawing_texture(verts, head.faces, head.uvs, pose, small, size=64)
+    seen = original.coverage & baked.coverage
+    assert seen.sum() > 300
+    err = np.abs(baked.texture.astype(float) - original.texture.astype(float))[seen]
+    assert err.mean() < 6.0
+    _save("baked_large_print_64", baked.texture)
+
+
+def test_texel_layouts_are_kept_and_read_only(head):
+    first = texel_surface(head.faces, head.uvs, 96)
+    again = texel_surface(head.faces.copy(), head.uvs.copy(), 96)
+    assert again is first
+    assert texel_surface(head.faces, head.uvs, 97) is not first
+    with pytest.raises(ValueError, match="read-only"):
+        first.flat[0] = 1
+    # A different layout is a different entry, not a stale one.
+    shifted = texel_surface(head.faces, np.clip(head.uvs * 0.5, 0, 1), 96)
+    assert shifted.flat.size < first.flat.size
