@@ -128,18 +128,18 @@ def _is_number(value) -> bool:
     )
 
 
-def _front_faces(vertices: np.ndarray, faces: np.ndarray, camera) -> np.ndarray:
-    """(F,) bool: triangles whose projected corners run counter-clockwise (seen from outside).
+def _front_faces(pix: np.ndarray, depth: np.ndarray, faces: np.ndarray, kind: str) -> np.ndarray:
+    """(F,) bool: triangles whose projected corners (vertex pixels and depths from
+    ``camera.project``) run counter-clockwise (seen from outside).
 
     Image y points down, so a front face has a negative signed pixel area — the renderer's own
     test; perspective triangles reaching behind the camera count as not front-facing.
     """
-    pix, depth = camera.project(vertices)
     tri = pix[faces]
     e1, e2 = tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0]
     area2 = e1[:, 0] * e2[:, 1] - e2[:, 0] * e1[:, 1]
     front = np.nan_to_num(area2, nan=0.0) < 0
-    if camera.kind == "perspective":
+    if kind == "perspective":
         front &= np.all(depth[faces] > 0, axis=1)
     return front
 
@@ -269,19 +269,22 @@ def bake_drawing_texture(
 
     layout = texel_layout(tris, uv, size)
     camera = camera_from_pose(pose, (img.shape[1], img.shape[0]))
-    factor = area_factor(camera.project(verts)[0][tris], uv[tris], size)
+    pixels, corner_depth = camera.project(verts)
+    factor = area_factor(pixels[tris], uv[tris], size)
     if factor > 1:
         img = downscale(img, factor)
         camera = _shrunk(camera, factor, img.shape)
+        pixels, corner_depth = camera.project(verts)
     screen = screen_triangles(verts, tris, camera)
     depth = _depth_buffer(screen, camera)
     view = _DrawingView(verts, tris, camera, img, depth, occlusion_tol, min_cos, cos_ramp)
-    front = _front_faces(verts, tris, camera)
+    front = _front_faces(pixels, corner_depth, tris, camera.kind)
     # The mirror image of a triangle is wound the other way round; swapping two corners makes
     # its front-facing test read as the original's.
     mirror_front = None
     if mirror_map is not None:
-        mirror_front = _front_faces(verts, mirror_map[tris][:, [0, 2, 1]], camera)
+        mirror_tris = mirror_map[tris][:, [0, 2, 1]]
+        mirror_front = _front_faces(pixels, corner_depth, mirror_tris, camera.kind)
 
     surface_data = view.surface_data(verts, tris)
     direct = _Pass(layout.coefficients(surface_data, tris), front)
@@ -421,47 +424,50 @@ class _DrawingView:
         weight above 0, and the drawing's colour at those."""
         weight = np.zeros(select.size)
         pos = np.flatnonzero(select)
-        blend = layout.evaluate(look.coefficients, lo, pos)
         camera = self.camera
         width, height = camera.size
-        z, normal = blend[2], blend[3:]
-        length = np.sqrt(normal[0] * normal[0] + normal[1] * normal[1] + normal[2] * normal[2])
+        point = layout.evaluate(look.coefficients[:, :3], lo, pos)
+        z = point[2]
         if camera.kind == "ortho":
-            x, y = blend[0], blend[1]
-            dot = -normal[2]
+            x, y = point[0], point[1]
+            cx, cy = x, y
         else:
             ahead = z > 0
             with np.errstate(divide="ignore", invalid="ignore"):
-                x = np.where(ahead, camera.scale * blend[0] / z + camera.principal[0], np.nan)
-                y = np.where(ahead, camera.scale * blend[1] / z + camera.principal[1], np.nan)
-            # The direction to the camera is −p/|p| in its own frame.
-            p = blend[:3]
-            distance = np.sqrt(p[0] * p[0] + p[1] * p[1] + p[2] * p[2])
-            dot = -(normal[0] * p[0] + normal[1] * p[1] + normal[2] * p[2])
-            dot /= np.maximum(distance, 1e-300)
+                x = np.where(ahead, camera.scale * point[0] / z + camera.principal[0], np.nan)
+                y = np.where(ahead, camera.scale * point[1] / z + camera.principal[1], np.nan)
+            cx, cy = np.nan_to_num(x, nan=-1.0), np.nan_to_num(y, nan=-1.0)
         # The occlusion test of render.points_visible: the z-buffer at the nearest pixel is no
-        # more than `tol` nearer than the point.
-        cx, cy = (
-            (x, y)
-            if camera.kind == "ortho"
-            else (np.nan_to_num(x, nan=-1.0), np.nan_to_num(y, nan=-1.0))
-        )
+        # more than `tol` nearer than the point. On the image, rint(x) >= 0 already, but
+        # rint(w − ½) may round up to w.
         col = np.rint(cx).astype(np.intp)
         row = np.rint(cy).astype(np.intp)
-        # On the image, rint(x) >= 0 already; rint(w − ½) may round up to w.
         seen = on_image(x, y, (height, width)) & (col < width) & (row < height) & (z > 0)
         np.clip(col, 0, width - 1, out=col)
         np.clip(row, 0, height - 1, out=row)
         row *= width
         row += col
         seen &= self.depth[row] >= z - self.tol
+        seen = np.flatnonzero(seen)
+        # The view angle, only where the drawing shows the point at all.
+        normal = layout.evaluate(look.coefficients[:, 3:], lo, pos[seen])
+        length = np.sqrt(normal[0] * normal[0] + normal[1] * normal[1] + normal[2] * normal[2])
+        if camera.kind == "ortho":
+            dot = -normal[2]
+        else:
+            # The direction to the camera is −p/|p| in its own frame.
+            p = point[:, seen]
+            distance = np.sqrt(p[0] * p[0] + p[1] * p[1] + p[2] * p[2])
+            dot = -(normal[0] * p[0] + normal[1] * p[1] + normal[2] * p[2])
+            dot /= np.maximum(distance, 1e-300)
         cosine = np.divide(dot, length, out=np.zeros_like(dot), where=length > 0)
         angle = _angle_weight(cosine, self.min_cos, self.cos_ramp)
-        shown = np.flatnonzero(seen & (angle > 0))
+        weighted = np.flatnonzero(angle > 0)
+        shown = seen[weighted]
         sampled = remap(self.source, x[shown], y[shown])
         # Near the silhouette a bilinear lookup mixes in the paper around the head; a point
         # only counts as seen when all four pixels it blends show the mesh.
         on_mesh = np.flatnonzero(sampled[:, 3] > 1.0 - 1e-6)
-        keep = shown[on_mesh]
-        weight[pos[keep]] = angle[keep]
-        return weight, pos[keep], sampled[on_mesh, :3].T.astype(np.float64)
+        keep = pos[shown[on_mesh]]
+        weight[keep] = angle[weighted[on_mesh]]
+        return weight, keep, sampled[on_mesh, :3].T.astype(np.float64)

@@ -8,6 +8,7 @@ Texture layout (the head's, and that of glTF/OBJ viewers after their usual flip)
 
 from __future__ import annotations
 
+import dataclasses
 import hashlib
 import itertools
 import threading
@@ -135,7 +136,8 @@ def interpolate(per_vertex: np.ndarray, ids: np.ndarray, bary: np.ndarray) -> np
     return out
 
 
-class BleedPlan(eqx.Module):
+@dataclasses.dataclass(frozen=True, eq=False)
+class BleedPlan:
     """Seam bleeding of one mask, precomputed: the rings of texels each step adds.
 
     Ring ``k`` lists the texels (flat indices) that step ``k`` of :func:`dilate_texture` gives
@@ -188,8 +190,11 @@ def bleed_plan(known: Bool[np.ndarray, "s s"], steps: int) -> BleedPlan:
     return BleedPlan(tuple(targets), tuple(neighbours), tuple(weights))
 
 
-class TexelLayout(eqx.Module):
-    """Everything a baker needs of a UV layout at one texture size, computed once.
+@dataclasses.dataclass(frozen=True, eq=False)
+class TexelLayout:
+    """Everything a baker needs of a UV layout at one texture size, computed once (a plain
+    frozen dataclass: the bakers call its methods per chunk, and an ``eqx.Module`` method
+    lookup costs about 0.1 ms).
 
     The covered texels are kept in triangle order: the texels of triangle ``f`` are the run
     ``start[f]:start[f + 1]``. On a triangle every barycentric blend is an affine function of
