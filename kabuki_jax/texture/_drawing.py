@@ -18,6 +18,7 @@ from __future__ import annotations
 import functools
 from typing import Literal
 
+import cv2
 import equinox as eqx
 import numpy as np
 from jaxtyping import Bool, Float, Float32, Int, UInt8
@@ -291,49 +292,50 @@ def bake_drawing_texture(
     mirrored = None
     if mirror_map is not None:
         mirrored = _Pass(layout.coefficients(surface_data, mirror_map[tris]), mirror_front)
-    # Per texel in triangle order, one contiguous row per channel while baking.
-    count = layout.flat.size
-    weight = np.empty(count)
-    mirror_weight = np.zeros(count)
-    colour = np.empty((3, count))
+    # Texture planes (one contiguous row per channel), written a chunk of texels at a time.
+    texels = size * size
+    tex = np.empty((3, texels), dtype=np.float32)
+    for plane, background in zip(tex, skin, strict=True):
+        plane[...] = background
+    weight = np.zeros(texels, dtype=np.float32)
+    mirror_weight = np.zeros(texels, dtype=np.float32)
+    seen = np.zeros(texels, dtype=bool)
+    mostly_mirror = np.zeros(texels, dtype=bool)
     skin_col = skin[:, None]
     for f0, f1 in layout.chunks:
         lo, hi = layout.start[f0], layout.start[f1]
-        face = layout.face[lo:hi]
+        face, flat = layout.face[lo:hi], layout.flat[lo:hi]
         w, shown, drawn = view.sample(layout, direct, lo, direct.facing[face])
         # colour = w·drawing + (1 − w)·fill, fill = m·mirror + (1 − m)·skin (only where w < 1)
-        fill = colour[:, lo:hi]
-        fill[...] = skin_col
+        fill = np.repeat(skin_col, hi - lo, axis=1)
         if mirrored is not None:
             m_w, m_shown, m_drawn = view.sample(
                 layout, mirrored, lo, mirrored.facing[face] & (w < 1.0)
             )
             m = m_w[m_shown]
             fill[:, m_shown] = m * m_drawn + (1.0 - m) * skin_col
-            mirror_weight[lo:hi] = m_w
+            mirror_weight[flat] = m_w
+            mostly_mirror[flat] = m_w >= 0.5
         d = w[shown]
         fill[:, shown] = d * drawn + (1.0 - d) * fill[:, shown]
-        weight[lo:hi] = w
-    tex = np.empty((3, size * size), dtype=np.float32)
-    for plane, value, background in zip(tex, colour, skin, strict=True):
-        plane[...] = background
-        plane[layout.flat] = value
-    weight = layout.scatter(weight)
-    mirror_weight = layout.scatter(mirror_weight)
+        for plane, value in zip(tex, fill, strict=True):
+            plane[flat] = value
+        weight[flat] = w
+        seen[flat] = w >= 0.5
     layout.bleed(dilate).apply(tex)
-    np.rint(tex, out=tex)
-    np.clip(tex, 0, 255, out=tex)
-    out = np.ascontiguousarray(tex.astype(np.uint8).T).reshape(size, size, 3)
-    seen = weight >= 0.5
+    # Rounded to the nearest level (ties to even, as np.rint) and saturated, in one pass; the
+    # colours are never negative, so the absolute value changes nothing.
+    out = cv2.convertScaleAbs(cv2.merge([plane.reshape(size, size) for plane in tex]))
+    seen = seen.reshape(size, size)
     filled = layout.mask & ~seen
     return DrawingTexture(
         texture=out,
         visible=_visible_vertices(verts, tris, screen, depth, camera, float(occlusion_tol)),
-        weight=weight.astype(np.float32),
-        mirror_weight=mirror_weight.astype(np.float32),
+        weight=weight.reshape(size, size),
+        mirror_weight=mirror_weight.reshape(size, size),
         coverage=seen,
         filled=filled,
-        mirrored=filled & (mirror_weight >= 0.5),
+        mirrored=filled & mostly_mirror.reshape(size, size),
         image_factor=factor,
     )
 
