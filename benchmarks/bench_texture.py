@@ -44,6 +44,37 @@ OUT = pathlib.Path(__file__).with_name("RESULTS_texture.md")
 PRINTS = ROOT.parent / "shared" / "data" / "prints"
 SIZES = (256, 512, 1024)
 REPEATS = int(os.environ.get("BENCH_REPEATS", "5"))
+NOTES = """## Notes
+
+- **Equivalence.** The textures equal the original ones to within one level everywhere (the
+  'differ by 1' texels are rounding of the seam bleeding's mean); the masks, weights and
+  visible vertices agree too (`tests/test_texture.py::test_*_matches_the_original_*`).
+- **Target (≤ 100 ms per 1024² bake on this CPU).** Read the CPU columns: with the other
+  engineers' jobs on both cores, even a single-threaded process's CPU time is inflated
+  (shared caches, memory bandwidth): the old baker took 0.76 s wall for the demo at 1024² on
+  this machine before the load rose (load average ≈ 3), and 1.1–1.2 s CPU in these runs
+  (load average ≈ 10). At the measured old/new ratio of about 8× that projects to roughly
+  95–100 ms on a quiet machine: at the target, not clearly under it, and a projection, not a
+  measurement. What remains is per-texel NumPy work (about 380k texel lookups per 1024² bake
+  of the ¾ view, kept in float64 so that bilinear positions round exactly as before; float32
+  would move about 0.5% of them across OpenCV's 1/32-pixel interpolation steps) plus the
+  fixed per-drawing costs in the table above.
+- **Where the speed comes from.** The UV layout of a head at a texture size (texel →
+  triangle, barycentrics, seam-bleeding rings) is computed once and kept; per drawing, every
+  per-vertex quantity becomes three coefficients per triangle, affine in the texel's column
+  and row, evaluated a few thousand texels at a time in long contiguous rows; only texels of
+  triangles facing the camera are looked up, the view angle only where the z-buffer shows
+  the point, the mirror only where the drawing's own weight is below 1; colour and mesh mask
+  come from one four-channel remap; the drawing's z-buffer skips the per-pixel barycentrics.
+- **Kumadori.** The compositing itself is now a small part: the make-up map (the engine's
+  MRBF, `kabuki_jax.rbf`) evaluated at every painted texel takes most of the time, as the
+  notes column shows. A faster MRBF evaluation belongs to the engine.
+- **Large prints.** The drawing is averaged down (INTER_AREA, whole pixel blocks) to about 4
+  pixels per texel over half of the texture before it is sampled; a 64² texture from a
+  20,000-pixel print then costs about as much as reading the print once. The old baker
+  converted the whole print to float32 and rasterised the head at full resolution (≈ 40
+  bytes a pixel), hence ≈ 20 GB for 20,000²; it was not run there.
+"""
 
 
 def fitted_print(head):
@@ -176,6 +207,37 @@ def large_rows(head, drawing) -> list[str]:
     return rows
 
 
+def fixed_costs(head, drawing) -> list[str]:
+    """Per-drawing work that does not grow with the texture (demo drawing, 600 × 800)."""
+    from kabuki_jax.render import camera_from_pose
+    from kabuki_jax.render._raster import screen_triangles
+    from kabuki_jax.texture._drawing import _depth_buffer
+
+    verts = np.asarray(drawing.vertices, np.float64)
+    tris = head.faces.astype(np.int64)
+    size = (drawing.image.shape[1], drawing.image.shape[0])
+    camera = camera_from_pose(drawing.pose, size)
+    screen = screen_triangles(verts, tris, camera)
+    parts = {
+        "camera_from_pose (JAX, eager)": lambda: camera_from_pose(drawing.pose, size),
+        "z-buffer of the drawing (the renderer's scanline pass)": lambda: _depth_buffer(
+            screen, camera
+        ),
+    }
+    rows = []
+    for name, fn in parts.items():
+        fn()
+        best = min(_cpu(fn) for _ in range(REPEATS))
+        rows.append(f"| {name} | {1e3 * best:.1f} |")
+    return rows
+
+
+def _cpu(fn) -> float:
+    start = time.process_time()
+    fn()
+    return time.process_time() - start
+
+
 def main() -> None:
     head = load_head()
     drawing = demo.draw_kabuki("three_quarter")
@@ -198,6 +260,7 @@ def main() -> None:
         rows.append("| Sharaku print | – | – | – | – | – | – | – | not in ../shared/data/prints |")
     rows += kumadori_rows(head, drawing)
     large = large_rows(head, drawing)
+    fixed = fixed_costs(head, drawing)
     text = "\n".join(
         [
             "# Texture baking: vectorised bakers against the originals",
@@ -223,6 +286,13 @@ def main() -> None:
             "| --- | --- | --- | --- | --- | --- |",
             *large,
             "",
+            "## Per-drawing work that does not grow with the texture (CPU ms, best)",
+            "",
+            "| part | CPU (ms) |",
+            "| --- | --- |",
+            *fixed,
+            "",
+            NOTES,
         ]
     )
     OUT.write_text(text)
