@@ -56,8 +56,9 @@ NOTES = """## Notes
   (load average ≈ 10). At the measured old/new ratio of about 8× that projects to roughly
   95–100 ms on a quiet machine: at the target, not clearly under it, and a projection, not a
   measurement. What remains is per-texel NumPy work (about 380k texel lookups per 1024² bake
-  of the ¾ view, kept in float64 so that bilinear positions round exactly as before; float32
-  would move about 0.5% of them across OpenCV's 1/32-pixel interpolation steps) plus the
+  of the ¾ view, kept in float64 so that bilinear positions round exactly as before; in
+  float32, 0.14% of the demo's texels move across one of OpenCV's 1/32-pixel interpolation
+  steps, up to several levels at an ink edge) plus the
   fixed per-drawing costs in the table above.
 - **Where the speed comes from.** The UV layout of a head at a texture size (texel →
   triangle, barycentrics, seam-bleeding rings) is computed once and kept; per drawing, every
