@@ -199,6 +199,15 @@ def bake_drawing_texture(
     goes to the fill: the mirror image's sample, weighted the same way by its own view angle,
     over skin colour.
 
+    A drawing far larger than the texture can use (a high-resolution scan baked into a small
+    texture) is first averaged over whole ``k × k`` pixel blocks (OpenCV's INTER_AREA), with
+    ``k`` chosen from the head's projected footprint so that about 4 drawing pixels per texel
+    remain over half of the texture (see ``DrawingTexture.image_factor``); point-sampling the
+    full scan would alias, and cost time and memory in the scan's size.
+
+    The texture layout of ``faces``, ``uvs`` at ``size`` is computed once and kept for the
+    next bake of the same head (a few layouts, keyed by the arrays' contents).
+
     Parameters
     ----------
     vertices, faces, uvs
