@@ -435,3 +435,110 @@ def test_kernel_resolution():
     np.testing.assert_allclose(float(k(jnp.asarray(1.0), jnp.asarray(2.0))), np.exp(-0.5))
     with pytest.raises(ValueError, match="kernel"):
         rbf.resolve_kernel(3)
+
+
+# ----------------------------------------------------------------------------- eigh path
+
+
+def _symmetric_problem(dtype):
+    rng = np.random.default_rng(11)
+    x = rng.uniform(size=(40, 2))
+    y = np.c_[np.sin(3 * x[:, 0]) + x[:, 1], np.cos(2 * x[:, 1])] + 0.01 * rng.normal(size=(40, 2))
+    H = np_design("gaussian", x, x, np.full(len(x), 0.4))
+    return H.astype(dtype), y.astype(dtype)
+
+
+@pytest.mark.parametrize("ridge", ["gcv", "global_ridge", "loocv", 1e-4])
+def test_eigh_path_matches_svd_path_float64(ridge):
+    H, y = _symmetric_problem(np.float64)
+    by_svd = rbf.ridge_solve(jnp.asarray(H), jnp.asarray(y), ridge=ridge)
+    by_eigh = rbf.ridge_solve(jnp.asarray(H), jnp.asarray(y), ridge=ridge, symmetric=True)
+    np.testing.assert_allclose(float(by_eigh.lam), float(by_svd.lam), rtol=1e-6)
+    for field in ("score", "gcv", "loocv", "gamma"):
+        np.testing.assert_allclose(
+            float(getattr(by_eigh, field)), float(getattr(by_svd, field)), rtol=1e-6
+        )
+    np.testing.assert_allclose(np.asarray(by_eigh.residual), np.asarray(by_svd.residual), atol=1e-7)
+    # and both against the normal equations in NumPy at the λ they chose
+    np.testing.assert_allclose(
+        np.asarray(by_eigh.residual), y - H @ np_ridge(H, y, float(by_eigh.lam)), atol=1e-9
+    )
+
+
+@pytest.mark.parametrize("ridge", ["gcv", 1e-3])
+def test_eigh_path_float32_is_as_accurate_as_svd_path(ridge):
+    H64, y64 = _symmetric_problem(np.float64)
+    H32, y32 = jnp.asarray(H64, jnp.float32), jnp.asarray(y64, jnp.float32)
+    by_svd = rbf.ridge_solve(H32, y32, ridge=ridge)
+    by_eigh = rbf.ridge_solve(H32, y32, ridge=ridge, symmetric=True)
+    assert by_eigh.weights.dtype == jnp.float32
+
+    # each float32 fit against the float64 normal equations at its own λ
+    def err(sol):
+        ref = y64 - H64 @ np_ridge(H64, y64, float(sol.lam))
+        return np.abs(np.asarray(sol.residual, np.float64) - ref).max()
+
+    assert err(by_eigh) <= 3.0 * err(by_svd) + 1e-6
+    np.testing.assert_allclose(float(by_eigh.gcv), float(by_svd.gcv), rtol=2e-2)
+
+
+def test_symmetric_requires_square_design(noisy):
+    x, y = noisy
+    H = np_design("gaussian", x, x[:10], np.full(10, 0.3))
+    with pytest.raises(ValueError, match="square"):
+        rbf.ridge_solve(jnp.asarray(H), jnp.asarray(y), symmetric=True)
+
+
+def test_common_radii_fit_uses_one_radius_and_matches_explicit_radius(franke289):
+    x, y = franke289
+    model = rbf.fit_multilevel(x, y, radii="common")
+    r0 = np.asarray(model.radii)[0]
+    D = np.sqrt(((x[:, None] - x[None]) ** 2).sum(-1))
+    np.testing.assert_allclose(r0, 0.5 * D.max(1).min(), rtol=1e-12)
+    assert bool(model.converged)
+    assert np.abs(np.asarray(model(x)) - y).max() <= 1e-8 * np.abs(y - y.mean()).max()
+    explicit = rbf.fit_multilevel(x, y, radii=float(r0[0]))
+    xq = grid(23)
+    np.testing.assert_allclose(np.asarray(explicit(xq)), np.asarray(model(xq)), atol=1e-12)
+    # the per-point SVD fit is a different, equally good interpolant
+    rms = np.linalg.norm(np.asarray(model(grid(40)))[:, 0] - franke(*grid(40).T)) / 40
+    assert rms < 3e-4
+
+
+def test_grad_with_common_radius_on_grid_is_finite_and_matches_fd():
+    """A square grid with one radius has many repeated eigenvalues; the JVP from the normal
+    equations never divides by their differences."""
+    x = grid(5)
+    y = np.sin(x[:, :1] * 3)
+    loss = lambda yy, beta: jnp.sum(
+        rbf.fit_multilevel(x, yy, kernel=PowerCauchy(beta), radii="common", ridge=1e-3,
+                           max_levels=3)(x + 0.1) ** 2
+    )  # fmt: skip
+    gy, gb = jax.grad(loss, argnums=(0, 1))(jnp.asarray(y), jnp.asarray(1.2))
+    assert np.all(np.isfinite(np.asarray(gy)))
+    np.testing.assert_allclose(
+        float(gb), float(_fd(lambda b: loss(jnp.asarray(y), b), 1.2, 1e-6)), rtol=1e-5
+    )
+    direction = jnp.asarray(np.random.default_rng(5).normal(size=y.shape))
+    np.testing.assert_allclose(
+        float(jnp.sum(gy * direction)),
+        float(_fd(lambda t: loss(jnp.asarray(y) + t * direction, 1.2), 0.0, 1e-6)),
+        rtol=1e-5,
+    )
+
+
+def test_grad_of_optimal_gcv_through_eigh_is_the_envelope_derivative(noisy):
+    x, y = noisy
+    score = lambda beta: rbf.fit_ridge(
+        x, y, kernel=PowerCauchy(beta), radii="common", ridge="gcv"
+    ).score[0]
+    g = float(jax.grad(score)(jnp.asarray(1.3)))
+    np.testing.assert_allclose(g, float(_fd(score, 1.3, 1e-4)), rtol=1e-3)
+
+
+def test_common_radius_errors():
+    x = np.random.default_rng(0).uniform(size=(6, 2))
+    with pytest.raises(ValueError, match="unknown `radii='same'`"):
+        rbf.fit_multilevel(x, np.ones(6), radii="same")
+    with pytest.raises(ValueError, match="radii"):
+        rbf.fit_multilevel(x, np.ones(6), radii=-1.0)

@@ -8,7 +8,9 @@ Orr's global-ridge re-estimation and leave-one-out cross-validation.
 Why the SVD: the normal equations (HᵀH + λI)W = HᵀY have cond(HᵀH) = cond(H)², which for wide
 kernels is far beyond float64. With H = U S Vᵀ the weights are W = V diag(s/(s² + λ)) UᵀY,
 and every criterion is a cheap O(p) function of λ once the SVD is known, so λ can be searched
-on a grid and refined without refactorising.
+on a grid and refined without refactorising. A symmetric H (centres at the data points with one
+common radius) is factorised by ``eigh`` instead, 2–3× cheaper: its eigendecomposition is an
+SVD up to signs, so the same formulas apply.
 """
 
 from __future__ import annotations
@@ -191,29 +193,48 @@ def _global_ridge(sp: _Spectrum, log_lo, log_hi, log_start, dtype):
 
 
 @jax.custom_jvp
-def _ridge_operator(H, lam, U, s, Vt):
-    """B = (HᵀH + λI)⁻¹ Hᵀ = V diag(s/(s² + λ)) Uᵀ, from the SVD of H.
+def _ridge_fit(H, Y, lam, U, s, Vt):
+    """W = (HᵀH + λI)⁻¹ HᵀY = V diag(s/(s² + λ)) UᵀY and the hat diagonal diag(HB), with
+    B = (HᵀH + λI)⁻¹ Hᵀ, from the SVD H = U S Vᵀ (or the eigendecomposition of a symmetric H,
+    in SVD form). Both cost O(n²k): B itself is never formed here.
 
     The derivative is taken from the normal equations, dB = A⁻¹[dHᵀ(I − HB) − Hᵀ dH B − dλ B],
-    with A⁻¹ = V diag(1/(s² + λ)) Vᵀ. Differentiating the SVD factors instead would divide by
-    s_i² − s_j², which is infinite for the repeated singular values that symmetric point sets
-    (grids, mirrored faces) produce. U, s, Vt are treated as constants.
+    with A⁻¹ = V diag(1/(s² + λ)) Vᵀ. Differentiating the SVD (or eigh) factors instead would
+    divide by s_i² − s_j², which is infinite for the repeated singular values that symmetric
+    point sets (grids, mirrored faces) produce. U, s, Vt are treated as constants.
     """
-    return (Vt.T * (s / (s * s + lam))[None, :]) @ U.T
+    g = s / (s * s + lam)
+    W = Vt.T @ (g[:, None] * (U.T @ Y))
+    # diag(H B) = Σ_k U_ik s_k g_k U_ik, because H B = U diag(s g) Uᵀ.
+    hb_diag = (U * U) @ (s * g)
+    return W, hb_diag
 
 
-@_ridge_operator.defjvp
-def _ridge_operator_jvp(primals, tangents):
-    H, lam, U, s, Vt = primals
-    dH, dlam, *_ = tangents
-    B = _ridge_operator(H, lam, U, s, Vt)
+@_ridge_fit.defjvp
+def _ridge_fit_jvp(primals, tangents):
+    H, Y, lam, U, s, Vt = primals
+    dH, dY, dlam, *_ = tangents
+    W, hb_diag = _ridge_fit(H, Y, lam, U, s, Vt)
+    g = s / (s * s + lam)
+    B = (Vt.T * g[None, :]) @ U.T
 
     def a_inv(Z):
         return Vt.T @ ((Vt @ Z) / (s * s + lam)[:, None])
 
     p = H.shape[0]
-    inner = dH.T @ (jnp.eye(p, dtype=H.dtype) - H @ B) - H.T @ (dH @ B) - dlam * B
-    return B, a_inv(inner)
+    dB = a_inv(dH.T @ (jnp.eye(p, dtype=H.dtype) - H @ B) - H.T @ (dH @ B) - dlam * B)
+    dW = dB @ Y + B @ dY
+    d_hb = jnp.sum(dH * B.T, axis=1) + jnp.sum(H * dB.T, axis=1)
+    return (W, hb_diag), (dW, d_hb)
+
+
+def _svd_form_eigh(H):
+    """The SVD of a symmetric H from its eigendecomposition H = Q Λ Qᵀ: s = |Λ|, V = Q and
+    U = Q sign(Λ). ``eigh`` is 2–3× cheaper than an SVD at the same size; the singular values
+    (and so every criterion) are the same numbers."""
+    lam, Q = jnp.linalg.eigh(H, symmetrize_input=True)
+    sign = jnp.where(lam < 0, -1.0, 1.0).astype(H.dtype)
+    return Q * sign[None, :], jnp.abs(lam), Q.T
 
 
 def ridge_solve(
@@ -223,8 +244,10 @@ def ridge_solve(
     ridge: RidgeMethod = "gcv",
     valid: Bool[Array, " p"] | None = None,
     lambda_floor: float | None = None,
+    symmetric: bool = False,
 ) -> RidgeSolution:
-    """Solve (HᵀH + λI)W = HᵀY through the SVD of H, choosing λ by ``ridge``.
+    """Solve (HᵀH + λI)W = HᵀY through the SVD of H (or, for a symmetric H, its
+    eigendecomposition), choosing λ by ``ridge``.
 
     Parameters
     ----------
@@ -236,6 +259,10 @@ def ridge_solve(
         identity rows and columns with zero targets (see ``fit_multilevel``); they are
         removed from p and γ exactly.
     lambda_floor : smallest λ relative to s_max² (default eps^¾ of the dtype).
+    symmetric : H is square and symmetric (centres at the data points with one common radius),
+        so ``eigh`` replaces the SVD: H = QΛQᵀ is an SVD with s = |Λ|, V = Q, U = Q sign(Λ),
+        and every criterion and the weights follow from Λ and QᵀY unchanged. Only the upper
+        triangle of H is read.
 
     Notes
     -----
@@ -253,17 +280,23 @@ def ridge_solve(
     rel_floor = lambda_floor_rel(dtype) if lambda_floor is None else lambda_floor
 
     Hs, Ys = jax.lax.stop_gradient(H), jax.lax.stop_gradient(Y)
-    # Small matrices (a face's few dozen points) use the QR-iteration SVD (LAPACK gesvd): on a
-    # busy 2-core CPU divide-and-conquer (gesdd) swung between 0.5 and 300 ms at 68 × 68, while
-    # gesvd stayed under 1 ms. Large ones keep gesdd, which is 3–30× faster from N ≈ 300 on.
-    algorithm = _SVD_SMALL if max(Hs.shape) <= _SVD_SMALL_MAX else _SVD_LARGE
-    U, s, Vt = jax.lax.linalg.svd(Hs, full_matrices=False, algorithm=algorithm)
+    if symmetric:
+        if H.shape[0] != H.shape[1]:
+            raise ValueError(f"`symmetric=True` needs a square H, got shape {tuple(H.shape)}")
+        U, s, Vt = _svd_form_eigh(Hs)
+    else:
+        # Small matrices (a face's few dozen points) use the QR-iteration SVD (LAPACK gesvd):
+        # on a busy 2-core CPU divide-and-conquer (gesdd) swung between 0.5 and 300 ms at
+        # 68 × 68, while gesvd stayed under 1 ms. Large ones keep gesdd, which is 3–30×
+        # faster from N ≈ 300 on.
+        algorithm = _SVD_SMALL if max(Hs.shape) <= _SVD_SMALL_MAX else _SVD_LARGE
+        U, s, Vt = jax.lax.linalg.svd(Hs, full_matrices=False, algorithm=algorithm)
     UtY = U.T @ Ys
     yhat = jnp.sum(UtY * UtY, axis=1)
     yhat_out = jnp.maximum(jnp.sum(Ys * Ys) - jnp.sum(yhat), 0.0)
     mu = s * s
     sp = _Spectrum(mu, yhat, yhat_out, n, n_identity)
-    s_max2 = mu[0]
+    s_max2 = jnp.max(mu)  # eigh's |Λ| are not sorted
     floor = rel_floor * s_max2
     log_lo = jnp.log(floor)
     log_hi = jnp.log(_LAMBDA_HI * s_max2)
@@ -287,10 +320,8 @@ def ridge_solve(
     else:
         lam = jnp.maximum(jnp.asarray(ridge, dtype=dtype), jax.lax.stop_gradient(floor))
 
-    B = _ridge_operator(H, lam, U, s, Vt)
-    W = B @ Y
+    W, hb_diag = _ridge_fit(H, Y, lam, U, s, Vt)
     R = Y - H @ W
-    hb_diag = jnp.sum(H * B.T, axis=1)
     gamma = jnp.sum(hb_diag) - n_identity / (1.0 + lam)
     sse = jnp.sum(jnp.where(valid[:, None], R * R, 0.0))
     gcv = n * sse / (n - gamma) ** 2

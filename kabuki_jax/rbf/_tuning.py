@@ -83,7 +83,7 @@ def tune_kernel(
     """
     if criterion not in ("gcv", "loocv"):
         raise ValueError(f"unknown `criterion={criterion!r}`; expected 'gcv' or 'loocv'")
-    x, y, mask, _ = _check_inputs(x, y, mask, 0.5, None, 1, criterion, None)
+    x, y, mask, _, _ = _check_inputs(x, y, mask, 0.5, None, 1, criterion, None)
     kernel = resolve_kernel(kernel)
     params, static = eqx.partition(kernel, eqx.is_inexact_array)
     if not tune_radius and not jax.tree_util.tree_leaves(params):
