@@ -542,3 +542,43 @@ def test_common_radius_errors():
         rbf.fit_multilevel(x, np.ones(6), radii="same")
     with pytest.raises(ValueError, match="radii"):
         rbf.fit_multilevel(x, np.ones(6), radii=-1.0)
+
+
+# ----------------------------------------------------------------------------- tuning
+
+
+@pytest.fixture(scope="module")
+def readme_problem():
+    """The README's RBF example, in float32 as users get it."""
+    with jax.enable_x64(False):
+        x = np.random.default_rng(0).uniform(size=(68, 2)).astype(np.float32)
+        y = np.c_[np.sin(3 * x[:, 0]), np.cos(2 * x[:, 1])].astype(np.float32)
+    return x, y
+
+
+@pytest.mark.parametrize("kernel", ["power_cauchy", "gaussian"])
+def test_tune_kernel_converges_on_the_readme_example_float32(kernel, readme_problem):
+    x, y = readme_problem
+    with jax.enable_x64(False):
+        k = PowerCauchy(jnp.asarray(1.0)) if kernel == "power_cauchy" else kernel
+        tuned = rbf.tune_kernel(x, y, kernel=k)
+        assert tuned.succeeded, tuned.message
+        assert tuned.score.dtype == jnp.float32
+        assert float(tuned.score) <= float(tuned.initial_score) * (1 + 1e-5)
+        assert 1 / 8 <= float(tuned.radius_scale) <= 8 * (1 + 1e-6)
+        assert "converged in" in repr(tuned)
+        # the reported score is the GCV of a plain fit with the tuned kernel and radii
+        again = rbf.fit_ridge(x, y, kernel=tuned.kernel, radii=tuned.radii, ridge="gcv")
+        np.testing.assert_allclose(float(again.score[0]), float(tuned.score), rtol=1e-4)
+
+
+def test_tune_kernel_not_converged_is_visible(readme_problem):
+    x, y = readme_problem
+    with jax.enable_x64(False):
+        tuned = rbf.tune_kernel(x, y, kernel=PowerCauchy(jnp.asarray(1.0)), max_steps=2)
+        assert not tuned.succeeded
+        assert int(tuned.steps) == 2
+        assert tuned.message.startswith("NOT converged after 2 steps")
+        assert "NOT converged" in repr(tuned) and "maximum number of steps" in repr(tuned)
+        with pytest.raises(RuntimeError, match="NOT converged after 2 steps"):
+            rbf.tune_kernel(x, y, kernel=PowerCauchy(jnp.asarray(1.0)), max_steps=2, throw=True)

@@ -266,10 +266,11 @@ def ridge_solve(
 
     Notes
     -----
-    The selected λ is held constant under differentiation (``stop_gradient``). At a minimum
-    of the criterion this is exact for the criterion's own value (envelope theorem), so
+    The selected λ/s_max² is held constant under differentiation (``stop_gradient``). At an
+    interior minimum of the criterion this is exact for the criterion's own value (envelope
+    theorem), and at the floor it is exact because the floor is a fixed λ/s_max², so
     ``jax.grad`` of ``score`` is the true gradient of the optimal GCV/LOOCV; derivatives of
-    the weights treat λ as fixed. A fixed float λ is differentiated normally.
+    the weights treat λ/s_max² as fixed. A fixed float λ is differentiated normally.
     """
     p = H.shape[0]
     dtype = H.dtype
@@ -316,9 +317,17 @@ def ridge_solve(
             raise ValueError(
                 f"unknown `ridge={ridge!r}`; expected one of {RIDGE_METHODS} or a float λ ≥ 0"
             )
-        lam = jax.lax.stop_gradient(lam)
+        # λ is chosen relative to s_max², and s_max depends on H: keep the chosen *relative*
+        # λ constant, not λ itself. At an interior minimum this changes nothing (∂GCV/∂λ = 0),
+        # but at the floor, where noise-free data puts it, λ moves with s_max², and a
+        # constant λ gave gradients of the wrong sign.
+        top = jnp.argmax(mu)
+        s_top = U[:, top] @ H @ Vt[top]  # = s_max, with derivative u₁ᵀ dH v₁
+        lam = jax.lax.stop_gradient(lam / s_max2) * s_top * s_top
     else:
-        lam = jnp.maximum(jnp.asarray(ridge, dtype=dtype), jax.lax.stop_gradient(floor))
+        top = jnp.argmax(mu)
+        s_top = U[:, top] @ H @ Vt[top]
+        lam = jnp.maximum(jnp.asarray(ridge, dtype=dtype), rel_floor * s_top * s_top)
 
     W, hb_diag = _ridge_fit(H, Y, lam, U, s, Vt)
     R = Y - H @ W
