@@ -277,7 +277,9 @@ save(fig, "fig4_franke")
 # A kernel is an `equinox.Module`; its array fields are shape parameters that `jax.grad`
 # can differentiate through the SVD ridge solve. `tune_kernel` minimises the GCV score of a
 # single level over those parameters and a common scale of the initial radii, with λ picked
-# by GCV at every trial.
+# by GCV at every trial. The scale is kept in [1/8, 8] (for smooth data GCV keeps improving
+# towards the ill-conditioned flat limit), and the result says whether the optimiser
+# converged: `tuned.succeeded`, `tuned.message`, and its repr.
 
 
 # %%
@@ -299,3 +301,4 @@ print(f"tune_final_score = {float(tuned.score):.3e}")
 print(f"tune_beta = {float(tuned.kernel.beta):.3f}")
 print(f"tune_radius_scale = {float(tuned.radius_scale):.3f}")
 print(f"tune_steps = {int(tuned.steps)}, succeeded = {tuned.succeeded}")
+print(tuned)

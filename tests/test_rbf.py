@@ -442,8 +442,8 @@ def test_kernel_resolution():
 
 def _symmetric_problem(dtype):
     rng = np.random.default_rng(11)
-    x = rng.uniform(size=(40, 2))
-    y = np.c_[np.sin(3 * x[:, 0]) + x[:, 1], np.cos(2 * x[:, 1])] + 0.01 * rng.normal(size=(40, 2))
+    x = rng.uniform(size=(200, 2))  # above 160 points, where the eigh path is taken
+    y = np.c_[np.sin(3 * x[:, 0]) + x[:, 1], np.cos(2 * x[:, 1])] + 0.01 * rng.normal(size=(200, 2))
     H = np_design("gaussian", x, x, np.full(len(x), 0.4))
     return H.astype(dtype), y.astype(dtype)
 
@@ -451,6 +451,8 @@ def _symmetric_problem(dtype):
 @pytest.mark.parametrize("ridge", ["gcv", "global_ridge", "loocv", 1e-4])
 def test_eigh_path_matches_svd_path_float64(ridge):
     H, y = _symmetric_problem(np.float64)
+    solve = lambda h, yy: rbf.ridge_solve(h, yy, ridge=ridge, symmetric=True).weights
+    assert " eigh" in str(jax.make_jaxpr(solve)(H, y))
     by_svd = rbf.ridge_solve(jnp.asarray(H), jnp.asarray(y), ridge=ridge)
     by_eigh = rbf.ridge_solve(jnp.asarray(H), jnp.asarray(y), ridge=ridge, symmetric=True)
     np.testing.assert_allclose(float(by_eigh.lam), float(by_svd.lam), rtol=1e-6)
@@ -507,8 +509,8 @@ def test_common_radii_fit_uses_one_radius_and_matches_explicit_radius(franke289)
 
 def test_grad_with_common_radius_on_grid_is_finite_and_matches_fd():
     """A square grid with one radius has many repeated eigenvalues; the JVP from the normal
-    equations never divides by their differences."""
-    x = grid(5)
+    equations never divides by their differences. 169 points: the eigh path."""
+    x = grid(13)
     y = np.sin(x[:, :1] * 3)
     loss = lambda yy, beta: jnp.sum(
         rbf.fit_multilevel(x, yy, kernel=PowerCauchy(beta), radii="common", ridge=1e-3,
@@ -527,8 +529,9 @@ def test_grad_with_common_radius_on_grid_is_finite_and_matches_fd():
     )
 
 
-def test_grad_of_optimal_gcv_through_eigh_is_the_envelope_derivative(noisy):
-    x, y = noisy
+def test_grad_of_optimal_gcv_through_eigh_is_the_envelope_derivative():
+    x = grid(13)
+    y = franke(x[:, 0], x[:, 1])[:, None] + 0.01 * np.sin(40 * x[:, :1])
     score = lambda beta: rbf.fit_ridge(
         x, y, kernel=PowerCauchy(beta), radii="common", ridge="gcv"
     ).score[0]
@@ -582,3 +585,43 @@ def test_tune_kernel_not_converged_is_visible(readme_problem):
         assert "NOT converged" in repr(tuned) and "maximum number of steps" in repr(tuned)
         with pytest.raises(RuntimeError, match="NOT converged after 2 steps"):
             rbf.tune_kernel(x, y, kernel=PowerCauchy(jnp.asarray(1.0)), max_steps=2, throw=True)
+
+
+# ----------------------------------------------------------------------------- batches
+
+
+def test_evaluate_batch_equals_vmap_and_loop_in_original_order():
+    rng = np.random.default_rng(21)
+    B, n = 7, 12
+    x = rng.uniform(size=(B, n, 2))
+    # problems of different difficulty, so that their level counts differ
+    y = np.stack([np.sin((1 + b) * x[b, :, :1]) for b in range(B)])
+    xq = rng.uniform(size=(B, 30, 2))
+    models = jax.vmap(lambda a, c: rbf.fit_multilevel(a, c, max_levels=8))(x, y)
+    assert len(set(np.asarray(models.n_levels).tolist())) > 1
+    by_vmap = jax.vmap(lambda m, q: m(q))(models, xq)
+    by_group = rbf.evaluate_batch(models, xq, group_size=3)  # 7 = 3 + 3 + 1 padded
+    np.testing.assert_allclose(np.asarray(by_group), np.asarray(by_vmap), rtol=0, atol=1e-12)
+    for b in (0, 4, 6):
+        single = rbf.fit_multilevel(x[b], y[b], max_levels=8)(xq[b])
+        np.testing.assert_allclose(np.asarray(by_group[b]), np.asarray(single), atol=1e-7)
+    shared = rbf.evaluate_batch(models, xq[0], chunk_size=7)
+    np.testing.assert_allclose(
+        np.asarray(shared), np.asarray(jax.vmap(lambda m: m(xq[0]))(models)), atol=1e-12
+    )
+
+
+def test_evaluate_batch_errors(noisy):
+    x, y = noisy
+    model = rbf.fit_multilevel(x, y, max_levels=2)
+    with pytest.raises(ValueError, match="batch of MultilevelRBF"):
+        rbf.evaluate_batch(model, x)
+    models = jax.vmap(lambda a, b: rbf.fit_multilevel(a, b, max_levels=2))(
+        np.stack([x, x]), np.stack([y, y])
+    )
+    with pytest.raises(ValueError, match="group_size"):
+        rbf.evaluate_batch(models, x, group_size=0)
+    with pytest.raises(ValueError, match="chunk_size"):
+        rbf.evaluate_batch(models, x, chunk_size=-1)
+    with pytest.raises(ValueError, match=r"`xq` should have shape \(2, m, 2\)"):
+        rbf.evaluate_batch(models, np.zeros((3, 5, 2)))

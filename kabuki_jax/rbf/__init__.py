@@ -13,6 +13,7 @@ from ._kernels import WendlandC2 as WendlandC2
 from ._kernels import WendlandC4 as WendlandC4
 from ._kernels import resolve_kernel as resolve_kernel
 from ._multilevel import MultilevelRBF as MultilevelRBF
+from ._multilevel import evaluate_batch as evaluate_batch
 from ._multilevel import fit_multilevel as fit_multilevel
 from ._multilevel import fit_ridge as fit_ridge
 from ._multilevel import initial_radii as initial_radii
@@ -23,5 +24,6 @@ from ._ridge import gcv_score as gcv_score
 from ._ridge import loocv_score as loocv_score
 from ._ridge import pairwise_distances as pairwise_distances
 from ._ridge import ridge_solve as ridge_solve
+from ._ridge import squared_distances as squared_distances
 from ._tuning import TunedKernel as TunedKernel
 from ._tuning import tune_kernel as tune_kernel

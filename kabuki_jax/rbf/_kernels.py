@@ -58,6 +58,21 @@ class AbstractKernel(eqx.Module):
     ) -> Float[Array, "*shape"]:
         raise NotImplementedError
 
+    def of_squared(
+        self, r2: Float[Array, "*shape"], radius: Float[Array, "*shape"]
+    ) -> Float[Array, "*shape"]:
+        """h from the squared distance r². The engine evaluates kernels through this method:
+        kernels that are functions of r² (the Gaussian) override it and skip the square root
+        and the division per pair; the default takes the square root, with a zero derivative
+        at r = 0 so that gradients pass through the centres."""
+        return self(safe_sqrt(r2), radius)
+
+
+def safe_sqrt(r2: Array) -> Array:
+    """√r² with an exact 0 and a zero (not NaN) derivative at r² = 0."""
+    positive = r2 > 0
+    return jnp.where(positive, jnp.sqrt(jnp.where(positive, r2, 1.0)), 0.0)
+
 
 class Gaussian(AbstractKernel):
     """h = exp(−r²/ρ²)."""
@@ -67,6 +82,11 @@ class Gaussian(AbstractKernel):
     def __call__(self, r, radius):
         q = r / radius
         return jnp.exp(-q * q)
+
+    def of_squared(self, r2, radius):
+        # −1/ρ² is formed on the radii (one per centre), so each pair costs a multiply and
+        # an exp: the hardware bound of the Gaussian.
+        return jnp.exp(r2 * (-1.0 / (radius * radius)))
 
 
 class Cauchy(AbstractKernel):

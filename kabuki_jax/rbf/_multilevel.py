@@ -19,12 +19,23 @@ from equinox.internal import unvmap_all, unvmap_any
 from jaxtyping import Array, ArrayLike, Bool, Float, Int
 
 from ._kernels import AbstractKernel, resolve_kernel
-from ._ridge import RIDGE_METHODS, RidgeMethod, design_matrix, pairwise_distances, ridge_solve
+from ._ridge import (
+    RIDGE_METHODS,
+    RidgeMethod,
+    design_matrix,
+    pairwise_distances,
+    ridge_solve,
+    squared_distances,
+)
 
-__all__ = ["MultilevelRBF", "fit_multilevel", "fit_ridge", "initial_radii"]
+__all__ = ["MultilevelRBF", "evaluate_batch", "fit_multilevel", "fit_ridge", "initial_radii"]
 
-# Elements (query rows × centres) per evaluation chunk: 2²¹ is 16 MiB in float64.
-_CHUNK_ELEMENTS = 2**21
+# Elements (query rows × centres) per evaluation chunk. 2¹⁵ (128 KiB in float32) keeps the
+# squared distances and one level's kernel values in L2 cache while every level reuses them;
+# measured at 68 centres, 500-row chunks ran the Gaussian at ≈ 1–1.4× the time of a jitted
+# `jnp.exp` over as many elements, where 30,000-row chunks (2²¹ elements) took 3.3×.
+_CHUNK_ELEMENTS = 2**15
+_MIN_CHUNK_ROWS = 64
 
 
 class MultilevelRBF(eqx.Module):
@@ -75,9 +86,11 @@ class MultilevelRBF(eqx.Module):
     ) -> Float[Array, "m k"]:
         """Evaluate the network at query points ``xq`` (m, d) → (m, k).
 
-        Evaluation runs in chunks of ``chunk_size`` rows (default: about 2²¹ kernel values per
-        chunk), so memory stays bounded for m up to every pixel of an image. Under ``vmap`` the
-        chunk memory is multiplied by the batch size: pass a smaller ``chunk_size`` there.
+        Evaluation runs in chunks of ``chunk_size`` rows (default: about 2¹⁵ kernel values per
+        chunk, sized for cache), so memory stays bounded for m up to every pixel of an image.
+        The squared distances of a chunk are computed once and shared by every level. Under
+        ``vmap`` the chunk memory is multiplied by the batch size; for many models at once
+        :func:`evaluate_batch` is faster.
         """
         return evaluate(self, xq, chunk_size=chunk_size)
 
@@ -110,14 +123,14 @@ def _evaluate(model: MultilevelRBF, xq, chunk_size):
     xq = eqx.error_if(xq, ~jnp.all(jnp.isfinite(xq)), "`xq` contains NaN or inf")
     m = xq.shape[0]
     n = model.centres.shape[0]
-    rows = chunk_size or max(256, _CHUNK_ELEMENTS // max(n, 1))
+    rows = chunk_size or max(_MIN_CHUNK_ROWS, _CHUNK_ELEMENTS // max(n, 1))
     rows = min(rows, m) if m > 0 else 1
     z = xq - model.x_shift
     centres = model.centres - model.x_shift
     weights = jnp.where(model.mask[None, :, None], model.weights, 0.0).astype(z.dtype)
 
     def one_chunk(zc):
-        r = pairwise_distances(zc, centres.astype(z.dtype))
+        r2 = squared_distances(zc, centres.astype(z.dtype))
 
         def level(acc, lv):
             radii, w, active = lv
@@ -126,7 +139,7 @@ def _evaluate(model: MultilevelRBF, xq, chunk_size):
             # compute every level); inactive problems have zero weights there anyway.
             contrib = jax.lax.cond(
                 unvmap_any(active),
-                lambda: model.kernel(r, radii[None, :]).astype(z.dtype) @ w,
+                lambda: model.kernel.of_squared(r2, radii[None, :]).astype(z.dtype) @ w,
                 lambda: jnp.zeros((zc.shape[0], w.shape[1]), z.dtype),
             )
             return acc + contrib, None
@@ -144,6 +157,73 @@ def _evaluate(model: MultilevelRBF, xq, chunk_size):
         out = jax.lax.map(one_chunk, zp.reshape(n_chunks, rows, z.shape[1]))
         out = out.reshape(n_chunks * rows, -1)[:m]
     return out + model.y_shift.astype(z.dtype)
+
+
+def evaluate_batch(
+    models: MultilevelRBF,
+    xq: Float[ArrayLike, "b m d"] | Float[ArrayLike, "m d"],
+    *,
+    group_size: int = 16,
+    chunk_size: int | None = None,
+) -> Float[Array, "b m k"]:
+    """Evaluate a batch of models (the result of ``jax.vmap(fit_multilevel)``) at their query
+    points, each problem paying only for its own levels.
+
+    Under a plain ``vmap`` every problem is evaluated at the most levels any problem of the
+    batch needs (a level can be skipped only when it is inactive in all of them). Here the
+    problems are sorted by their number of levels and evaluated ``group_size`` at a time
+    (``lax.map`` over vmapped groups), so a group skips every level that none of its similar
+    problems uses; the results come back in the original order.
+
+    Parameters
+    ----------
+    models : a :class:`MultilevelRBF` whose arrays have a leading batch axis b.
+    xq : (b, m, d) query points per problem, or (m, d) shared by all.
+    group_size : problems vmapped together (a static shape).
+    chunk_size : query rows per chunk (default: about 2¹⁵ kernel values per group and chunk).
+    """
+    if not isinstance(models, MultilevelRBF) or models.centres.ndim != 3:
+        raise ValueError(
+            "`models` should be a batch of MultilevelRBF (e.g. from jax.vmap(fit_multilevel)) "
+            "with centres of shape (b, n, d)"
+        )
+    if not isinstance(group_size, int) or isinstance(group_size, bool) or group_size < 1:
+        raise ValueError(f"`group_size` should be a positive int, got {group_size!r}")
+    if chunk_size is not None and (not isinstance(chunk_size, int) or chunk_size < 1):
+        raise ValueError(f"`chunk_size` should be a positive int, got {chunk_size!r}")
+    b, n, d = models.centres.shape
+    xq = jnp.asarray(xq)
+    if not jnp.issubdtype(xq.dtype, jnp.floating):
+        xq = xq.astype(models.centres.dtype)
+    if xq.ndim == 2:
+        xq = jnp.broadcast_to(xq, (b, *xq.shape))
+    if xq.ndim != 3 or xq.shape[0] != b or xq.shape[2] != d:
+        raise ValueError(f"`xq` should have shape ({b}, m, {d}) or (m, {d}), got {xq.shape}")
+    xq = xq.astype(jnp.result_type(xq.dtype, models.centres.dtype))
+    group = min(group_size, b)
+    rows = chunk_size or max(16, _CHUNK_ELEMENTS // (group * max(n, 1)))
+    return _evaluate_batch(models, xq, group, rows)
+
+
+@eqx.filter_jit
+def _evaluate_batch(models, xq, group, rows):
+    b = xq.shape[0]
+    order = jnp.argsort(models.n_levels, stable=True)
+    n_groups = -(-b // group)
+    padded = jnp.concatenate([order, jnp.full((n_groups * group - b,), order[-1])])
+    arrays, static = eqx.partition(models, eqx.is_array)
+
+    def grouped(a):
+        return a[padded].reshape(n_groups, group, *a.shape[1:])
+
+    def one_group(args):
+        arr, q = args
+        batch = eqx.combine(arr, static)
+        return jax.vmap(lambda mdl, qq: _evaluate(mdl, qq, rows))(batch, q)
+
+    out = jax.lax.map(one_group, (jax.tree.map(grouped, arrays), grouped(xq)))
+    out = out.reshape(n_groups * group, *out.shape[2:])[:b]
+    return out[jnp.argsort(order)]
 
 
 def initial_radii(

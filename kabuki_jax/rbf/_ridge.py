@@ -22,7 +22,7 @@ import jax
 import jax.numpy as jnp
 from jaxtyping import Array, Bool, Float
 
-from ._kernels import AbstractKernel
+from ._kernels import AbstractKernel, safe_sqrt
 
 __all__ = [
     "RIDGE_METHODS",
@@ -32,6 +32,7 @@ __all__ = [
     "loocv_score",
     "pairwise_distances",
     "ridge_solve",
+    "squared_distances",
 ]
 
 RIDGE_METHODS = ("gcv", "global_ridge", "loocv")
@@ -56,18 +57,22 @@ def lambda_floor_rel(dtype) -> float:
     return float(jnp.finfo(dtype).eps) ** 0.75
 
 
-def pairwise_distances(a: Float[Array, "m d"], b: Float[Array, "n d"]) -> Float[Array, "m n"]:
-    """Euclidean distances between the rows of ``a`` and ``b``.
+def squared_distances(a: Float[Array, "m d"], b: Float[Array, "n d"]) -> Float[Array, "m n"]:
+    """Squared Euclidean distances between the rows of ``a`` and ``b``.
 
     Differences are formed explicitly rather than as |a|² + |b|² − 2a·b: d is at most a few,
     so this costs no more, and a point that coincides with a centre gets an exact 0 (the
-    matmul form leaves ~eps·|a|² there, which spoils exactness at the data points). The square
-    root has a zero derivative at 0 instead of a NaN, so gradients pass through centres.
+    matmul form leaves ~eps·|a|² there, which spoils exactness at the data points).
     """
     diff = a[:, None, :] - b[None, :, :]
-    r2 = jnp.sum(diff * diff, axis=-1)
-    positive = r2 > 0
-    return jnp.where(positive, jnp.sqrt(jnp.where(positive, r2, 1.0)), 0.0)
+    return jnp.sum(diff * diff, axis=-1)
+
+
+def pairwise_distances(a: Float[Array, "m d"], b: Float[Array, "n d"]) -> Float[Array, "m n"]:
+    """Euclidean distances between the rows of ``a`` and ``b`` (see ``squared_distances``).
+    The square root has a zero derivative at 0 instead of a NaN, so gradients pass through
+    centres."""
+    return safe_sqrt(squared_distances(a, b))
 
 
 def design_matrix(
@@ -77,7 +82,7 @@ def design_matrix(
     radii: Float[Array, " m"],
 ) -> Float[Array, "p m"]:
     """H_ij = h(‖x_i − c_j‖; ρ_j): one column per centre, each with its own radius (§3.1)."""
-    return kernel(pairwise_distances(x, centres), radii[None, :])
+    return kernel.of_squared(squared_distances(x, centres), radii[None, :])
 
 
 class RidgeSolution(eqx.Module):
@@ -260,9 +265,8 @@ def ridge_solve(
         removed from p and γ exactly.
     lambda_floor : smallest λ relative to s_max² (default eps^¾ of the dtype).
     symmetric : H is square and symmetric (centres at the data points with one common radius),
-        so ``eigh`` replaces the SVD: H = QΛQᵀ is an SVD with s = |Λ|, V = Q, U = Q sign(Λ),
-        and every criterion and the weights follow from Λ and QᵀY unchanged. Only the upper
-        triangle of H is read.
+        so above 160 rows ``eigh`` replaces the SVD: H = QΛQᵀ is an SVD with s = |Λ|, V = Q,
+        U = Q sign(Λ), and every criterion and the weights follow from Λ and QᵀY unchanged.
 
     Notes
     -----
@@ -281,9 +285,11 @@ def ridge_solve(
     rel_floor = lambda_floor_rel(dtype) if lambda_floor is None else lambda_floor
 
     Hs, Ys = jax.lax.stop_gradient(H), jax.lax.stop_gradient(Y)
-    if symmetric:
-        if H.shape[0] != H.shape[1]:
-            raise ValueError(f"`symmetric=True` needs a square H, got shape {tuple(H.shape)}")
+    if symmetric and H.shape[0] != H.shape[1]:
+        raise ValueError(f"`symmetric=True` needs a square H, got shape {tuple(H.shape)}")
+    if symmetric and H.shape[0] > _SVD_SMALL_MAX:
+        # eigh (LAPACK syevd) is divide-and-conquer too: measured on the shared 2-core CPU it
+        # beat the SVD 2–3× at N ≥ 289 but lost to gesvd at 68 × 68 (3.5–9 ms against 2 ms).
         U, s, Vt = _svd_form_eigh(Hs)
     else:
         # Small matrices (a face's few dozen points) use the QR-iteration SVD (LAPACK gesvd):
