@@ -435,3 +435,193 @@ def test_kernel_resolution():
     np.testing.assert_allclose(float(k(jnp.asarray(1.0), jnp.asarray(2.0))), np.exp(-0.5))
     with pytest.raises(ValueError, match="kernel"):
         rbf.resolve_kernel(3)
+
+
+# ----------------------------------------------------------------------------- eigh path
+
+
+def _symmetric_problem(dtype):
+    rng = np.random.default_rng(11)
+    x = rng.uniform(size=(200, 2))  # above 160 points, where the eigh path is taken
+    y = np.c_[np.sin(3 * x[:, 0]) + x[:, 1], np.cos(2 * x[:, 1])] + 0.01 * rng.normal(size=(200, 2))
+    H = np_design("gaussian", x, x, np.full(len(x), 0.4))
+    return H.astype(dtype), y.astype(dtype)
+
+
+@pytest.mark.parametrize("ridge", ["gcv", "global_ridge", "loocv", 1e-4])
+def test_eigh_path_matches_svd_path_float64(ridge):
+    H, y = _symmetric_problem(np.float64)
+    solve = lambda h, yy: rbf.ridge_solve(h, yy, ridge=ridge, symmetric=True).weights
+    assert " eigh" in str(jax.make_jaxpr(solve)(H, y))
+    by_svd = rbf.ridge_solve(jnp.asarray(H), jnp.asarray(y), ridge=ridge)
+    by_eigh = rbf.ridge_solve(jnp.asarray(H), jnp.asarray(y), ridge=ridge, symmetric=True)
+    np.testing.assert_allclose(float(by_eigh.lam), float(by_svd.lam), rtol=1e-6)
+    for field in ("score", "gcv", "loocv", "gamma"):
+        np.testing.assert_allclose(
+            float(getattr(by_eigh, field)), float(getattr(by_svd, field)), rtol=1e-6
+        )
+    np.testing.assert_allclose(np.asarray(by_eigh.residual), np.asarray(by_svd.residual), atol=1e-7)
+    # and both against the normal equations in NumPy at the λ they chose
+    np.testing.assert_allclose(
+        np.asarray(by_eigh.residual), y - H @ np_ridge(H, y, float(by_eigh.lam)), atol=1e-9
+    )
+
+
+@pytest.mark.parametrize("ridge", ["gcv", 1e-3])
+def test_eigh_path_float32_is_as_accurate_as_svd_path(ridge):
+    H64, y64 = _symmetric_problem(np.float64)
+    H32, y32 = jnp.asarray(H64, jnp.float32), jnp.asarray(y64, jnp.float32)
+    by_svd = rbf.ridge_solve(H32, y32, ridge=ridge)
+    by_eigh = rbf.ridge_solve(H32, y32, ridge=ridge, symmetric=True)
+    assert by_eigh.weights.dtype == jnp.float32
+
+    # each float32 fit against the float64 normal equations at its own λ
+    def err(sol):
+        ref = y64 - H64 @ np_ridge(H64, y64, float(sol.lam))
+        return np.abs(np.asarray(sol.residual, np.float64) - ref).max()
+
+    assert err(by_eigh) <= 3.0 * err(by_svd) + 1e-6
+    np.testing.assert_allclose(float(by_eigh.gcv), float(by_svd.gcv), rtol=2e-2)
+
+
+def test_symmetric_requires_square_design(noisy):
+    x, y = noisy
+    H = np_design("gaussian", x, x[:10], np.full(10, 0.3))
+    with pytest.raises(ValueError, match="square"):
+        rbf.ridge_solve(jnp.asarray(H), jnp.asarray(y), symmetric=True)
+
+
+def test_common_radii_fit_uses_one_radius_and_matches_explicit_radius(franke289):
+    x, y = franke289
+    model = rbf.fit_multilevel(x, y, radii="common")
+    r0 = np.asarray(model.radii)[0]
+    D = np.sqrt(((x[:, None] - x[None]) ** 2).sum(-1))
+    np.testing.assert_allclose(r0, 0.5 * D.max(1).min(), rtol=1e-12)
+    assert bool(model.converged)
+    assert np.abs(np.asarray(model(x)) - y).max() <= 1e-8 * np.abs(y - y.mean()).max()
+    explicit = rbf.fit_multilevel(x, y, radii=float(r0[0]))
+    xq = grid(23)
+    np.testing.assert_allclose(np.asarray(explicit(xq)), np.asarray(model(xq)), atol=1e-12)
+    # the per-point SVD fit is a different, equally good interpolant
+    rms = np.linalg.norm(np.asarray(model(grid(40)))[:, 0] - franke(*grid(40).T)) / 40
+    assert rms < 3e-4
+
+
+def test_grad_with_common_radius_on_grid_is_finite_and_matches_fd():
+    """A square grid with one radius has many repeated eigenvalues; the JVP from the normal
+    equations never divides by their differences. 169 points: the eigh path."""
+    x = grid(13)
+    y = np.sin(x[:, :1] * 3)
+    loss = lambda yy, beta: jnp.sum(
+        rbf.fit_multilevel(x, yy, kernel=PowerCauchy(beta), radii="common", ridge=1e-3,
+                           max_levels=3)(x + 0.1) ** 2
+    )  # fmt: skip
+    gy, gb = jax.grad(loss, argnums=(0, 1))(jnp.asarray(y), jnp.asarray(1.2))
+    assert np.all(np.isfinite(np.asarray(gy)))
+    np.testing.assert_allclose(
+        float(gb), float(_fd(lambda b: loss(jnp.asarray(y), b), 1.2, 1e-6)), rtol=1e-5
+    )
+    direction = jnp.asarray(np.random.default_rng(5).normal(size=y.shape))
+    np.testing.assert_allclose(
+        float(jnp.sum(gy * direction)),
+        float(_fd(lambda t: loss(jnp.asarray(y) + t * direction, 1.2), 0.0, 1e-6)),
+        rtol=1e-5,
+    )
+
+
+def test_grad_of_optimal_gcv_through_eigh_is_the_envelope_derivative():
+    x = grid(13)
+    y = franke(x[:, 0], x[:, 1])[:, None] + 0.01 * np.sin(40 * x[:, :1])
+    score = lambda beta: rbf.fit_ridge(
+        x, y, kernel=PowerCauchy(beta), radii="common", ridge="gcv"
+    ).score[0]
+    g = float(jax.grad(score)(jnp.asarray(1.3)))
+    np.testing.assert_allclose(g, float(_fd(score, 1.3, 1e-4)), rtol=1e-3)
+
+
+def test_common_radius_errors():
+    x = np.random.default_rng(0).uniform(size=(6, 2))
+    with pytest.raises(ValueError, match="unknown `radii='same'`"):
+        rbf.fit_multilevel(x, np.ones(6), radii="same")
+    with pytest.raises(ValueError, match="radii"):
+        rbf.fit_multilevel(x, np.ones(6), radii=-1.0)
+
+
+# ----------------------------------------------------------------------------- tuning
+
+
+@pytest.fixture(scope="module")
+def readme_problem():
+    """The README's RBF example, in float32 as users get it."""
+    with jax.enable_x64(False):
+        x = np.random.default_rng(0).uniform(size=(68, 2)).astype(np.float32)
+        y = np.c_[np.sin(3 * x[:, 0]), np.cos(2 * x[:, 1])].astype(np.float32)
+    return x, y
+
+
+@pytest.mark.parametrize("kernel", ["power_cauchy", "gaussian"])
+def test_tune_kernel_converges_on_the_readme_example_float32(kernel, readme_problem):
+    x, y = readme_problem
+    with jax.enable_x64(False):
+        k = PowerCauchy(jnp.asarray(1.0)) if kernel == "power_cauchy" else kernel
+        tuned = rbf.tune_kernel(x, y, kernel=k)
+        assert tuned.succeeded, tuned.message
+        assert tuned.score.dtype == jnp.float32
+        assert float(tuned.score) <= float(tuned.initial_score) * (1 + 1e-5)
+        assert 1 / 8 <= float(tuned.radius_scale) <= 8 * (1 + 1e-6)
+        assert "converged in" in repr(tuned)
+        # the reported score is the GCV of a plain fit with the tuned kernel and radii
+        again = rbf.fit_ridge(x, y, kernel=tuned.kernel, radii=tuned.radii, ridge="gcv")
+        np.testing.assert_allclose(float(again.score[0]), float(tuned.score), rtol=1e-4)
+
+
+def test_tune_kernel_not_converged_is_visible(readme_problem):
+    x, y = readme_problem
+    with jax.enable_x64(False):
+        tuned = rbf.tune_kernel(x, y, kernel=PowerCauchy(jnp.asarray(1.0)), max_steps=2)
+        assert not tuned.succeeded
+        assert int(tuned.steps) == 2
+        assert tuned.message.startswith("NOT converged after 2 steps")
+        assert "NOT converged" in repr(tuned) and "maximum number of steps" in repr(tuned)
+        with pytest.raises(RuntimeError, match="NOT converged after 2 steps"):
+            rbf.tune_kernel(x, y, kernel=PowerCauchy(jnp.asarray(1.0)), max_steps=2, throw=True)
+
+
+# ----------------------------------------------------------------------------- batches
+
+
+def test_evaluate_batch_equals_vmap_and_loop_in_original_order():
+    rng = np.random.default_rng(21)
+    B, n = 7, 12
+    x = rng.uniform(size=(B, n, 2))
+    # problems of different difficulty, so that their level counts differ
+    y = np.stack([np.sin((1 + b) * x[b, :, :1]) for b in range(B)])
+    xq = rng.uniform(size=(B, 30, 2))
+    models = jax.vmap(lambda a, c: rbf.fit_multilevel(a, c, max_levels=8))(x, y)
+    assert len(set(np.asarray(models.n_levels).tolist())) > 1
+    by_vmap = jax.vmap(lambda m, q: m(q))(models, xq)
+    by_group = rbf.evaluate_batch(models, xq, group_size=3)  # 7 = 3 + 3 + 1 padded
+    np.testing.assert_allclose(np.asarray(by_group), np.asarray(by_vmap), rtol=0, atol=1e-12)
+    for b in (0, 4, 6):
+        single = rbf.fit_multilevel(x[b], y[b], max_levels=8)(xq[b])
+        np.testing.assert_allclose(np.asarray(by_group[b]), np.asarray(single), atol=1e-7)
+    shared = rbf.evaluate_batch(models, xq[0], chunk_size=7)
+    np.testing.assert_allclose(
+        np.asarray(shared), np.asarray(jax.vmap(lambda m: m(xq[0]))(models)), atol=1e-12
+    )
+
+
+def test_evaluate_batch_errors(noisy):
+    x, y = noisy
+    model = rbf.fit_multilevel(x, y, max_levels=2)
+    with pytest.raises(ValueError, match="batch of MultilevelRBF"):
+        rbf.evaluate_batch(model, x)
+    models = jax.vmap(lambda a, b: rbf.fit_multilevel(a, b, max_levels=2))(
+        np.stack([x, x]), np.stack([y, y])
+    )
+    with pytest.raises(ValueError, match="group_size"):
+        rbf.evaluate_batch(models, x, group_size=0)
+    with pytest.raises(ValueError, match="chunk_size"):
+        rbf.evaluate_batch(models, x, chunk_size=-1)
+    with pytest.raises(ValueError, match=r"`xq` should have shape \(2, m, 2\)"):
+        rbf.evaluate_batch(models, np.zeros((3, 5, 2)))

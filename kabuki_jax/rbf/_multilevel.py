@@ -19,12 +19,23 @@ from equinox.internal import unvmap_all, unvmap_any
 from jaxtyping import Array, ArrayLike, Bool, Float, Int
 
 from ._kernels import AbstractKernel, resolve_kernel
-from ._ridge import RIDGE_METHODS, RidgeMethod, design_matrix, pairwise_distances, ridge_solve
+from ._ridge import (
+    RIDGE_METHODS,
+    RidgeMethod,
+    design_matrix,
+    pairwise_distances,
+    ridge_solve,
+    squared_distances,
+)
 
-__all__ = ["MultilevelRBF", "fit_multilevel", "fit_ridge", "initial_radii"]
+__all__ = ["MultilevelRBF", "evaluate_batch", "fit_multilevel", "fit_ridge", "initial_radii"]
 
-# Elements (query rows × centres) per evaluation chunk: 2²¹ is 16 MiB in float64.
-_CHUNK_ELEMENTS = 2**21
+# Elements (query rows × centres) per evaluation chunk. 2¹⁵ (128 KiB in float32) keeps the
+# squared distances and one level's kernel values in L2 cache while every level reuses them;
+# measured at 68 centres, 500-row chunks ran the Gaussian at ≈ 1–1.4× the time of a jitted
+# `jnp.exp` over as many elements, where 30,000-row chunks (2²¹ elements) took 3.3×.
+_CHUNK_ELEMENTS = 2**15
+_MIN_CHUNK_ROWS = 64
 
 
 class MultilevelRBF(eqx.Module):
@@ -75,9 +86,11 @@ class MultilevelRBF(eqx.Module):
     ) -> Float[Array, "m k"]:
         """Evaluate the network at query points ``xq`` (m, d) → (m, k).
 
-        Evaluation runs in chunks of ``chunk_size`` rows (default: about 2²¹ kernel values per
-        chunk), so memory stays bounded for m up to every pixel of an image. Under ``vmap`` the
-        chunk memory is multiplied by the batch size: pass a smaller ``chunk_size`` there.
+        Evaluation runs in chunks of ``chunk_size`` rows (default: about 2¹⁵ kernel values per
+        chunk, sized for cache), so memory stays bounded for m up to every pixel of an image.
+        The squared distances of a chunk are computed once and shared by every level. Under
+        ``vmap`` the chunk memory is multiplied by the batch size; for many models at once
+        :func:`evaluate_batch` is faster.
         """
         return evaluate(self, xq, chunk_size=chunk_size)
 
@@ -110,14 +123,14 @@ def _evaluate(model: MultilevelRBF, xq, chunk_size):
     xq = eqx.error_if(xq, ~jnp.all(jnp.isfinite(xq)), "`xq` contains NaN or inf")
     m = xq.shape[0]
     n = model.centres.shape[0]
-    rows = chunk_size or max(256, _CHUNK_ELEMENTS // max(n, 1))
+    rows = chunk_size or max(_MIN_CHUNK_ROWS, _CHUNK_ELEMENTS // max(n, 1))
     rows = min(rows, m) if m > 0 else 1
     z = xq - model.x_shift
     centres = model.centres - model.x_shift
     weights = jnp.where(model.mask[None, :, None], model.weights, 0.0).astype(z.dtype)
 
     def one_chunk(zc):
-        r = pairwise_distances(zc, centres.astype(z.dtype))
+        r2 = squared_distances(zc, centres.astype(z.dtype))
 
         def level(acc, lv):
             radii, w, active = lv
@@ -126,7 +139,7 @@ def _evaluate(model: MultilevelRBF, xq, chunk_size):
             # compute every level); inactive problems have zero weights there anyway.
             contrib = jax.lax.cond(
                 unvmap_any(active),
-                lambda: model.kernel(r, radii[None, :]).astype(z.dtype) @ w,
+                lambda: model.kernel.of_squared(r2, radii[None, :]).astype(z.dtype) @ w,
                 lambda: jnp.zeros((zc.shape[0], w.shape[1]), z.dtype),
             )
             return acc + contrib, None
@@ -146,17 +159,88 @@ def _evaluate(model: MultilevelRBF, xq, chunk_size):
     return out + model.y_shift.astype(z.dtype)
 
 
+def evaluate_batch(
+    models: MultilevelRBF,
+    xq: Float[ArrayLike, "b m d"] | Float[ArrayLike, "m d"],
+    *,
+    group_size: int = 16,
+    chunk_size: int | None = None,
+) -> Float[Array, "b m k"]:
+    """Evaluate a batch of models (the result of ``jax.vmap(fit_multilevel)``) at their query
+    points, each problem paying only for its own levels.
+
+    Under a plain ``vmap`` every problem is evaluated at the most levels any problem of the
+    batch needs (a level can be skipped only when it is inactive in all of them). Here the
+    problems are sorted by their number of levels and evaluated ``group_size`` at a time
+    (``lax.map`` over vmapped groups), so a group skips every level that none of its similar
+    problems uses; the results come back in the original order.
+
+    Parameters
+    ----------
+    models : a :class:`MultilevelRBF` whose arrays have a leading batch axis b.
+    xq : (b, m, d) query points per problem, or (m, d) shared by all.
+    group_size : problems vmapped together (a static shape).
+    chunk_size : query rows per chunk (default: about 2¹⁵ kernel values per group and chunk).
+    """
+    if not isinstance(models, MultilevelRBF) or models.centres.ndim != 3:
+        raise ValueError(
+            "`models` should be a batch of MultilevelRBF (e.g. from jax.vmap(fit_multilevel)) "
+            "with centres of shape (b, n, d)"
+        )
+    if not isinstance(group_size, int) or isinstance(group_size, bool) or group_size < 1:
+        raise ValueError(f"`group_size` should be a positive int, got {group_size!r}")
+    if chunk_size is not None and (not isinstance(chunk_size, int) or chunk_size < 1):
+        raise ValueError(f"`chunk_size` should be a positive int, got {chunk_size!r}")
+    b, n, d = models.centres.shape
+    xq = jnp.asarray(xq)
+    if not jnp.issubdtype(xq.dtype, jnp.floating):
+        xq = xq.astype(models.centres.dtype)
+    if xq.ndim == 2:
+        xq = jnp.broadcast_to(xq, (b, *xq.shape))
+    if xq.ndim != 3 or xq.shape[0] != b or xq.shape[2] != d:
+        raise ValueError(f"`xq` should have shape ({b}, m, {d}) or (m, {d}), got {xq.shape}")
+    xq = xq.astype(jnp.result_type(xq.dtype, models.centres.dtype))
+    group = min(group_size, b)
+    rows = chunk_size or max(16, _CHUNK_ELEMENTS // (group * max(n, 1)))
+    return _evaluate_batch(models, xq, group, rows)
+
+
+@eqx.filter_jit
+def _evaluate_batch(models, xq, group, rows):
+    b = xq.shape[0]
+    order = jnp.argsort(models.n_levels, stable=True)
+    n_groups = -(-b // group)
+    padded = jnp.concatenate([order, jnp.full((n_groups * group - b,), order[-1])])
+    arrays, static = eqx.partition(models, eqx.is_array)
+
+    def grouped(a):
+        return a[padded].reshape(n_groups, group, *a.shape[1:])
+
+    def one_group(args):
+        arr, q = args
+        batch = eqx.combine(arr, static)
+        return jax.vmap(lambda mdl, qq: _evaluate(mdl, qq, rows))(batch, q)
+
+    out = jax.lax.map(one_group, (jax.tree.map(grouped, arrays), grouped(xq)))
+    out = out.reshape(n_groups * group, *out.shape[2:])[:b]
+    return out[jnp.argsort(order)]
+
+
 def initial_radii(
-    x: Float[Array, "n d"], mask: Bool[Array, " n"] | None = None
+    x: Float[Array, "n d"], mask: Bool[Array, " n"] | None = None, *, common: bool = False
 ) -> Float[Array, " n"]:
     """Step 2 of the paper's algorithm: each point's radius is half its largest distance to
-    the other (valid) points."""
+    the other (valid) points. With ``common``, every point gets the smallest of these radii
+    (half the largest distance from the most central point), which makes the design matrix
+    symmetric."""
     x = jnp.asarray(x)
     if mask is None:
         mask = jnp.ones(x.shape[0], dtype=bool)
     D = pairwise_distances(x, x)
     D = jnp.where(mask[None, :] & mask[:, None], D, 0.0)
     r = 0.5 * jnp.max(D, axis=1)
+    if common:
+        r = jnp.full_like(r, jnp.min(jnp.where(mask, r, jnp.inf)))
     return jnp.where(mask & (r > 0), r, 1.0)
 
 
@@ -233,10 +317,22 @@ def _check_inputs(x, y, mask, shrink, tol, max_levels, ridge, radii):
         raise ValueError(f"`shrink` should lie in (0, 1), got {float(shrink)}")
     if tol is not None and not _is_traced(tol) and not float(tol) >= 0.0:
         raise ValueError(f"`tol` should be ≥ 0, got {float(tol)}")
-    if radii is not None:
+    common = False
+    if isinstance(radii, str):
+        if radii != "common":
+            raise ValueError(
+                f"unknown `radii={radii!r}`; expected 'common', a radius, an array of shape "
+                f"({n},) or None"
+            )
+        common, radii = True, None
+    elif radii is not None:
         radii = _float_array(radii, "radii").astype(dtype)
-        if radii.shape != (n,):
-            raise ValueError(f"`radii` should have shape ({n},), got {tuple(radii.shape)}")
+        if radii.ndim == 0:
+            common = True
+        elif radii.shape != (n,):
+            raise ValueError(
+                f"`radii` should be one radius or have shape ({n},), got {tuple(radii.shape)}"
+            )
 
     if not any(_is_traced(a) for a in (x, y, mask)):
         xn, yn, mn = np.asarray(x), np.asarray(y), np.asarray(mask)
@@ -263,7 +359,7 @@ def _check_inputs(x, y, mask, shrink, tol, max_levels, ridge, radii):
         rn = np.asarray(radii)
         if not (np.all(np.isfinite(rn)) and np.all(rn > 0)):
             raise ValueError("`radii` should be finite and > 0")
-    return x, y, mask, radii
+    return x, y, mask, radii, common
 
 
 # ----------------------------------------------------------------------------- fitting
@@ -300,7 +396,7 @@ def _masked_design(kernel, xc, radii, mask):
 
 
 @eqx.filter_jit
-def _fit_core(kernel, x, y, mask, radii0, shrink, tol, max_levels, ridge, lambda_floor):
+def _fit_core(kernel, x, y, mask, radii0, common, shrink, tol, max_levels, ridge, lambda_floor):
     dtype = x.dtype
     n = x.shape[0]
     # Hidden points (mask False) may hold NaN in a batch; they must not reach any arithmetic.
@@ -323,8 +419,8 @@ def _fit_core(kernel, x, y, mask, radii0, shrink, tol, max_levels, ridge, lambda
     tol = jnp.asarray(tol, dtype)
     tol = eqx.error_if(tol, tol < 0, "`tol` must be ≥ 0")
     if radii0 is None:
-        radii0 = initial_radii(xc, mask)
-    radii0 = jnp.where(mask, radii0, 1.0)
+        radii0 = initial_radii(xc, mask, common=common)
+    radii0 = jnp.where(mask, jnp.broadcast_to(radii0, (n,)), 1.0)
     k = y.shape[1]
 
     def skip_level(radii, residual):
@@ -333,7 +429,9 @@ def _fit_core(kernel, x, y, mask, radii0, shrink, tol, max_levels, ridge, lambda
 
     def fit_level(radii, residual):
         H = _masked_design(kernel, xc, radii, mask)
-        sol = ridge_solve(H, residual, ridge=ridge, valid=mask, lambda_floor=lambda_floor)
+        sol = ridge_solve(
+            H, residual, ridge=ridge, valid=mask, lambda_floor=lambda_floor, symmetric=common
+        )
         return sol.weights, sol.lam, sol.score, sol.gamma, sol.residual
 
     def step(carry, level_index):
@@ -388,7 +486,7 @@ def fit_multilevel(
     max_levels: int = 16,
     ridge: RidgeMethod = "gcv",
     mask: Bool[ArrayLike, " n"] | None = None,
-    radii: Float[ArrayLike, " n"] | None = None,
+    radii: Float[ArrayLike, " n"] | Float[ArrayLike, ""] | str | None = None,
     lambda_floor: float | None = None,
 ) -> MultilevelRBF:
     """Fit the paper's multilevel RBF network (§3.2, steps 1–8) to data ``y`` at ``x``.
@@ -407,8 +505,11 @@ def fit_multilevel(
     ridge : λ of every level — "gcv" (default), "global_ridge", "loocv" or a fixed float.
     mask : (n,) bool, which points are valid. Lets one batch hold problems with different
         numbers of points under ``jax.vmap``; invalid rows may contain anything, even NaN.
-    radii : (n,) the level-0 radii; default: half each point's largest distance to the other
-        valid points (step 2).
+    radii : the level-0 radii: None (default) for half each point's largest distance to the
+        other valid points (step 2); an (n,) array; one radius for every centre; or "common"
+        for one radius, the smallest of step 2's (see :func:`initial_radii`). With one radius
+        for every centre the design matrix is symmetric and each level is factorised by
+        ``eigh`` instead of an SVD (2–3× faster at large n).
     lambda_floor : smallest λ relative to s_max² (default eps^¾ of the dtype).
 
     Returns
@@ -433,7 +534,7 @@ def fit_multilevel(
     their mean. Derivatives treat each level's automatically chosen λ as fixed (see
     :func:`ridge_solve`).
     """
-    x, y, mask, radii = _check_inputs(x, y, mask, shrink, tol, max_levels, ridge, radii)
+    x, y, mask, radii, common = _check_inputs(x, y, mask, shrink, tol, max_levels, ridge, radii)
     kernel = resolve_kernel(kernel)
     if not _is_traced(shrink):
         shrink = jnp.asarray(shrink, x.dtype)
@@ -441,7 +542,9 @@ def fit_multilevel(
         tol = jnp.asarray(tol, x.dtype)
     if not isinstance(ridge, str) and not _is_traced(ridge):
         ridge = jnp.asarray(ridge, x.dtype)
-    return _fit_core(kernel, x, y, mask, radii, shrink, tol, int(max_levels), ridge, lambda_floor)
+    return _fit_core(
+        kernel, x, y, mask, radii, common, shrink, tol, int(max_levels), ridge, lambda_floor
+    )
 
 
 def fit_ridge(
@@ -449,7 +552,7 @@ def fit_ridge(
     y: Float[ArrayLike, "n k"],
     *,
     kernel: AbstractKernel | str | Callable = "gaussian",
-    radii: Float[ArrayLike, " n"] | None = None,
+    radii: Float[ArrayLike, " n"] | Float[ArrayLike, ""] | str | None = None,
     ridge: RidgeMethod = "gcv",
     mask: Bool[ArrayLike, " n"] | None = None,
     lambda_floor: float | None = None,
