@@ -5,6 +5,7 @@ generic MPEG-4 head to feature points clicked on a drawing, deform it with a mul
 network until the points are met exactly, and map the drawing and Kumadori make-up onto it.
 """
 
+from . import animate as animate
 from . import camera as camera
 from . import face as face
 from . import io as io

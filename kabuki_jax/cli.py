@@ -115,6 +115,9 @@ def build_parser() -> argparse.ArgumentParser:
     )
     demo.add_argument("--out", type=Path, required=True, help="output directory")
     _add_fit_options(demo)
+    from .animate import _cli as animate_cli
+
+    animate_cli.add_parser(sub)
     return parser
 
 
@@ -307,6 +310,10 @@ def main(argv: Sequence[str] | None = None) -> int:
     try:
         if args.command == "fit":
             _run_fit(args, say)
+        elif args.command == "animate":
+            from .animate import _cli as animate_cli
+
+            animate_cli.run(args, say)
         else:
             _run_demo(args, say)
     except (KabukiInputError, FileNotFoundError, FileExistsError) as e:
