@@ -154,14 +154,92 @@ def _fap_rotations(rig: Rig, values: np.ndarray):
     return eyes, offset, head
 
 
+_LID_MARGIN = 0.01  # of the eyeball's size: how close a lid may come to the ball
+
+
+def _ray_lengths(
+    origins: np.ndarray, directions: np.ndarray, tri: np.ndarray, fallback: float
+) -> np.ndarray:
+    """Distance from each origin along its unit direction to the farthest triangle it hits
+    (Möller–Trumbore); ``fallback`` where it hits none."""
+    e1, e2 = tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0]
+    h = np.cross(directions[:, None, :], e2[None])
+    a = np.einsum("fk,nfk->nf", e1, h)
+    ok = np.abs(a) > 1e-18
+    f = np.where(ok, 1.0 / np.where(ok, a, 1.0), 0.0)
+    s = origins[:, None, :] - tri[None, :, 0]
+    u = f * np.einsum("nfk,nfk->nf", s, h)
+    q = np.cross(s, e1[None])
+    v = f * np.einsum("nk,nfk->nf", directions, q)
+    t = f * np.einsum("fk,nfk->nf", e2, q)
+    hit = ok & (u >= 0) & (v >= 0) & (u + v <= 1) & (t > 0)
+    best = np.where(hit, t, -np.inf).max(axis=1)
+    return np.where(np.isfinite(best), best, fallback)
+
+
+def _horizontal_clearance(p: np.ndarray, c: np.ndarray, tri: np.ndarray, r: float):
+    """For points p: their horizontal distance from the eyeball's vertical axis through c,
+    and the eyeball surface's along the same horizontal ray (NaN above or below the ball)."""
+    origin = p.copy()
+    origin[:, [0, 2]] = c[[0, 2]]
+    rel = p - origin
+    d = np.linalg.norm(rel, axis=1)
+    inside_band = (np.abs(p[:, 1] - c[1]) < 0.95 * r) & (d > 1e-9)
+    direction = rel / np.maximum(d, 1e-12)[:, None]
+    rho = np.full(len(p), np.nan)
+    if inside_band.any():
+        rho[inside_band] = _ray_lengths(
+            origin[inside_band], direction[inside_band], tri, np.nan
+        )
+    return d, rho, direction, origin
+
+
+def _keep_lids_off_eyeballs(rig: Rig, v: np.ndarray, offset: np.ndarray) -> None:
+    """Push skin that a frame moved into an eyeball back out, horizontally (in place).
+
+    The lids slide over the eyeball: a skin vertex that rests outside the ball may come no
+    closer to its surface than a small margin; one that rests inside it (the hidden lining
+    of the socket) no deeper, relative to the surface, than it rests. The surface is the
+    eyeball's own mesh (its front is not a sphere), as turned in the frame. The push is
+    horizontal, away from the ball's vertical axis, so a lid keeps the height its FAPs gave
+    it (FAPs 19–22 are vertical displacements) and moves forward over the ball instead.
+    """
+    skin = rig.eye_label < 0
+    faces = np.asarray(rig.faces)
+    rest = rig.vertices.astype(np.float64)
+    for side in (0, 1):
+        r = float(rig.eye_radii[side])
+        sel = rig.eye_label == side
+        if r <= 0 or not sel.any():
+            continue
+        c0 = rig.eye_centres[side]
+        tris = faces[sel[faces].all(axis=1)]
+        near = np.flatnonzero(skin & (np.linalg.norm(rest - c0, axis=1) < 1.5 * r))
+        d0, rho0, _, _ = _horizontal_clearance(rest[near], c0, rest[tris], r)
+        ratio = np.where(np.isfinite(rho0), np.minimum(d0 / rho0, 1.0 + _LID_MARGIN), 1.0 + _LID_MARGIN)
+        for t in range(v.shape[0]):
+            c = c0 + offset[t, side]
+            d, rho, direction, origin = _horizontal_clearance(v[t, near], c, v[t][tris], r)
+            floor = ratio * rho
+            inside = np.isfinite(floor) & (d < floor)
+            if inside.any():
+                v[t, near[inside]] = origin[inside] + direction[inside] * floor[inside, None]
+
+
 def pose_vertices(
     rig: Rig,
     weights: np.ndarray,
     eye_rotation: np.ndarray,
     eye_offset: np.ndarray,
     head_rotation: np.ndarray,
+    *,
+    collide: bool = True,
 ) -> np.ndarray:
-    """(T, V, 3) vertices: morphs, then eyeballs about their centres, then the head."""
+    """(T, V, 3) vertices: morphs, then eyeballs turned about their centres, lids kept off
+    the eyeballs, then the head turned about the pivot.
+
+    ``collide=False`` skips the eyelid step, which is the one non-linear part of a frame (the
+    GLB plays the frames without it)."""
     base = rig.vertices.astype(np.float64)
     flat = rig.targets.reshape(len(rig.target_names), -1).astype(np.float64)
     v = base[None] + (np.asarray(weights, np.float64) @ flat).reshape(len(weights), *base.shape)
@@ -175,6 +253,8 @@ def pose_vertices(
             R = _rotvec_matrix(eye_rotation[t, side])
             v[t, sel] = (v[t, sel] - c) @ R.T + c
         v[:, sel] += eye_offset[:, side, None]
+    if collide:
+        _keep_lids_off_eyeballs(rig, v, np.asarray(eye_offset, np.float64))
     for t in np.flatnonzero(np.any(head_rotation != 0, axis=1)):
         R = _rotvec_matrix(head_rotation[t])
         v[t] = (v[t] - rig.pivot) @ R.T + rig.pivot

@@ -159,18 +159,43 @@ def _welded_normals(vertices: np.ndarray, faces: np.ndarray, weld: np.ndarray) -
     return np.divide(n, length, out=np.zeros_like(n), where=length > 0)
 
 
-def _rotations_between(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """(n, 3, 3): the smallest rotation taking unit vector a_i to b_i (identity for zeros)."""
-    v = np.cross(a, b)
-    c = np.einsum("ij,ij->i", a, b)
-    vx = np.zeros((len(a), 3, 3))
-    vx[:, 0, 1], vx[:, 0, 2], vx[:, 1, 2] = -v[:, 2], v[:, 1], -v[:, 0]
-    vx[:, 1, 0], vx[:, 2, 0], vx[:, 2, 1] = v[:, 2], -v[:, 1], v[:, 0]
-    k = np.where(c > -0.999, 1.0 / (1.0 + np.maximum(c, -0.999)), 0.0)
-    R = np.eye(3)[None] + vx + np.einsum("n,nij,njk->nik", k, vx, vx)
-    bad = (np.linalg.norm(a, axis=1) == 0) | (np.linalg.norm(b, axis=1) == 0) | (c <= -0.999)
-    R[bad] = np.eye(3)
-    return R
+def _local_rotations(
+    generic: np.ndarray, fitted: np.ndarray, faces: np.ndarray, weld: np.ndarray
+) -> np.ndarray:
+    """(V, 3, 3): the rotation of each vertex's neighbourhood from the generic to the fitted
+    face — the polar factor of the least-squares map of its one-ring edges and its normal
+    (Sumner & Popović 2004 use the same local deformation gradient, per triangle). Welded
+    (UV-seam) copies share one neighbourhood, hence one rotation."""
+    _, inverse = np.unique(weld, return_inverse=True)
+    n_w = inverse.max() + 1
+    ng = _welded_normals(generic, faces, weld)
+    nf = _welded_normals(fitted, faces, weld)
+    A = np.zeros((n_w, 3, 3))  # Σ e_g e_gᵀ
+    B = np.zeros((n_w, 3, 3))  # Σ e_f e_gᵀ
+    Lf = np.zeros(n_w)  # Σ |e_f|²
+    for i, j in ((0, 1), (1, 2), (2, 0), (1, 0), (2, 1), (0, 2)):
+        a, b = faces[:, i], faces[:, j]
+        eg, ef = generic[b] - generic[a], fitted[b] - fitted[a]
+        np.add.at(A, inverse[a], eg[:, :, None] * eg[:, None, :])
+        np.add.at(B, inverse[a], ef[:, :, None] * eg[:, None, :])
+        np.add.at(Lf, inverse[a], (ef**2).sum(1))
+    first = np.zeros(n_w, int)
+    first[inverse[::-1]] = np.arange(len(inverse))[::-1]
+    # The normal term, weighted like an edge and stretched by the local scale, pins the map
+    # off the surface (so that a uniformly scaled face gets exactly no rotation).
+    Lg = np.trace(A, axis1=1, axis2=2)
+    scale = (Lg / 3.0)[:, None, None]
+    sigma = np.sqrt(np.divide(Lf, Lg, out=np.ones_like(Lg), where=Lg > 0))[:, None, None]
+    gn, fn = ng[first], nf[first]
+    A = A + scale * gn[:, :, None] * gn[:, None, :]
+    B = B + scale * sigma * fn[:, :, None] * gn[:, None, :]
+    ok = scale[:, 0, 0] > 0
+    J = np.repeat(np.eye(3)[None], n_w, axis=0)
+    J[ok] = B[ok] @ np.linalg.inv(A[ok])
+    u, _, vt = np.linalg.svd(J)
+    d = np.sign(np.linalg.det(u @ vt))
+    u[:, :, 2] *= d[:, None]
+    return (u @ vt)[inverse]
 
 
 def _similarity(src: np.ndarray, dst: np.ndarray) -> tuple[np.ndarray, float]:
@@ -251,9 +276,7 @@ def _transfer(
     """Blend-shape deltas carried onto ``vertices`` (see the module docstring)."""
     g = np.asarray(head.vertices, np.float64)
     faces = np.asarray(head.faces)
-    R = _rotations_between(
-        _welded_normals(g, faces, head.weld), _welded_normals(vertices, faces, head.weld)
-    )
+    R = _local_rotations(g, vertices, faces, np.asarray(head.weld))
     r = {k: fapu[k] / head.fapu[k] for k in ("ES0", "IRISD0", "ENS0", "MNS0", "MW0")}
     # Upper face: eye separation across, eye–nose down; lower face: mouth width and mouth–nose.
     y_nose = g[head.fdp["9.15"], 1] if "9.15" in head.fdp else 0.0
@@ -392,7 +415,7 @@ def _corrective_fields(
         model = fit_multilevel(
             jnp.asarray(x, dtype), jnp.asarray(y, dtype), mask=jnp.asarray(valid)
         )
-        values = np.asarray(model(jnp.asarray(verts, dtype)), np.float64)
+        values = np.array(model(jnp.asarray(verts, dtype)), np.float64)
         values[~mask] = 0.0
         for col, name in enumerate(points):
             fields[name] = values[:, col]

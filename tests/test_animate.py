@@ -1,0 +1,319 @@
+"""kabuki_jax.animate: the rig, FAP semantics, geometry, sequences, GLB/GIF and the CLI."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+from kabuki_jax.animate import (
+    FAP_TABLE,
+    N_FAPS,
+    FapSequence,
+    WeightSequence,
+    animate,
+    build_rig,
+    mie_sequence,
+)
+from kabuki_jax.animate._animate import pose_vertices
+from kabuki_jax.face import load_head
+
+FLIP = np.array([-1.0, 1.0, 1.0])
+MOVE_FAPS = [f.number for f in FAP_TABLE.values() if f.kind == "move"]
+
+
+@pytest.fixture(scope="module")
+def head():
+    return load_head()
+
+
+@pytest.fixture(scope="module")
+def rig(head):
+    """The rig of the generic head itself: a symmetric face."""
+    return build_rig(head, head.vertices)
+
+
+def faps(**values) -> np.ndarray:
+    """One frame of FAP values, by number: faps(f3=300, f19=100)."""
+    v = np.zeros((1, N_FAPS))
+    for key, value in values.items():
+        v[0, int(key[1:]) - 1] = value
+    return v
+
+
+def frame(rig, values) -> np.ndarray:
+    return animate(rig, FapSequence(values)).vertices[0].astype(np.float64)
+
+
+# ------------------------------------------------------------------------------- neutral
+
+
+def test_zero_faps_give_exactly_the_neutral_face(rig):
+    anim = animate(rig, FapSequence(np.zeros((3, N_FAPS))))
+    assert anim.vertices.shape == (3, *rig.vertices.shape)
+    assert np.array_equal(anim.vertices, np.broadcast_to(rig.vertices, anim.vertices.shape))
+
+
+def test_zero_weights_give_exactly_the_neutral_face(rig):
+    seq = WeightSequence(("jawOpen", "EyeBlinkLeft"), np.zeros((2, 2)))
+    assert np.array_equal(animate(rig, seq).vertices[1], rig.vertices)
+
+
+def test_the_mie_starts_neutral_and_moves(rig):
+    anim = animate(rig, mie_sequence())
+    assert anim.n_frames == 75 and anim.fps == 25.0
+    assert np.array_equal(anim.vertices[0], rig.vertices)
+    assert np.abs(anim.vertices[40] - rig.vertices).max() > 0.01
+
+
+# ------------------------------------------------------------------------- FAP semantics
+
+# A FAP alone moves its feature point along its axis by value × FAPU, to 0.5 % of the motion
+# (the correctives interpolate the point exactly; the rest is float32 storage of the targets).
+REL_TOL = 5e-3
+
+
+@pytest.mark.parametrize("number", MOVE_FAPS)
+@pytest.mark.parametrize("value", [150.0, -150.0])
+def test_each_fap_moves_its_point_by_its_value_in_fapu(rig, head, number, value):
+    info = FAP_TABLE[number]
+    moved = frame(rig, faps(**{f"f{number}": value}))
+    i = head.fdp[info.fdp]
+    delta = moved[i] - rig.vertices[i]
+    along = info.sign * delta[info.axis_index]
+    expected = value * rig.fap_unit(number)
+    assert np.sign(along) == np.sign(value)
+    assert along == pytest.approx(expected, rel=REL_TOL)
+
+
+def test_fapu_of_the_fitted_face_sets_the_amount(head):
+    """On a face 1.3× the size, the same FAP value moves the point 1.3× as far."""
+    big = build_rig(head, head.vertices * 1.3)
+    i = head.fdp["2.1"]
+    small_rig = build_rig(head, head.vertices)
+    d_big = frame(big, faps(f3=400))[i] - big.vertices[i]
+    d_small = frame(small_rig, faps(f3=400))[i] - small_rig.vertices[i]
+    assert d_big[1] == pytest.approx(1.3 * d_small[1], rel=1e-3)
+
+
+def test_head_and_eye_rotation_faps_turn_the_right_way(rig, head):
+    nose, top = head.fdp["9.3"], head.fdp["11.4"]
+    yaw = frame(rig, faps(f49=20000))  # 0.2 rad towards the subject's left
+    assert yaw[nose, 0] > rig.vertices[nose, 0] + 0.01
+    pitch = frame(rig, faps(f48=20000))  # nod down
+    assert pitch[nose, 1] < rig.vertices[nose, 1] - 0.005
+    roll = frame(rig, faps(f50=20000))  # tilt to the subject's right
+    assert roll[top, 0] < rig.vertices[top, 0] - 0.01
+    # the angle itself: the nose tip turns about the pivot by exactly 0.2 rad
+    a = rig.vertices[nose] - rig.pivot
+    b = yaw[nose] - rig.pivot
+    angle = np.arctan2(b[0], b[2]) - np.arctan2(a[0], a[2])
+    assert angle == pytest.approx(0.2, rel=1e-5)
+    # the left eyeball turns left about its centre by 0.3 rad; the right one stays
+    eyes = frame(rig, faps(f23=30000))
+    c = rig.eye_centres[0]
+    p0, p1 = rig.vertices[head.fdp["3.5"]] - c, eyes[head.fdp["3.5"]] - c
+    turn = np.arctan2(p1[0], p1[2]) - np.arctan2(p0[0], p0[2])
+    assert turn == pytest.approx(0.3, rel=1e-5)
+    assert np.allclose(eyes[head.fdp["3.6"]], rig.vertices[head.fdp["3.6"]])
+
+
+def test_zero_fap_points_ride_on_the_jaw(rig, head):
+    """FAP 3 alone carries the lower lip down with the jaw (its FAPs 5, 52 are zero)."""
+    moved = frame(rig, faps(f3=600))
+    for name in ("2.3", "8.2"):
+        assert moved[head.fdp[name], 1] < rig.vertices[head.fdp[name], 1] - 0.003
+
+
+# ------------------------------------------------------------------------------ symmetry
+
+
+def mirrored(head, v):
+    return v[np.asarray(head.mirror)] * FLIP
+
+
+SYMMETRIC = [
+    dict(f3=500, f12=200, f13=200, f59=200, f60=200),
+    dict(f19=400, f20=400, f21=150, f22=150),
+    dict(f31=90, f32=90, f35=120, f36=120, f37=50, f38=50),
+    dict(f61=80, f62=80, f41=100, f42=100, f39=60, f40=60),
+    dict(f23=-25000, f24=25000, f25=8000, f26=8000, f48=9000),  # crossed eyes, nod
+]
+
+
+def test_symmetric_faps_on_a_symmetric_face_give_a_symmetric_result(rig, head):
+    base = np.abs(mirrored(head, rig.vertices) - rig.vertices).max()
+    assert base < 1e-6  # the generic head is symmetric
+    seq = FapSequence(np.concatenate([faps(**s) for s in SYMMETRIC]))
+    for v in animate(rig, seq).vertices.astype(np.float64):
+        assert np.abs(mirrored(head, v) - v).max() < 2e-6
+
+
+def test_the_mie_is_symmetric_without_its_head_turn(rig, head):
+    values = mie_sequence().values.copy()
+    values[:, [48, 49]] = 0.0  # head yaw and roll are the only asymmetric FAPs
+    v = animate(rig, FapSequence(values)).vertices[40].astype(np.float64)
+    assert np.abs(mirrored(head, v) - v).max() < 2e-6
+
+
+# ------------------------------------------------------------------------------ geometry
+
+
+def _segments_cross_triangles(p, q, tri) -> bool:
+    """Does any segment p_i–q_i cross any triangle (Möller–Trumbore)?"""
+    d = (q - p)[:, None, :]
+    e1 = (tri[:, 1] - tri[:, 0])[None]
+    e2 = (tri[:, 2] - tri[:, 0])[None]
+    h = np.cross(d, e2)
+    a = np.einsum("ijk,ijk->ij", e1, h)
+    ok = np.abs(a) > 1e-14
+    f = np.where(ok, 1.0 / np.where(ok, a, 1.0), 0.0)
+    s = p[:, None, :] - tri[None, :, 0]
+    u = f * np.einsum("ijk,ijk->ij", s, h)
+    qv = np.cross(s, e1)
+    v = f * np.einsum("ijk,ijk->ij", d, qv)
+    t = f * np.einsum("ijk,ijk->ij", e2, qv)
+    hit = ok & (u > 1e-9) & (v > 1e-9) & (u + v < 1 - 1e-9) & (t > 1e-9) & (t < 1 - 1e-9)
+    return bool(hit.any())
+
+
+def _lips(head):
+    """Faces of the upper and of the lower lip: the mouth skin that jawOpen leaves in place,
+    and the part it carries down."""
+    drop = -np.asarray(head.blend_shapes["jawOpen"])[:, 1]
+    mouth = np.asarray(head.regions["mouth"]) & np.asarray(head.parts["skin"])
+    f = np.asarray(head.faces)
+    in_mouth = mouth[f].all(1)
+    upper = in_mouth & (drop[f] < 0.1 * drop.max()).all(1)
+    lower = in_mouth & (drop[f] > 0.3 * drop.max()).all(1)
+    return f[upper], f[lower]
+
+
+@pytest.mark.parametrize(
+    "values",
+    [dict(f3=900), dict(f3=900, f5=-150, f4=-80), dict(f3=300, f5=200, f4=150), "mie"],
+    ids=["jaw", "jaw_lips_apart", "lips_towards_each_other", "mie"],
+)
+def test_the_mouth_opens_without_the_lips_passing_through_each_other(rig, head, values):
+    if values == "mie":
+        v = animate(rig, mie_sequence()).vertices[40].astype(np.float64)
+    else:
+        v = frame(rig, faps(**values))
+    up, lo = _lips(head)
+    y = {n: v[head.fdp[n], 1] for n in ("8.1", "2.2", "2.3", "8.2")}
+    assert y["8.1"] > y["2.2"] > y["2.3"] > y["8.2"]
+    # No edge of one lip crosses a triangle of the other.
+    for a, b in ((up, lo), (lo, up)):
+        edges = np.concatenate([a[:, [0, 1]], a[:, [1, 2]], a[:, [2, 0]]])
+        assert not _segments_cross_triangles(v[edges[:, 0]], v[edges[:, 1]], v[b])
+
+
+def _crossings(p, q, tri) -> np.ndarray:
+    """How many triangles each segment p_i–q_i crosses (Möller–Trumbore, as in the test of
+    the lips; independent of the library's own ray code)."""
+    d = (q - p)[:, None, :]
+    e1 = (tri[:, 1] - tri[:, 0])[None]
+    e2 = (tri[:, 2] - tri[:, 0])[None]
+    h = np.cross(d, e2)
+    a = np.einsum("ijk,ijk->ij", e1, h)
+    ok = np.abs(a) > 1e-18
+    f = np.where(ok, 1.0 / np.where(ok, a, 1.0), 0.0)
+    s = p[:, None, :] - tri[None, :, 0]
+    u = f * np.einsum("ijk,ijk->ij", s, h)
+    qv = np.cross(s, e1)
+    v = f * np.einsum("ijk,ijk->ij", d, qv)
+    t = f * np.einsum("ijk,ijk->ij", e2, qv)
+    return (ok & (u >= 0) & (v >= 0) & (u + v <= 1) & (t > 0) & (t < 1)).sum(1)
+
+
+def _outside_eyeballs(rig, head, v) -> np.ndarray:
+    """(V,) bool: the skin vertices near an eyeball that lie outside its closed mesh (a
+    segment from the ball's centre to the vertex crosses the surface an odd number of
+    times)."""
+    f = np.asarray(head.faces)
+    out = np.zeros(len(v), bool)
+    skin = np.asarray(head.parts["skin"])
+    for side in (0, 1):
+        eye = rig.eye_label == side
+        tri = v[f[eye[f].all(1)]]
+        c = v[eye].mean(0)
+        near = np.flatnonzero(skin & (np.linalg.norm(v - c, axis=1) < 1.5 * rig.eye_radii[side]))
+        out[near] = _crossings(np.broadcast_to(c, (len(near), 3)), v[near], tri) % 2 == 1
+    return out
+
+
+@pytest.mark.parametrize("top,bottom", [(512, 512), (800, 224), (1100, 0)])
+def test_the_eyelids_close_without_going_through_the_eyeball(rig, head, top, bottom):
+    rest = _outside_eyeballs(rig, head, rig.vertices.astype(np.float64))
+    assert rest.sum() > 50  # the lids in front of the balls
+    v = frame(rig, faps(f19=top, f20=top, f21=bottom, f22=bottom))
+    for upper, lower in (("3.1", "3.3"), ("3.2", "3.4")):
+        gap = v[head.fdp[upper], 1] - v[head.fdp[lower], 1]
+        assert gap < 0.05 * rig.fapu["IRISD0"]  # closed: the lid points meet
+    assert (_outside_eyeballs(rig, head, v) >= rest).all()  # and no skin went into a ball
+
+
+def test_blink_weights_keep_the_lids_off_the_eyeballs(rig, head):
+    rest = _outside_eyeballs(rig, head, rig.vertices.astype(np.float64))
+    seq = WeightSequence(("eyeBlinkLeft", "eyeBlinkRight"), np.array([[1.0, 1.0]]))
+    anim = animate(rig, seq)
+    raw = pose_vertices(
+        rig, anim.weights, anim.eye_rotation, anim.eye_offset, anim.head_rotation, collide=False
+    )
+    assert not (_outside_eyeballs(rig, head, raw[0].astype(np.float64)) >= rest).all()
+    assert (_outside_eyeballs(rig, head, anim.vertices[0].astype(np.float64)) >= rest).all()
+
+
+# ------------------------------------------------------------------------------ transfer
+
+
+def test_transfer_onto_the_generic_head_keeps_the_symmetrised_shapes(rig, head):
+    k = rig.blend_index("jawOpen")
+    own = np.asarray(head.blend_shapes["jawOpen"], np.float64)
+    sym = 0.5 * (own + mirrored(head, own))
+    assert np.abs(rig.targets[k] - sym).max() < 1e-6
+
+
+def test_transfer_scales_with_the_face(head):
+    """On a face scaled 1.3×, every FAPU is 1.3× and so is every transferred delta."""
+    scaled = build_rig(head, head.vertices * 1.3)
+    base = build_rig(head, head.vertices)
+    for name in ("mouthSmileLeft", "eyeBlinkRight", "jawOpen"):
+        k = base.blend_index(name)
+        assert np.abs(scaled.targets[k] - 1.3 * base.targets[k]).max() < 1e-5
+
+
+def test_transfer_turns_deltas_with_the_local_surface(head):
+    """A face turned 30° about y (FAPU unchanged): skin deltas turn with it."""
+    c, s = np.cos(np.pi / 6), np.sin(np.pi / 6)
+    R = np.array([[c, 0, s], [0, 1, 0], [-s, 0, c]])
+    turned = build_rig(head, np.asarray(head.vertices, np.float64) @ R.T)
+    base = build_rig(head, head.vertices)
+    skin = np.asarray(head.parts["skin"])
+    for name in ("mouthSmileLeft", "browInnerUp"):
+        k = base.blend_index(name)
+        assert np.abs(turned.targets[k][skin] - base.targets[k][skin] @ R.T).max() < 1e-5
+
+
+def test_blend_names_match_in_any_spelling(rig):
+    assert rig.blend_index("EyeBlinkLeft") == rig.blend_index("eyeBlink_L")
+    with pytest.raises(ValueError, match="unknown blend-shape name 'eyeBlinkCentre'"):
+        rig.blend_index("eyeBlinkCentre")
+
+
+def test_arkit_weights_drive_the_transferred_shapes(rig):
+    seq = WeightSequence(("jawOpen",), np.array([[0.5]]))
+    v = animate(rig, seq).vertices[0].astype(np.float64)
+    expected = rig.vertices + 0.5 * rig.targets[rig.blend_index("jawOpen")]
+    assert np.abs(v - expected).max() < 1e-6
+
+
+def test_json_form_counts_in_the_rig(rig, tmp_path):
+    path = tmp_path / "open.json"
+    path.write_text(json.dumps({"fps": 10, "frames": [{}, {"open_jaw": 300}]}))
+    from kabuki_jax.animate import read_sequence
+
+    anim = animate(rig, read_sequence(path))
+    assert anim.fps == 10 and anim.n_frames == 2
+    assert np.array_equal(anim.vertices[0], rig.vertices)
