@@ -119,6 +119,19 @@ def test_head_and_eye_rotation_faps_turn_the_right_way(rig, head):
     assert np.allclose(eyes[head.fdp["3.6"]], rig.vertices[head.fdp["3.6"]])
 
 
+@pytest.mark.parametrize("number", [31, 33, 6, 19])
+def test_a_one_sided_fap_leaves_the_other_side_in_place(rig, head, number):
+    """FAP 31 (left inner brow) on a head whose brow-raise shape is two-sided: the right
+    inner brow (FAP 32's point) stays where it is."""
+    info = FAP_TABLE[number]
+    partner = next(
+        f for f in FAP_TABLE.values() if f.fdp != info.fdp and f.name == info.name.replace("_l", "_r")
+    )
+    moved = frame(rig, faps(**{f"f{number}": 120}))
+    j = head.fdp[partner.fdp]
+    assert abs(moved[j, partner.axis_index] - rig.vertices[j, partner.axis_index]) < 1e-6
+
+
 def test_zero_fap_points_ride_on_the_jaw(rig, head):
     """FAP 3 alone carries the lower lip down with the jaw (its FAPs 5, 52 are zero)."""
     moved = frame(rig, faps(f3=600))

@@ -128,13 +128,39 @@ def fap_weights(rig: Rig, values: Float[np.ndarray, "T 68"]) -> Float[np.ndarray
         for k, ws in asks.items():
             out[t, k] = float(np.mean(ws))
         for number, gain, v, d in active:
-            own = sum(
-                out[t, k] * e for k, e in zip(gain.shapes.get(d, ()), gain.effect.get(d, ()), strict=True)
-            )
-            residual = v - own  # FAP units along the FAP's signed axis
-            info = FAP_TABLE[number]
-            out[t, gain.corrective] += residual * rig.fap_unit(number) * info.sign / CORRECTIVE_SCALE
+            _add_residual(rig, out[t], gain, v, d)
+            # A one-sided FAP carried by a shape of both sides (browInnerUp for FAP 31 on a
+            # head without browInnerUp_L) holds its partner's point, unless the partner FAP
+            # moves it too.
+            partner = _PARTNER.get(number)
+            if partner is not None and values[t, partner - 1] == 0.0 and partner in rig.gains:
+                pg = rig.gains[partner]
+                if set(pg.shapes.get(d, ())) & set(gain.shapes.get(d, ())):
+                    _add_residual(rig, out[t], pg, 0.0, d)
     return out
+
+
+def _add_residual(rig: Rig, w: np.ndarray, gain, value: float, d: int) -> None:
+    """Put on the FAP's corrective what its shapes at weights ``w`` miss of ``value``."""
+    own = sum(w[k] * e for k, e in zip(gain.shapes.get(d, ()), gain.effect.get(d, ()), strict=True))
+    residual = value - own  # FAP units along the FAP's signed axis
+    info = FAP_TABLE[gain.number]
+    w[gain.corrective] += residual * rig.fap_unit(gain.number) * info.sign / CORRECTIVE_SCALE
+
+
+def _partners() -> dict[int, int]:
+    """Left FAP ↔ right FAP (``raise_l_i_eyebrow`` ↔ ``raise_r_i_eyebrow``, …)."""
+    by_name = {f.name: f.number for f in FAP_TABLE.values()}
+    out = {}
+    for f in FAP_TABLE.values():
+        for a, b in (("_l_", "_r_"), ("_r_", "_l_"), ("_lm", "_rm"), ("_rm", "_lm")):
+            if a in f.name and f.name.replace(a, b) in by_name:
+                out[f.number] = by_name[f.name.replace(a, b)]
+                break
+    return out
+
+
+_PARTNER = _partners()
 
 
 def _fap_rotations(rig: Rig, values: np.ndarray):

@@ -11,7 +11,8 @@ chunk. Scene graph::
 Every mesh carries the rig's K morph targets in the same order, named in
 ``mesh.extras.targetNames`` (the convention three.js, Blender and Babylon.js read), so one
 weights track drives them all and a viewer can also pose the face by blend-shape name. The
-texture is embedded as PNG on an unlit-looking PBR material (metallic 0, roughness 1).
+texture is embedded as PNG on a matte PBR material (metallic 0, roughness 1); the eyeballs
+have their own material and drawn vertex colours (:func:`~kabuki_jax.animate.eye_colors`).
 Vertices and normals are float32, indices uint32, UVs flipped to glTF's top-left origin.
 """
 
@@ -25,7 +26,8 @@ import cv2
 import numpy as np
 
 from ..io import atomic_path
-from ._animate import Animation, _rotvec_matrix
+from ._animate import Animation
+from ._video import eye_colors
 
 __all__ = ["glb_bytes", "write_glb"]
 
@@ -94,6 +96,7 @@ def glb_bytes(animation: Animation, *, name: str = "mie", texture: np.ndarray | 
     rig = animation.rig
     tex = rig.texture if texture is None else texture
     b = _Builder()
+    colors = eye_colors(rig)
     faces = np.asarray(rig.faces)
     label = np.asarray(rig.eye_label)
     pivot = np.asarray(rig.pivot, np.float64)
@@ -117,6 +120,9 @@ def glb_bytes(animation: Animation, *, name: str = "mie", texture: np.ndarray | 
             "NORMAL": b.accessor(_normals(v, f), "VEC3", target=_ARRAY_BUFFER),
             "TEXCOORD_0": b.accessor(uv, "VEC2", target=_ARRAY_BUFFER),
         }
+        is_eye = gname.startswith("eye_")
+        if is_eye:  # drawn eyes (kabuki_jax.animate.eye_colors), linear RGB as glTF wants
+            attributes["COLOR_0"] = b.accessor(colors[idx] ** 2.2, "VEC3", target=_ARRAY_BUFFER)
         targets = [
             {"POSITION": b.accessor(t[idx], "VEC3", target=_ARRAY_BUFFER, minmax=True)}
             for t in rig.targets
@@ -124,7 +130,7 @@ def glb_bytes(animation: Animation, *, name: str = "mie", texture: np.ndarray | 
         primitive = {
             "attributes": attributes,
             "indices": b.accessor(f.reshape(-1).astype(np.uint32), "SCALAR", target=_ELEMENT_ARRAY_BUFFER),
-            "material": 0,
+            "material": 1 if is_eye else 0,
             "mode": 4,
             "targets": targets,
         }
@@ -178,7 +184,15 @@ def glb_bytes(animation: Animation, *, name: str = "mie", texture: np.ndarray | 
                     "metallicFactor": 0.0,
                     "roughnessFactor": 1.0,
                 },
-            }
+            },
+            {
+                "name": "eyes",
+                "pbrMetallicRoughness": {
+                    "baseColorFactor": [1.0, 1.0, 1.0, 1.0],
+                    "metallicFactor": 0.0,
+                    "roughnessFactor": 0.4,
+                },
+            },
         ],
         "animations": [{"name": name, "samplers": samplers, "channels": channels}],
     }
@@ -219,5 +233,3 @@ def write_glb(
         Path(tmp).write_bytes(data)
     return path
 
-
-del _rotvec_matrix

@@ -51,9 +51,10 @@ CORRECTIVE_SCALE = 0.01
 """Metres of motion at its feature point for weight 1 of a corrective morph target."""
 
 # A shape carries a FAP only if, at weight 1, it moves the FAP's point along the FAP's axis by
-# at least this many FAP units, and mostly along that axis (cosine below).
+# at least this many FAP units, and largely along that axis (cosine below: a jaw turns about its hinge, so FDP 2.1 moves
+# back as it moves down).
 _MIN_PROJECTION = 20.0
-_MIN_ALIGNMENT = 0.5
+_MIN_ALIGNMENT = 0.3
 
 # Influence-region groups of the MRBF correctives: named regions of the head, or a part.
 _GROUPS: Mapping[str, tuple[str, ...]] = MappingProxyType(
@@ -67,6 +68,7 @@ _GROUPS: Mapping[str, tuple[str, ...]] = MappingProxyType(
     }
 )
 _PART_GROUPS = ("tongue",)
+_SMOOTHING_STEPS = 12  # one-ring means of the local deformation gradient (transfer)
 _BUCKET_POINTS = 96  # padded RBF problem size: one compilation serves every region
 _BUCKET_VALUES = 24
 
@@ -192,6 +194,18 @@ def _local_rotations(
     ok = scale[:, 0, 0] > 0
     J = np.repeat(np.eye(3)[None], n_w, axis=0)
     J[ok] = B[ok] @ np.linalg.inv(A[ok])
+    # A drawing's fit can tilt a few triangles hard (a chin pushed forward); the expression
+    # moves whole features, so the gradient is averaged over a neighbourhood of some
+    # centimetres (repeated one-ring means) before its rotation is taken.
+    wf = inverse[faces]
+    e = np.concatenate([wf[:, [0, 1]], wf[:, [1, 2]], wf[:, [2, 0]]])
+    e = np.unique(np.sort(e, axis=1), axis=0)
+    degree = np.bincount(e.ravel(), minlength=n_w).astype(float) + 1.0
+    for _ in range(_SMOOTHING_STEPS):
+        acc = J.copy()
+        np.add.at(acc, e[:, 0], J[e[:, 1]])
+        np.add.at(acc, e[:, 1], J[e[:, 0]])
+        J = acc / degree[:, None, None]
     u, _, vt = np.linalg.svd(J)
     d = np.sign(np.linalg.det(u @ vt))
     u[:, :, 2] *= d[:, None]

@@ -14,10 +14,10 @@ from pathlib import Path
 import numpy as np
 
 from ..io import atomic_path
-from ..render import render, view_camera
+from ..render import rasterize, render, view_camera
 from ._animate import Animation
 
-__all__ = ["mp4_available", "render_frames", "write_gif", "write_mp4"]
+__all__ = ["eye_colors", "mp4_available", "render_frames", "write_gif", "write_mp4"]
 
 
 def render_frames(
@@ -39,17 +39,50 @@ def render_frames(
     lo, hi = v0.min(0), v0.max(0)
     cam = view_camera(view, (lo + hi) / 2, 1.08 * (hi - lo), (int(size), int(size)))
     index = range(animation.n_frames) if frames is None else frames
-    return [
-        render(
-            animation.vertices[t].astype(np.float64),
-            rig.faces,
-            cam,
-            uvs=rig.uvs,
-            texture=tex,
-            ambient=0.45,
-        )
-        for t in index
-    ]
+    colors = eye_colors(rig)
+    eye_face = (rig.eye_label[rig.faces] >= 0).all(axis=1)
+    out = []
+    for t in index:
+        v = animation.vertices[t].astype(np.float64)
+        image = render(v, rig.faces, cam, uvs=rig.uvs, texture=tex, ambient=0.45)
+        if eye_face.any():
+            # The eyeballs are drawn in their own colours (see `eye_colors`).
+            tri = rasterize(v, rig.faces, cam).tri_id
+            shown = (tri >= 0) & eye_face[np.maximum(tri, 0)]
+            if shown.any():
+                eyes = render(v, rig.faces, cam, vertex_colors=colors, ambient=0.45)
+                image[shown] = eyes[shown]
+        out.append(image)
+    return out
+
+
+SCLERA = (0.94, 0.92, 0.88)
+IRIS = (0.12, 0.10, 0.10)
+_IRIS_ANGLE = np.radians(16.0)
+
+
+def eye_colors(rig) -> np.ndarray:
+    """(V, 3) colours in [0, 1]: each eyeball white, with an ink-dark iris round its pupil
+    (FDP 3.5 / 3.6), as an actor print draws the eye; grey elsewhere.
+
+    A drawing's texture cannot give the eyeballs their look: in its view they sit behind the
+    lids, and the head's UV layout gives each a few texels only. So the animated outputs draw
+    them (the GIF here, the GLB with vertex colours), and the eyes that glare and cross read
+    as they do on stage.
+    """
+    colors = np.full((len(rig.vertices), 3), 0.7)
+    for side, pupil in ((0, "3.5"), (1, "3.6")):
+        sel = rig.eye_label == side
+        if not sel.any():
+            continue
+        c = rig.eye_centres[side]
+        axis = rig.vertices[rig.fdp[pupil]] - c if pupil in rig.fdp else np.array([0.0, 0.0, 1.0])
+        axis = axis / np.linalg.norm(axis)
+        rel = rig.vertices[sel] - c
+        cos = (rel @ axis) / np.maximum(np.linalg.norm(rel, axis=1), 1e-12)
+        iris = np.arccos(np.clip(cos, -1.0, 1.0)) < _IRIS_ANGLE
+        colors[sel] = np.where(iris[:, None], IRIS, SCLERA)
+    return colors
 
 
 def write_gif(path: str | Path, frames: Sequence[np.ndarray], fps: float) -> Path:
