@@ -125,7 +125,9 @@ def test_a_one_sided_fap_leaves_the_other_side_in_place(rig, head, number):
     inner brow (FAP 32's point) stays where it is."""
     info = FAP_TABLE[number]
     partner = next(
-        f for f in FAP_TABLE.values() if f.fdp != info.fdp and f.name == info.name.replace("_l", "_r")
+        f
+        for f in FAP_TABLE.values()
+        if f.fdp != info.fdp and f.name == info.name.replace("_l", "_r")
     )
     moved = frame(rig, faps(**{f"f{number}": 120}))
     j = head.fdp[partner.fdp]

@@ -71,7 +71,9 @@ def test_json_form_by_number_and_name(tmp_path):
     assert not seq.values[1].any()
 
 
-LIVE_LINK_HEADER = "Timecode,BlendShapeCount,EyeBlinkLeft,JawOpen,HeadYaw,HeadPitch,HeadRoll,LeftEyeYaw"
+LIVE_LINK_HEADER = (
+    "Timecode,BlendShapeCount,EyeBlinkLeft,JawOpen,HeadYaw,HeadPitch,HeadRoll,LeftEyeYaw"
+)
 
 
 def test_arkit_csv_as_capture_apps_write_it(rig, tmp_path):
@@ -111,8 +113,16 @@ BAD_FILES = {
     "fap_empty": ("a.fap", "", "empty"),
     "json_empty": ("a.json", "   \n", "no content"),
     "json_nan": ("a.json", '{"frames": [{"3": NaN}]}', "finite number"),
-    "csv_unknown_name": ("a.csv", "EyeBlinkLeft,JawWide\n0.1,0.2\n", "unknown blend-shape name 'JawWide'"),
-    "csv_columns": ("a.csv", "EyeBlinkLeft,JawOpen\n0.1,0.2,0.3\n", "3 columns, but the header has 2"),
+    "csv_unknown_name": (
+        "a.csv",
+        "EyeBlinkLeft,JawWide\n0.1,0.2\n",
+        "unknown blend-shape name 'JawWide'",
+    ),
+    "csv_columns": (
+        "a.csv",
+        "EyeBlinkLeft,JawOpen\n0.1,0.2,0.3\n",
+        "3 columns, but the header has 2",
+    ),
     "csv_nan": ("a.csv", "EyeBlinkLeft,JawOpen\n0.1,nan\n", "not finite"),
     "csv_empty": ("a.csv", "", "empty"),
     "csv_no_frames": ("a.csv", "EyeBlinkLeft\n", "no frames"),

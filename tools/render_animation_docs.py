@@ -37,7 +37,9 @@ def fap_table(rig) -> str:
             )
             region = f.region or ""
         elif f.kind in ("eye", "head"):
-            pos = neg = "rotation" + (" of the eyeball about its centre" if f.kind == "eye" else " about 7.1")
+            pos = neg = "rotation" + (
+                " of the eyeball about its centre" if f.kind == "eye" else " about 7.1"
+            )
             region = "eyeball" if f.kind == "eye" else "whole head"
         elif f.kind == "eye_thrust":
             pos = neg = "translation of the eyeball"
@@ -45,11 +47,12 @@ def fap_table(rig) -> str:
         else:
             pos = neg = "not modelled"
             region = ""
-        axis = {"x": "x", "y": "y", "z": "z"}[f.axis]
-        sign = "" if f.kind != "move" else ("+" if f.sign > 0 else "−")
+        direction = f.direction
+        if f.kind == "move" and "(" not in direction:
+            direction += f" ({'+' if f.sign > 0 else '−'}{f.axis})"
         rows.append(
             f"| {f.number} | `{f.name}` | {f.fdp or '—'} | {f.unit or '—'} | "
-            f"{f.direction} ({sign}{axis}) | {pos} | {neg} | {region} |"
+            f"{direction} | {pos} | {neg} | {region} |"
         )
     return "\n".join(rows)
 
@@ -73,7 +76,9 @@ def main() -> None:
         del demo
         anim = animate(rig, mie_sequence())
         frames = render_frames(anim, size=320, frames=[0, 14, 24, 29, 45, 74])
-        Image.fromarray(np.concatenate(frames, axis=1)).save(ROOT / "docs" / "animation_mie_generic.png")
+        Image.fromarray(np.concatenate(frames, axis=1)).save(
+            ROOT / "docs" / "animation_mie_generic.png"
+        )
 
 
 if __name__ == "__main__":

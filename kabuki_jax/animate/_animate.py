@@ -84,7 +84,9 @@ def _matrix_rotvec(R: np.ndarray) -> np.ndarray:
     """(..., 3, 3) rotation matrices → rotation vectors (angles below π)."""
     cos = np.clip((np.trace(R, axis1=-2, axis2=-1) - 1) / 2, -1.0, 1.0)
     theta = np.arccos(cos)
-    w = np.stack([R[..., 2, 1] - R[..., 1, 2], R[..., 0, 2] - R[..., 2, 0], R[..., 1, 0] - R[..., 0, 1]], -1)
+    w = np.stack(
+        [R[..., 2, 1] - R[..., 1, 2], R[..., 0, 2] - R[..., 2, 0], R[..., 1, 0] - R[..., 0, 1]], -1
+    )
     s = np.sin(theta)[..., None]
     small = s < 1e-9
     return np.where(small, 0.5 * w, w * (theta[..., None] / np.where(small, 1.0, 2 * s)))
@@ -98,11 +100,24 @@ def rotation_matrices(yaw, pitch, roll=0.0) -> np.ndarray:
     directions of FAPs 48–50 and 23–26.
     """
     yaw, pitch, roll = np.broadcast_arrays(*(np.asarray(a, np.float64) for a in (yaw, pitch, roll)))
-    cy, sy, cp, sp, cr, sr = np.cos(yaw), np.sin(yaw), np.cos(pitch), np.sin(pitch), np.cos(roll), np.sin(roll)
+    cy, sy, cp, sp, cr, sr = (
+        np.cos(yaw),
+        np.sin(yaw),
+        np.cos(pitch),
+        np.sin(pitch),
+        np.cos(roll),
+        np.sin(roll),
+    )
     z, o = np.zeros_like(yaw + pitch + roll), np.ones_like(yaw + pitch + roll)
-    Ry = np.stack([np.stack([cy, z, sy], -1), np.stack([z, o, z], -1), np.stack([-sy, z, cy], -1)], -2)
-    Rx = np.stack([np.stack([o, z, z], -1), np.stack([z, cp, -sp], -1), np.stack([z, sp, cp], -1)], -2)
-    Rz = np.stack([np.stack([cr, -sr, z], -1), np.stack([sr, cr, z], -1), np.stack([z, z, o], -1)], -2)
+    Ry = np.stack(
+        [np.stack([cy, z, sy], -1), np.stack([z, o, z], -1), np.stack([-sy, z, cy], -1)], -2
+    )
+    Rx = np.stack(
+        [np.stack([o, z, z], -1), np.stack([z, cp, -sp], -1), np.stack([z, sp, cp], -1)], -2
+    )
+    Rz = np.stack(
+        [np.stack([cr, -sr, z], -1), np.stack([sr, cr, z], -1), np.stack([z, z, o], -1)], -2
+    )
     return Ry @ Rx @ Rz
 
 
@@ -214,9 +229,7 @@ def _horizontal_clearance(p: np.ndarray, c: np.ndarray, tri: np.ndarray, r: floa
     direction = rel / np.maximum(d, 1e-12)[:, None]
     rho = np.full(len(p), np.nan)
     if inside_band.any():
-        rho[inside_band] = _ray_lengths(
-            origin[inside_band], direction[inside_band], tri, np.nan
-        )
+        rho[inside_band] = _ray_lengths(origin[inside_band], direction[inside_band], tri, np.nan)
     return d, rho, direction, origin
 
 
@@ -242,7 +255,9 @@ def _keep_lids_off_eyeballs(rig: Rig, v: np.ndarray, offset: np.ndarray) -> None
         tris = faces[sel[faces].all(axis=1)]
         near = np.flatnonzero(skin & (np.linalg.norm(rest - c0, axis=1) < 1.5 * r))
         d0, rho0, _, _ = _horizontal_clearance(rest[near], c0, rest[tris], r)
-        ratio = np.where(np.isfinite(rho0), np.minimum(d0 / rho0, 1.0 + _LID_MARGIN), 1.0 + _LID_MARGIN)
+        ratio = np.where(
+            np.isfinite(rho0), np.minimum(d0 / rho0, 1.0 + _LID_MARGIN), 1.0 + _LID_MARGIN
+        )
         for t in range(v.shape[0]):
             c = c0 + offset[t, side]
             d, rho, direction, origin = _horizontal_clearance(v[t, near], c, v[t][tris], r)

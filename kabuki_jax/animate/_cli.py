@@ -68,7 +68,9 @@ def run(args: argparse.Namespace, say) -> None:
         seq = read_sequence(args.weights, known=rig.blend_names, fps=args.fps)
     else:
         seq = mie_sequence(fps=25.0 if args.fps is None else args.fps)
-    paths = write_animation(rig, args.out, seq, size=args.size, overwrite=args.overwrite, progress=say)
+    paths = write_animation(
+        rig, args.out, seq, size=args.size, overwrite=args.overwrite, progress=say
+    )
     print(f"wrote {args.out}/ ({', '.join(paths)})")
     print(
         f"  {seq.n_frames} frames at {seq.fps:g} fps ({seq.n_frames / seq.fps:.2f} s), "

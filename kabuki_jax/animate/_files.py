@@ -38,13 +38,17 @@ def load_fit_dir(fit_dir: str | Path) -> Rig:
     """
     fit_dir = Path(fit_dir)
     if not fit_dir.is_dir():
-        raise KabukiInputError(f"{fit_dir}: FIT_DIR should be a directory written by kabuki-jax fit")
+        raise KabukiInputError(
+            f"{fit_dir}: FIT_DIR should be a directory written by kabuki-jax fit"
+        )
     texture = read_image(fit_dir / "texture.png") if (fit_dir / "texture.png").is_file() else None
     if (fit_dir / RIG_FILE).is_file():
         return read_rig(fit_dir / RIG_FILE, texture=texture)
     glb = fit_dir / "face.glb"
     if not glb.is_file():
-        raise KabukiInputError(f"{fit_dir}: neither {RIG_FILE} nor face.glb found; is it a fit directory?")
+        raise KabukiInputError(
+            f"{fit_dir}: neither {RIG_FILE} nor face.glb found; is it a fit directory?"
+        )
     import trimesh
 
     from ..face import load_head
@@ -53,7 +57,9 @@ def load_fit_dir(fit_dir: str | Path) -> Rig:
         scene = trimesh.load(str(glb), process=False, force="scene")
         (mesh,) = scene.geometry.values()
     except Exception as err:  # trimesh raises many kinds for a damaged file
-        raise KabukiInputError(f"{glb}: cannot read the fitted face ({type(err).__name__})") from None
+        raise KabukiInputError(
+            f"{glb}: cannot read the fitted face ({type(err).__name__})"
+        ) from None
     head = load_head()
     if len(mesh.vertices) != len(head.vertices):
         raise KabukiInputError(

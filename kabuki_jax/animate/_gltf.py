@@ -91,7 +91,9 @@ def _normals(v: np.ndarray, f: np.ndarray) -> np.ndarray:
     return n
 
 
-def glb_bytes(animation: Animation, *, name: str = "mie", texture: np.ndarray | None = None) -> bytes:
+def glb_bytes(
+    animation: Animation, *, name: str = "mie", texture: np.ndarray | None = None
+) -> bytes:
     """The GLB file of ``animation`` (see the module docstring) as bytes."""
     rig = animation.rig
     tex = rig.texture if texture is None else texture
@@ -129,7 +131,9 @@ def glb_bytes(animation: Animation, *, name: str = "mie", texture: np.ndarray | 
         ]
         primitive = {
             "attributes": attributes,
-            "indices": b.accessor(f.reshape(-1).astype(np.uint32), "SCALAR", target=_ELEMENT_ARRAY_BUFFER),
+            "indices": b.accessor(
+                f.reshape(-1).astype(np.uint32), "SCALAR", target=_ELEMENT_ARRAY_BUFFER
+            ),
             "material": 1 if is_eye else 0,
             "mode": 4,
             "targets": targets,
@@ -142,7 +146,9 @@ def glb_bytes(animation: Animation, *, name: str = "mie", texture: np.ndarray | 
                 "extras": {"targetNames": list(rig.target_names)},
             }
         )
-        mesh_nodes.append({"name": gname, "mesh": len(meshes) - 1, "translation": [float(x) for x in offset]})
+        mesh_nodes.append(
+            {"name": gname, "mesh": len(meshes) - 1, "translation": [float(x) for x in offset]}
+        )
     nodes = [
         {
             "name": "kabuki_head",
@@ -197,10 +203,14 @@ def glb_bytes(animation: Animation, *, name: str = "mie", texture: np.ndarray | 
         "animations": [{"name": name, "samplers": samplers, "channels": channels}],
     }
     if tex is not None:
-        ok, png = cv2.imencode(".png", cv2.cvtColor(np.ascontiguousarray(tex[:, :, :3]), cv2.COLOR_RGB2BGR))
+        ok, png = cv2.imencode(
+            ".png", cv2.cvtColor(np.ascontiguousarray(tex[:, :, :3]), cv2.COLOR_RGB2BGR)
+        )
         if not ok:
             raise ValueError("could not encode the texture as PNG")
-        doc["images"] = [{"name": "texture", "mimeType": "image/png", "bufferView": b.view(png.tobytes())}]
+        doc["images"] = [
+            {"name": "texture", "mimeType": "image/png", "bufferView": b.view(png.tobytes())}
+        ]
         doc["samplers"] = [{"magFilter": 9729, "minFilter": 9987, "wrapS": 33071, "wrapT": 33071}]
         doc["textures"] = [{"sampler": 0, "source": 0}]
         doc["materials"][0]["pbrMetallicRoughness"]["baseColorTexture"] = {"index": 0}
@@ -232,4 +242,3 @@ def write_glb(
     with atomic_path(path) as tmp:
         Path(tmp).write_bytes(data)
     return path
-

@@ -83,7 +83,7 @@ def mie_sequence(fps: float = 25.0, seconds: float = 3.0) -> FapSequence:
 
     Frame 0 is the neutral face.
     """
-    n = max(2, int(round(seconds * fps)))
+    n = max(2, round(seconds * fps))
     t = np.arange(n) / float(fps)
     values = np.zeros((n, N_FAPS))
     for number, keys in MIE_KEYS.items():

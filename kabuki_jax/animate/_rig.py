@@ -51,8 +51,8 @@ CORRECTIVE_SCALE = 0.01
 """Metres of motion at its feature point for weight 1 of a corrective morph target."""
 
 # A shape carries a FAP only if, at weight 1, it moves the FAP's point along the FAP's axis by
-# at least this many FAP units, and largely along that axis (cosine below: a jaw turns about its hinge, so FDP 2.1 moves
-# back as it moves down).
+# at least this many FAP units, and largely along that axis (the cosine below: a jaw turns
+# about its hinge, so FDP 2.1 moves back as it moves down).
 _MIN_PROJECTION = 20.0
 _MIN_ALIGNMENT = 0.3
 
@@ -241,7 +241,7 @@ def face_fapu(head: FaceModel, vertices: np.ndarray) -> dict[str, float]:
     """
     p = {n: np.asarray(vertices[i], np.float64) for n, i in head.fdp.items()}
     out = {}
-    have = lambda *names: all(n in p for n in names)  # noqa: E731
+    have = lambda *names: all(n in p for n in names)
     if have("3.5", "3.6"):
         out["ES0"] = float(np.linalg.norm(p["3.5"] - p["3.6"]))
     if have("3.1", "3.3"):

@@ -77,7 +77,9 @@ def _check_fps(fps, source: str) -> float:
 def _finite(values: np.ndarray, source: str, what: str) -> None:
     bad = np.argwhere(~np.isfinite(values))
     if len(bad):
-        raise KabukiInputError(f"{source}: {what} {int(bad[0][0]) + 1} has a value that is not finite")
+        raise KabukiInputError(
+            f"{source}: {what} {int(bad[0][0]) + 1} has a value that is not finite"
+        )
 
 
 @dataclasses.dataclass(frozen=True, eq=False)
@@ -124,7 +126,9 @@ class WeightSequence:
         hr = np.zeros((w.shape[0], 3)) if self.head_rotation is None else self.head_rotation
         hr = np.asarray(hr, np.float64)
         if hr.shape != (w.shape[0], 3):
-            raise KabukiInputError(f"head_rotation should have shape {(w.shape[0], 3)}, got {hr.shape}")
+            raise KabukiInputError(
+                f"head_rotation should have shape {(w.shape[0], 3)}, got {hr.shape}"
+            )
         _finite(hr, "head rotation", "frame")
         object.__setattr__(self, "names", names)
         object.__setattr__(self, "weights", w)
@@ -178,12 +182,15 @@ def read_fap(path: str | Path) -> FapSequence:
     (hline, header), body = lines[0], lines[1:]
     if len(header) != 4:
         raise KabukiInputError(
-            f"{path}:{hline}: header should be '<version> <name> <fps> <frames>', got {len(header)} fields"
+            f"{path}:{hline}: header should be '<version> <name> <fps> <frames>', "
+            f"got {len(header)} fields"
         )
     fps = _check_fps(_number(header[2], f"{path}:{hline}"), f"{path}:{hline}")
     n_frames = _number(header[3], f"{path}:{hline}")
     if n_frames != int(n_frames) or n_frames < 1:
-        raise KabukiInputError(f"{path}:{hline}: the frame count should be an integer ≥ 1, got {header[3]}")
+        raise KabukiInputError(
+            f"{path}:{hline}: the frame count should be an integer ≥ 1, got {header[3]}"
+        )
     n_frames = int(n_frames)
     if len(body) != 2 * n_frames:
         raise KabukiInputError(
@@ -196,7 +203,8 @@ def read_fap(path: str | Path) -> FapSequence:
         (mline, mask), (vline, vals) = body[2 * t], body[2 * t + 1]
         if len(mask) != N_FAPS:
             raise KabukiInputError(
-                f"{path}:{mline}: a mask line has {N_FAPS} columns (one per FAP), this one has {len(mask)}"
+                f"{path}:{mline}: a mask line has {N_FAPS} columns (one per FAP), "
+                f"this one has {len(mask)}"
             )
         if any(m not in ("0", "1") for m in mask):
             raise KabukiInputError(f"{path}:{mline}: mask entries should be 0 or 1")
@@ -241,10 +249,10 @@ def read_fap_json(path: str | Path) -> FapSequence:
     except json.JSONDecodeError as e:
         raise KabukiInputError(f"{path}: invalid JSON at line {e.lineno}: {e.msg}") from None
     if not isinstance(doc, dict) or not isinstance(doc.get("frames"), list):
-        raise KabukiInputError(f"{path}: expected an object with a \"frames\" list")
+        raise KabukiInputError(f'{path}: expected an object with a "frames" list')
     frames = doc["frames"]
     if not frames:
-        raise KabukiInputError(f"{path}: \"frames\" is empty")
+        raise KabukiInputError(f'{path}: "frames" is empty')
     fps = _check_fps(doc.get("fps", 25), f"{path}: fps")
     values = np.zeros((len(frames), N_FAPS))
     for t, frame in enumerate(frames):
@@ -256,9 +264,13 @@ def read_fap_json(path: str | Path) -> FapSequence:
             except ValueError as e:
                 raise KabukiInputError(f"{path}: frame {t}: {e}") from None
             if FAP_TABLE[n].number <= 2:
-                raise KabukiInputError(f"{path}: frame {t}: FAP {n} ({FAP_TABLE[n].name}) is not supported")
+                raise KabukiInputError(
+                    f"{path}: frame {t}: FAP {n} ({FAP_TABLE[n].name}) is not supported"
+                )
             if isinstance(v, bool) or not isinstance(v, int | float) or not math.isfinite(v):
-                raise KabukiInputError(f"{path}: frame {t}: FAP {key} should be a finite number, got {v!r}")
+                raise KabukiInputError(
+                    f"{path}: frame {t}: FAP {key} should be a finite number, got {v!r}"
+                )
             values[t, n - 1] = float(v)
     return FapSequence(values, fps=fps, name=Path(path).stem)
 

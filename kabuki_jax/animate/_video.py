@@ -91,14 +91,19 @@ def write_gif(path: str | Path, frames: Sequence[np.ndarray], fps: float) -> Pat
 
     if not frames:
         raise ValueError("no frames to write")
-    images = [Image.fromarray(np.ascontiguousarray(f)).quantize(colors=255, method=Image.Quantize.MEDIANCUT) for f in frames]
+    images = [
+        Image.fromarray(np.ascontiguousarray(f)).quantize(
+            colors=255, method=Image.Quantize.MEDIANCUT
+        )
+        for f in frames
+    ]
     buf = _io.BytesIO()
     images[0].save(
         buf,
         format="GIF",
         save_all=True,
         append_images=images[1:],
-        duration=max(int(round(1000.0 / fps)), 20),
+        duration=max(round(1000.0 / fps), 20),
         loop=0,
         disposal=1,
     )
