@@ -332,3 +332,13 @@ def test_json_form_counts_in_the_rig(rig, tmp_path):
     anim = animate(rig, read_sequence(path))
     assert anim.fps == 10 and anim.n_frames == 2
     assert np.array_equal(anim.vertices[0], rig.vertices)
+
+
+def test_kj_animate_is_the_notebook_entry_point(rig):
+    import kabuki_jax as kj
+
+    anim = kj.animate(rig, FapSequence(np.zeros((1, N_FAPS))))
+    assert np.array_equal(anim.vertices[0], rig.vertices)
+    assert kj.animate.build_rig is build_rig  # and still the package
+    with pytest.raises(TypeError, match="FaceFit"):
+        kj.animate("not a fit", FapSequence(np.zeros((1, N_FAPS))))

@@ -306,3 +306,28 @@ def test_mp4_is_written_when_imageio_ffmpeg_is_installed(fit_dir, tmp_path):
     assert (out / "animation.mp4").is_file() == mp4_available()
     if mp4_available():
         assert (out / "animation.mp4").read_bytes()[4:8] == b"ftyp"
+
+
+def test_a_fit_dir_without_a_rig_is_rebuilt_from_its_glb(rig, tmp_path):
+    from kabuki_jax.animate import load_fit_dir
+
+    head = load_head()
+    d = tmp_path / "fit"
+    d.mkdir()
+    head.to_trimesh(rig.vertices).export(str(d / "face.glb"), file_type="glb")
+    rebuilt = load_fit_dir(d)
+    assert np.array_equal(rebuilt.vertices, rig.vertices)
+    assert rebuilt.target_names == rig.target_names
+    assert np.abs(rebuilt.targets - rig.targets).max() < 1e-6
+
+
+def test_a_fit_dir_on_another_mesh_is_refused(tmp_path):
+    import trimesh
+
+    from kabuki_jax.animate import load_fit_dir
+
+    d = tmp_path / "fit"
+    d.mkdir()
+    trimesh.creation.icosphere().export(str(d / "face.glb"), file_type="glb")
+    with pytest.raises(KabukiInputError, match="not on the default head"):
+        load_fit_dir(d)

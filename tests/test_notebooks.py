@@ -69,11 +69,21 @@ def _check_03(v):
     assert v["oshiguma_texel_error_cylindrical"] < 0.5 * v["oshiguma_texel_error_frontal"]
 
 
+def _check_05(v):
+    assert v["fap_max_rel_error"] < 5e-3 and v["faps_checked"] >= 100
+    assert v["mie_frames"] == 75 and v["mie_neutral_max_dev_m"] == 0
+    assert v["mie_mouth_open_mm"] > 5
+    assert v["glb_targets"] == v["rig_targets"] and v["glb_keyframes"] == 75
+    if "sharaku_mouth_open_mm" in v:
+        assert v["sharaku_mouth_open_mm"] > 3 and v["sharaku_neutral_max_dev_m"] == 0
+
+
 CHECKS = {
     "00_generic_head.py": _check_00,
     "01_multilevel_rbf.py": _check_01,
     "02_drawing_to_3d.py": _check_02,
     "03_kumadori.py": _check_03,
+    "05_animation.py": _check_05,
 }
 
 
