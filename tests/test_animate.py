@@ -176,21 +176,8 @@ def test_the_mie_is_symmetric_without_its_head_turn(rig, head):
 
 
 def _segments_cross_triangles(p, q, tri) -> bool:
-    """Does any segment p_i–q_i cross any triangle (Möller–Trumbore)?"""
-    d = (q - p)[:, None, :]
-    e1 = (tri[:, 1] - tri[:, 0])[None]
-    e2 = (tri[:, 2] - tri[:, 0])[None]
-    h = np.cross(d, e2)
-    a = np.einsum("ijk,ijk->ij", e1, h)
-    ok = np.abs(a) > 1e-14
-    f = np.where(ok, 1.0 / np.where(ok, a, 1.0), 0.0)
-    s = p[:, None, :] - tri[None, :, 0]
-    u = f * np.einsum("ijk,ijk->ij", s, h)
-    qv = np.cross(s, e1)
-    v = f * np.einsum("ijk,ijk->ij", d, qv)
-    t = f * np.einsum("ijk,ijk->ij", e2, qv)
-    hit = ok & (u > 1e-9) & (v > 1e-9) & (u + v < 1 - 1e-9) & (t > 1e-9) & (t < 1 - 1e-9)
-    return bool(hit.any())
+    """Does any segment p_i–q_i cross any triangle?"""
+    return bool((_crossings(p, q, tri) > 0).any())
 
 
 def _lips(head):

@@ -27,6 +27,7 @@ import numpy as np
 
 from ..io import atomic_path
 from ._animate import Animation
+from ._rig import welded_normals
 from ._video import eye_colors
 
 __all__ = ["glb_bytes", "write_glb"]
@@ -79,15 +80,10 @@ class _Builder:
         return len(self.accessors) - 1
 
 
-def _normals(v: np.ndarray, f: np.ndarray) -> np.ndarray:
-    c = v[f]
-    fn = np.cross(c[:, 1] - c[:, 0], c[:, 2] - c[:, 0])
-    n = np.zeros_like(v)
-    for k in range(3):
-        np.add.at(n, f[:, k], fn)
-    length = np.linalg.norm(n, axis=1, keepdims=True)
-    n = np.divide(n, length, out=np.zeros_like(n), where=length > 0)
-    n[length[:, 0] == 0] = (0.0, 0.0, 1.0)
+def normals(v: np.ndarray, f: np.ndarray) -> np.ndarray:
+    """Welded unit normals; +z for a vertex no face uses (glTF wants unit length)."""
+    n = welded_normals(v, f)
+    n[np.linalg.norm(n, axis=1) == 0] = (0.0, 0.0, 1.0)
     return n
 
 
@@ -119,7 +115,7 @@ def glb_bytes(
         uv[:, 1] = 1.0 - uv[:, 1]
         attributes = {
             "POSITION": b.accessor(v, "VEC3", target=_ARRAY_BUFFER, minmax=True),
-            "NORMAL": b.accessor(_normals(v, f), "VEC3", target=_ARRAY_BUFFER),
+            "NORMAL": b.accessor(normals(v, f), "VEC3", target=_ARRAY_BUFFER),
             "TEXCOORD_0": b.accessor(uv, "VEC2", target=_ARRAY_BUFFER),
         }
         is_eye = gname.startswith("eye_")

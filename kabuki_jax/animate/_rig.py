@@ -148,17 +148,18 @@ class Rig:
 # ------------------------------------------------------------------------------ geometry
 
 
-def _welded_normals(vertices: np.ndarray, faces: np.ndarray, weld: np.ndarray) -> np.ndarray:
-    """Area-weighted vertex normals with UV-seam copies summed (so seams get one normal)."""
-    _, inverse = np.unique(weld, return_inverse=True)
-    c = vertices[faces]
-    fn = np.cross(c[:, 1] - c[:, 0], c[:, 2] - c[:, 0])
-    acc = np.zeros((inverse.max() + 1, 3))
-    for k in range(3):
-        np.add.at(acc, inverse[faces[:, k]], fn)
-    n = acc[inverse]
-    length = np.linalg.norm(n, axis=1, keepdims=True)
-    return np.divide(n, length, out=np.zeros_like(n), where=length > 0)
+def welded_normals(
+    vertices: np.ndarray, faces: np.ndarray, weld: np.ndarray | None = None
+) -> np.ndarray:
+    """Area-weighted unit vertex normals (:func:`kabuki_jax.render.vertex_normals`) with UV-seam
+    copies welded, so that a seam gets one normal. ``weld``: each vertex's welded index
+    (``FaceModel.weld``); by default vertices at the same position are welded."""
+    from ..render import vertex_normals
+
+    key = np.round(vertices, 9) if weld is None else np.asarray(weld)
+    _, first, inverse = np.unique(key, axis=0, return_index=True, return_inverse=True)
+    inverse = inverse.reshape(-1)
+    return vertex_normals(vertices[first], inverse[faces])[inverse]
 
 
 def _local_rotations(
@@ -170,8 +171,8 @@ def _local_rotations(
     (UV-seam) copies share one neighbourhood, hence one rotation."""
     _, inverse = np.unique(weld, return_inverse=True)
     n_w = inverse.max() + 1
-    ng = _welded_normals(generic, faces, weld)
-    nf = _welded_normals(fitted, faces, weld)
+    ng = welded_normals(generic, faces, weld)
+    nf = welded_normals(fitted, faces, weld)
     A = np.zeros((n_w, 3, 3))  # Σ e_g e_gᵀ
     B = np.zeros((n_w, 3, 3))  # Σ e_f e_gᵀ
     Lf = np.zeros(n_w)  # Σ |e_f|²
