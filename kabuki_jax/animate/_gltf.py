@@ -116,11 +116,12 @@ def glb_bytes(
         attributes = {
             "POSITION": b.accessor(v, "VEC3", target=_ARRAY_BUFFER, minmax=True),
             "NORMAL": b.accessor(normals(v, f), "VEC3", target=_ARRAY_BUFFER),
-            "TEXCOORD_0": b.accessor(uv, "VEC2", target=_ARRAY_BUFFER),
         }
         is_eye = gname.startswith("eye_")
         if is_eye:  # drawn eyes (kabuki_jax.animate.eye_colors), linear RGB as glTF wants
             attributes["COLOR_0"] = b.accessor(colors[idx] ** 2.2, "VEC3", target=_ARRAY_BUFFER)
+        else:
+            attributes["TEXCOORD_0"] = b.accessor(uv, "VEC2", target=_ARRAY_BUFFER)
         targets = [
             {"POSITION": b.accessor(t[idx], "VEC3", target=_ARRAY_BUFFER, minmax=True)}
             for t in rig.targets
