@@ -126,6 +126,17 @@ BAD_FILES = {
     "csv_nan": ("a.csv", "EyeBlinkLeft,JawOpen\n0.1,nan\n", "not finite"),
     "csv_empty": ("a.csv", "", "empty"),
     "csv_no_frames": ("a.csv", "EyeBlinkLeft\n", "no frames"),
+    "fap_header": ("a.fap", "2.1 x 25\n", "header should be"),
+    "fap_fps": ("a.fap", "2.1 x 0 1\n" + "0 " * 68 + "\n0\n", "fps should lie in"),
+    "fap_mask_values": ("a.fap", "2.1 x 25 1\n2" + " 0" * 67 + "\n0\n", "0 or 1"),
+    "fap_high_level": ("a.fap", "2.1 x 25 1\n1" + " 0" * 67 + "\n0 3\n", "high-level"),
+    "fap_word": ("a.fap", "2.1 x 25 1\n0 0 1" + " 0" * 65 + "\n0 wide\n", "not a number"),
+    "json_syntax": ("a.json", '{"frames": [', "invalid JSON"),
+    "json_no_frames": ("a.json", '{"fps": 25}', "frames"),
+    "json_frame_type": ("a.json", '{"frames": [[3, 10]]}', "should be an object"),
+    "json_bool": ("a.json", '{"frames": [{"3": true}]}', "finite number"),
+    "json_high_level": ("a.json", '{"frames": [{"1": 2}]}', "not supported"),
+    "suffix": ("a.txt", "3 100", "unknown sequence type"),
 }
 
 
@@ -331,3 +342,19 @@ def test_a_fit_dir_on_another_mesh_is_refused(tmp_path):
     trimesh.creation.icosphere().export(str(d / "face.glb"), file_type="glb")
     with pytest.raises(KabukiInputError, match="not on the default head"):
         load_fit_dir(d)
+
+
+def test_a_damaged_rig_file_is_one_line(tmp_path):
+    from kabuki_jax.animate import read_rig
+
+    p = tmp_path / "rig.npz"
+    p.write_bytes(b"not a zip")
+    with pytest.raises(KabukiInputError, match="not a kabuki-jax animation rig") as info:
+        read_rig(p)
+    assert "\n" not in str(info.value)
+
+
+def test_cli_animate_checks_the_frame_size(fit_dir, tmp_path, capsys):
+    out = tmp_path / "anim"
+    assert main(["animate", str(fit_dir), "--out", str(out), "--size", "4"]) == 2
+    assert "--size" in capsys.readouterr().err and not out.exists()
