@@ -329,3 +329,35 @@ def test_kj_animate_is_the_notebook_entry_point(rig):
     assert kj.animate.build_rig is build_rig  # and still the package
     with pytest.raises(TypeError, match="FaceFit"):
         kj.animate("not a fit", FapSequence(np.zeros((1, N_FAPS))))
+
+
+def _ict_spelled(head):
+    """The head with its blend shapes spelled as the ICT FaceKit spells them (eyeBlink_L, …)
+    and browInnerUp split into a left and a right half: a second head for the generic code."""
+    import dataclasses
+    import re
+
+    shapes = {}
+    x = np.asarray(head.vertices)[:, 0]
+    for name, d in head.blend_shapes.items():
+        if name == "browInnerUp":
+            shapes["browInnerUp_L"] = np.where((x > 0)[:, None], d, 0.0)
+            shapes["browInnerUp_R"] = np.where((x <= 0)[:, None], d, 0.0)
+        else:
+            shapes[re.sub(r"(Left|Right)$", lambda m: "_" + m.group(1)[0], name)] = d
+    return dataclasses.replace(head, blend_shapes=shapes)
+
+
+def test_the_same_code_serves_a_head_with_other_shape_names(head):
+    ict = _ict_spelled(head)
+    rig = build_rig(ict, ict.vertices)
+    names = {n: [rig.target_names[k] for k in g.shapes.get(1, ())] for n, g in rig.gains.items()}
+    assert names[19] == ["eyeBlink_L"] and names[31] == ["browInnerUp_L"]
+    for number, value in ((19, 300.0), (31, 80.0), (12, 200.0)):
+        info = FAP_TABLE[number]
+        i = head.fdp[info.fdp]
+        moved = frame(rig, faps(**{f"f{number}": value}))
+        along = info.sign * (moved[i, info.axis_index] - rig.vertices[i, info.axis_index])
+        assert along == pytest.approx(value * rig.fap_unit(number), rel=REL_TOL)
+    seq = WeightSequence(("EyeBlinkLeft",), np.array([[0.5]]))  # an ARKit column name
+    assert np.abs(animate(rig, seq).vertices[0] - rig.vertices).max() > 1e-3
