@@ -87,13 +87,17 @@ def test_each_fap_moves_its_point_by_its_value_in_fapu(rig, head, number, value)
     assert along == pytest.approx(expected, rel=REL_TOL)
 
 
-def test_fapu_of_the_fitted_face_sets_the_amount(head):
+@pytest.fixture(scope="module")
+def big(head):
+    """The rig of the generic head scaled 1.3× (every FAPU 1.3×)."""
+    return build_rig(head, head.vertices * 1.3)
+
+
+def test_fapu_of_the_fitted_face_sets_the_amount(rig, big, head):
     """On a face 1.3× the size, the same FAP value moves the point 1.3× as far."""
-    big = build_rig(head, head.vertices * 1.3)
     i = head.fdp["2.1"]
-    small_rig = build_rig(head, head.vertices)
     d_big = frame(big, faps(f3=400))[i] - big.vertices[i]
-    d_small = frame(small_rig, faps(f3=400))[i] - small_rig.vertices[i]
+    d_small = frame(rig, faps(f3=400))[i] - rig.vertices[i]
     assert d_big[1] == pytest.approx(1.3 * d_small[1], rel=1e-3)
 
 
@@ -277,25 +281,22 @@ def test_transfer_onto_the_generic_head_keeps_the_symmetrised_shapes(rig, head):
     assert np.abs(rig.targets[k] - sym).max() < 1e-6
 
 
-def test_transfer_scales_with_the_face(head):
+def test_transfer_scales_with_the_face(rig, big):
     """On a face scaled 1.3×, every FAPU is 1.3× and so is every transferred delta."""
-    scaled = build_rig(head, head.vertices * 1.3)
-    base = build_rig(head, head.vertices)
     for name in ("mouthSmileLeft", "eyeBlinkRight", "jawOpen"):
-        k = base.blend_index(name)
-        assert np.abs(scaled.targets[k] - 1.3 * base.targets[k]).max() < 1e-5
+        k = rig.blend_index(name)
+        assert np.abs(big.targets[k] - 1.3 * rig.targets[k]).max() < 1e-5
 
 
-def test_transfer_turns_deltas_with_the_local_surface(head):
+def test_transfer_turns_deltas_with_the_local_surface(rig, head):
     """A face turned 30° about y (FAPU unchanged): skin deltas turn with it."""
     c, s = np.cos(np.pi / 6), np.sin(np.pi / 6)
     R = np.array([[c, 0, s], [0, 1, 0], [-s, 0, c]])
     turned = build_rig(head, np.asarray(head.vertices, np.float64) @ R.T)
-    base = build_rig(head, head.vertices)
     skin = np.asarray(head.parts["skin"])
     for name in ("mouthSmileLeft", "browInnerUp"):
-        k = base.blend_index(name)
-        assert np.abs(turned.targets[k][skin] - base.targets[k][skin] @ R.T).max() < 1e-5
+        k = rig.blend_index(name)
+        assert np.abs(turned.targets[k][skin] - rig.targets[k][skin] @ R.T).max() < 1e-5
 
 
 def test_blend_names_match_in_any_spelling(rig):

@@ -253,6 +253,8 @@ def _keep_lids_off_eyeballs(rig: Rig, v: np.ndarray, offset: np.ndarray) -> None
             continue
         c0 = rig.eye_centres[side]
         tris = faces[sel[faces].all(axis=1)]
+        # Only skin within the ball's bounding sphere (and the margin) can be inside it.
+        bound = (1.0 + 2 * _LID_MARGIN) * np.linalg.norm(rest[sel] - c0, axis=1).max()
         near = np.flatnonzero(skin & (np.linalg.norm(rest - c0, axis=1) < 1.5 * r))
         d0, rho0, _, _ = _horizontal_clearance(rest[near], c0, rest[tris], r)
         ratio = np.where(
@@ -260,11 +262,15 @@ def _keep_lids_off_eyeballs(rig: Rig, v: np.ndarray, offset: np.ndarray) -> None
         )
         for t in range(v.shape[0]):
             c = c0 + offset[t, side]
-            d, rho, direction, origin = _horizontal_clearance(v[t, near], c, v[t][tris], r)
-            floor = ratio * rho
+            cand = np.linalg.norm(v[t, near] - c, axis=1) < bound
+            if not cand.any():
+                continue
+            idx = near[cand]
+            d, rho, direction, origin = _horizontal_clearance(v[t, idx], c, v[t][tris], r)
+            floor = ratio[cand] * rho
             inside = np.isfinite(floor) & (d < floor)
             if inside.any():
-                v[t, near[inside]] = origin[inside] + direction[inside] * floor[inside, None]
+                v[t, idx[inside]] = origin[inside] + direction[inside] * floor[inside, None]
 
 
 def pose_vertices(
