@@ -1,6 +1,8 @@
 """The generic MPEG-4 head model and its feature-point table."""
 
+from ._model import HEADS as HEADS
 from ._model import FaceModel as FaceModel
+from ._model import IdentityBasis as IdentityBasis
 from ._model import load_head as load_head
 from .fdp import FDP_TABLE as FDP_TABLE
 from .fdp import IBUG68_TO_MPEG4 as IBUG68_TO_MPEG4

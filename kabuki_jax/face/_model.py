@@ -25,9 +25,18 @@ from jaxtyping import Bool, Float, Int
 
 from .fdp import FDP_TABLE
 
-__all__ = ["FaceModel", "load_head"]
+__all__ = ["HEADS", "FaceModel", "IdentityBasis", "load_head"]
 
-_ASSET = pathlib.Path(__file__).resolve().parent / "data" / "head.npz"
+_DATA = pathlib.Path(__file__).resolve().parent / "data"
+_ASSET = _DATA / "head.npz"
+
+#: Names accepted by :func:`load_head`, with their asset files (built by the tools named).
+HEADS: Mapping[str, str] = MappingProxyType(
+    {
+        "makehuman": "head.npz (tools/build_head.py) + makehuman_extras.npz",
+        "ict": "ict_head.npz (tools/build_ict_head.py)",
+    }
+)
 
 _FAPU_DISTANCES = ("ES0", "IRISD0", "ENS0", "MNS0", "MW0")
 
@@ -40,6 +49,48 @@ def _readonly(a: np.ndarray, dtype: Any) -> np.ndarray:
 
 def _frozen_masks(masks: Mapping[str, np.ndarray], dtype: Any) -> Mapping[str, np.ndarray]:
     return MappingProxyType({str(k): _readonly(v, dtype) for k, v in masks.items()})
+
+
+@dataclasses.dataclass(frozen=True, eq=False)
+class IdentityBasis:
+    """A linear identity (shape) model on a head: ``x = vertices + Σ_k c_k modes[k]``.
+
+    Attributes
+    ----------
+    modes : (K, V, 3) float32
+        Mode shapes, each of unit RMS length over the head's skin vertices (dimensionless).
+    std : (K,) float32
+        Prior standard deviation of each coefficient, metres: ``c_k ~ N(0, std_k²)``. For a
+        PCA model these are the square roots of the eigenvalues.
+    source : str
+        Where the modes come from.
+    """
+
+    modes: Float[np.ndarray, "K V 3"]
+    std: Float[np.ndarray, " K"]
+    source: str = ""
+
+    def __post_init__(self) -> None:
+        modes = np.asarray(self.modes)
+        if modes.ndim != 3 or modes.shape[2] != 3:
+            raise ValueError(f"modes must have shape (K, V, 3), got {modes.shape}")
+        std = np.asarray(self.std)
+        if std.shape != modes.shape[:1]:
+            raise ValueError(f"std must have shape ({modes.shape[0]},), got {std.shape}")
+        if not (np.all(np.isfinite(std)) and np.all(std > 0)):
+            raise ValueError("std must be finite and > 0")
+        object.__setattr__(self, "modes", _readonly(modes, np.float32))
+        object.__setattr__(self, "std", _readonly(std, np.float32))
+
+    @property
+    def num_modes(self) -> int:
+        return int(self.modes.shape[0])
+
+    def truncated(self, k: int) -> IdentityBasis:
+        """The first ``k`` modes (the largest, for a PCA basis)."""
+        if not (isinstance(k, int) and 1 <= k <= self.num_modes):
+            raise ValueError(f"k must be an int in [1, {self.num_modes}], got {k!r}")
+        return IdentityBasis(self.modes[:k], self.std[:k], self.source)
 
 
 @dataclasses.dataclass(frozen=True, eq=False)
@@ -83,6 +134,14 @@ class FaceModel:
         height − 9.15 height), ``MNS0`` (9.15 height − 2.2 height), ``MW0`` (mouth width
         8.3–8.4), all in metres, and ``AU`` = 1e-5 rad. The FAP units proper are these
         distances / 1024, see :attr:`fapu_units`.
+    identity : IdentityBasis or None
+        The head's statistical identity model, if it has one.
+    ibug68 : (68,) int32 or None
+        The vertex of each iBUG-68 landmark (0-based rows of the 1-based iBUG numbering). The
+        jaw points 1–17 are silhouette points in a drawing: fit them as outline points (see
+        :mod:`kabuki_jax.shape`), the inner 51 as vertex points.
+    name : str
+        The :func:`load_head` name of the head ("" for a hand-made model).
     """
 
     vertices: Float[np.ndarray, "V 3"]
@@ -96,6 +155,9 @@ class FaceModel:
     blend_shapes: Mapping[str, Float[np.ndarray, "V 3"]]
     shape_targets: Mapping[str, Float[np.ndarray, "V 3"]]
     fapu: Mapping[str, float]
+    identity: IdentityBasis | None = None
+    ibug68: Int[np.ndarray, " 68"] | None = None
+    name: str = ""
 
     def __post_init__(self) -> None:
         set_ = functools.partial(object.__setattr__, self)
@@ -136,6 +198,20 @@ class FaceModel:
             set_(name, _frozen_masks(masks, dtype))
         set_("fdp", MappingProxyType(_check_points(dict(self.fdp), n, "fdp")))
         set_("fapu", MappingProxyType({str(k): float(v) for k, v in self.fapu.items()}))
+        if self.identity is not None:
+            if not isinstance(self.identity, IdentityBasis):
+                raise ValueError(
+                    f"identity must be an IdentityBasis, not {type(self.identity).__name__}"
+                )
+            if self.identity.modes.shape[1] != n:
+                raise ValueError(
+                    f"identity modes must have {n} vertices, got {self.identity.modes.shape[1]}"
+                )
+        if self.ibug68 is not None:
+            lm = np.asarray(self.ibug68)
+            if lm.shape != (68,) or lm.min() < 0 or lm.max() >= n:
+                raise ValueError(f"ibug68 must be 68 vertex indices in [0, {n})")
+            set_("ibug68", _readonly(lm, np.int32))
 
     # ------------------------------------------------------------------------------ names
 
@@ -309,6 +385,8 @@ def _check_points(points: dict, n: int, arg: str) -> dict[str, int]:
 
 
 def _unpack_sparse(data: Mapping[str, np.ndarray], prefix: str, n: int) -> dict[str, np.ndarray]:
+    if f"{prefix}_names" not in data:  # a head without (e.g.) shape targets
+        return {}
     names = data[f"{prefix}_names"]
     offsets = data[f"{prefix}_offsets"]
     index = data[f"{prefix}_index"]
@@ -322,10 +400,33 @@ def _unpack_sparse(data: Mapping[str, np.ndarray], prefix: str, n: int) -> dict[
     return out
 
 
-def _load(path: pathlib.Path) -> FaceModel:
+def _read(path: pathlib.Path) -> dict[str, np.ndarray]:
+    if not path.is_file():
+        raise FileNotFoundError(
+            f"the head asset is missing: {path} (rebuild it with tools/build_head.py and "
+            "tools/build_ict_head.py)"
+        )
     with np.load(path, allow_pickle=False) as data:
-        d = {k: data[k] for k in data.files}
+        return {k: data[k] for k in data.files}
+
+
+def _identity(d: Mapping[str, np.ndarray], source: str) -> IdentityBasis | None:
+    if "identity_modes" not in d:
+        return None
+    modes = d["identity_modes"].astype(np.float32) * d["identity_amax"][:, None, None]
+    return IdentityBasis(modes, d["identity_std"], source)
+
+
+def _load(path: pathlib.Path, extras: pathlib.Path | None = None, name: str = "") -> FaceModel:
+    d = _read(path)
+    if extras is not None:
+        d.update(_read(extras))
     n = len(d["vertices"])
+    source = (
+        "ICT Face Model Light identity PCA"
+        if name == "ict"
+        else "ICT Face Model Light identity PCA, carried over by dense correspondence"
+    )
     return FaceModel(
         vertices=d["vertices"],
         faces=d["faces"],
@@ -338,20 +439,30 @@ def _load(path: pathlib.Path) -> FaceModel:
         blend_shapes=_unpack_sparse(d, "blend", n),
         shape_targets=_unpack_sparse(d, "shape", n),
         fapu=dict(zip(map(str, d["fapu_names"]), map(float, d["fapu_values"]), strict=True)),
+        identity=_identity(d, source),
+        ibug68=d.get("ibug68"),
+        name=name,
     )
 
 
 @functools.cache
-def load_head() -> FaceModel:
-    """The generic MPEG-4 head shipped with the package (loaded once, then cached).
+def load_head(name: str = "makehuman") -> FaceModel:
+    """A generic MPEG-4 head shipped with the package (loaded once, then cached).
+
+    Parameters
+    ----------
+    name
+        ``"makehuman"`` (the default; MakeHuman HM08, CC0, with the ICT identity modes carried
+        over by dense correspondence) or ``"ict"`` (the ICT Face Model Light neutral, MIT,
+        with its own 100 identity PCA modes). See :data:`HEADS`.
 
     Returns
     -------
     FaceModel
         The immutable head; a second call returns the same object.
     """
-    if not _ASSET.is_file():
-        raise FileNotFoundError(
-            f"the head asset is missing: {_ASSET} (rebuild it with tools/build_head.py)"
-        )
-    return _load(_ASSET)
+    if name == "makehuman":
+        return _load(_ASSET, _DATA / "makehuman_extras.npz", name)
+    if name == "ict":
+        return _load(_DATA / "ict_head.npz", None, name)
+    raise ValueError(f"unknown head {name!r}; known heads are {sorted(HEADS)}")

@@ -1,0 +1,143 @@
+"""Both shipped heads: the ICT head asset, the iBUG-68 maps and the identity bases."""
+
+import pathlib
+
+import numpy as np
+import pytest
+
+from kabuki_jax.face import FDP_TABLE, HEADS, IBUG68_TO_MPEG4, FaceModel, IdentityBasis, load_head
+from kabuki_jax.shape import IBUG68_MIRROR, IBUG68_OUTLINE, IBUG68_PLANE
+
+DATA = pathlib.Path(__file__).resolve().parent.parent / "kabuki_jax" / "face" / "data"
+
+
+@pytest.fixture(scope="module", params=sorted(HEADS))
+def head(request) -> FaceModel:
+    return load_head(request.param)
+
+
+def pos(head, name):
+    return head.vertices[head.fdp[name]].astype(np.float64)
+
+
+def test_package_data_is_small():
+    total = sum(f.stat().st_size for f in DATA.iterdir())
+    assert total < 25e6
+
+
+def test_unknown_head():
+    with pytest.raises(ValueError, match="unknown head 'candide'"):
+        load_head("candide")
+
+
+def test_load_is_cached(head):
+    assert load_head(head.name) is head
+
+
+def test_mirror_is_geometric_involution(head):
+    m, v = head.mirror, head.vertices
+    np.testing.assert_array_equal(m[m], np.arange(len(m)))
+    np.testing.assert_allclose(v[m, 0], -v[:, 0], atol=1e-7)
+    np.testing.assert_allclose(v[m, 1:], v[:, 1:], atol=1e-7)
+    for mask in head.parts.values():
+        np.testing.assert_array_equal(mask[m], mask)
+
+
+def test_fdp_mirror_pairs_and_plane(head):
+    for left, right in head.mirror_pairs:
+        assert head.fdp[right] == head.mirror[head.fdp[left]]
+        assert pos(head, left)[0] > 0 > pos(head, right)[0], left
+    for name, info in FDP_TABLE.items():
+        if info.plane and name in head.fdp and name not in ("9.8", "9.9"):  # incisors
+            assert pos(head, name)[0] == 0.0, name
+
+
+def test_fdp_layout(head):
+    # Anatomy, independent of how the points were placed.
+    assert pos(head, "11.4")[1] > pos(head, "11.1")[1] > pos(head, "4.3")[1]
+    assert pos(head, "4.3")[1] > pos(head, "3.1")[1] > pos(head, "3.3")[1]
+    assert pos(head, "3.3")[1] > pos(head, "9.3")[1] > pos(head, "9.15")[1]
+    assert pos(head, "9.15")[1] > pos(head, "8.1")[1] > pos(head, "2.2")[1]
+    assert pos(head, "2.3")[1] > pos(head, "8.2")[1] > pos(head, "2.10")[1] > pos(head, "2.1")[1]
+    assert pos(head, "3.7")[0] > pos(head, "3.5")[0] > pos(head, "3.11")[0] > 0
+    assert pos(head, "8.3")[0] > 0.015 and pos(head, "2.4")[0] > 0.015
+    assert pos(head, "10.1")[0] > pos(head, "3.7")[0]
+    skin = head.vertices[head.parts["skin"]]
+    assert pos(head, "9.3")[2] == pytest.approx(skin[:, 2].max(), abs=2e-3)
+    height = pos(head, "11.4")[1] - pos(head, "2.1")[1]
+    assert 0.20 < height < 0.26
+    # Origin between the ears at eye height.
+    assert abs(pos(head, "3.5")[1]) < 0.004
+    assert abs(0.5 * (pos(head, "10.7")[2] + pos(head, "10.9")[2])) < 0.01
+
+
+def test_ibug68_map(head):
+    lm = head.ibug68
+    assert lm.shape == (68,) and lm.dtype == np.int32
+    v = head.vertices[lm].astype(np.float64)
+    for i, j in IBUG68_MIRROR.items():
+        if i == j:
+            assert v[i - 1, 0] == 0.0, i
+        else:
+            assert lm[j - 1] == head.mirror[lm[i - 1]], i
+    # iBUG numbers run from the subject's right: point 1 (jaw) and 37 (eye) are at x < 0.
+    assert v[0, 0] < 0 < v[16, 0] and v[36, 0] < 0 < v[45, 0]
+    assert set(IBUG68_OUTLINE) == set(range(1, 18)) and 9 in IBUG68_PLANE
+    # The crosswalk points and the FDPs agree within 1 cm on both heads (exactly on MakeHuman).
+    for num, name in IBUG68_TO_MPEG4.items():
+        assert np.linalg.norm(v[num - 1] - pos(head, name)) < 0.01, (num, name)
+    # Rows in anatomical order: brows above eyes above nose tip above mouth above chin.
+    assert v[19, 1] > v[37, 1] > v[30, 1] > v[51, 1] > v[57, 1] > v[8, 1]
+
+
+def test_identity_basis(head):
+    basis = head.identity
+    assert isinstance(basis, IdentityBasis)
+    k, n = basis.modes.shape[:2]
+    assert k == 100 and n == len(head.vertices)
+    rms = np.sqrt((basis.modes[:, head.parts["skin"]] ** 2).sum(-1).mean(-1))
+    np.testing.assert_allclose(rms, 1.0, rtol=2e-3)
+    # Millimetres: the first mode of a face scan PCA moves the skin by a few mm RMS.
+    assert 1e-3 < basis.std[0] < 1e-2 and basis.std[-1] < basis.std[0] / 10
+    assert basis.truncated(10).modes.shape == (10, n, 3)
+    with pytest.raises(ValueError, match="k must be"):
+        basis.truncated(0)
+
+
+def test_identity_basis_validates():
+    with pytest.raises(ValueError, match="modes must have shape"):
+        IdentityBasis(np.zeros((2, 3)), np.ones(2))
+    with pytest.raises(ValueError, match="std must have shape"):
+        IdentityBasis(np.zeros((2, 4, 3)), np.ones(3))
+    with pytest.raises(ValueError, match="std must be finite"):
+        IdentityBasis(np.zeros((2, 4, 3)), np.array([1.0, 0.0]))
+
+
+def test_face_model_checks_identity_and_ibug():
+    h = load_head("makehuman")
+    import dataclasses
+
+    with pytest.raises(ValueError, match="identity must be an IdentityBasis"):
+        dataclasses.replace(h, identity=np.zeros(3))
+    with pytest.raises(ValueError, match="identity modes must have"):
+        dataclasses.replace(h, identity=IdentityBasis(np.zeros((1, 4, 3)), np.ones(1)))
+    with pytest.raises(ValueError, match="ibug68 must be"):
+        dataclasses.replace(h, ibug68=np.zeros(67, int))
+
+
+def test_ict_head_specifics():
+    h = load_head("ict")
+    assert 10_000 < len(h.vertices) < 20_000
+    assert h.shape_targets == {} or len(h.shape_targets) == 0
+    # The ICT expressions under ARKit names; the subject's left shapes act at x > 0.
+    for name in ("eyeBlinkLeft", "mouthSmileLeft", "browOuterUpLeft"):
+        d = np.linalg.norm(h.blend_shapes[name], axis=1)
+        assert h.vertices[d > 0.2 * d.max(), 0].mean() > 0.01, name
+    np.testing.assert_allclose(
+        h.blend_shapes["browInnerUp"],
+        h.blend_shapes["browInnerUpLeft"] + h.blend_shapes["browInnerUpRight"],
+        atol=1e-5,  # each is rounded to float16 on its own
+    )
+    jaw = h.blend_shapes["jawOpen"][h.fdp["2.1"]]
+    assert jaw[1] < -0.01  # opening the jaw lowers the chin
+    assert (DATA / "LICENSE_ICT.md").read_text().count("MIT") >= 1
