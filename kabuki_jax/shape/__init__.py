@@ -7,7 +7,21 @@ matched to the head's occluding contour. Pure JAX functions over arrays (jit and
 taking settings Modules and returning result Modules with an ``optimistix.RESULTS`` status.
 """
 
+from ._head import ShapeHead as ShapeHead
+from ._head import shape_head as shape_head
+from ._head import vertex_normals as vertex_normals
+from ._identity import IdentityFit as IdentityFit
+from ._identity import IdentitySettings as IdentitySettings
+from ._identity import choose_noise as choose_noise
+from ._identity import fit_identity as fit_identity
 from ._landmarks import IBUG68_INNER as IBUG68_INNER
 from ._landmarks import IBUG68_MIRROR as IBUG68_MIRROR
 from ._landmarks import IBUG68_OUTLINE as IBUG68_OUTLINE
 from ._landmarks import IBUG68_PLANE as IBUG68_PLANE
+from ._outline import OutlineMatch as OutlineMatch
+from ._outline import contour_vertices as contour_vertices
+from ._outline import match_outline as match_outline
+from ._stereo import StereoSettings as StereoSettings
+from ._stereo import SymmetricTargets as SymmetricTargets
+from ._stereo import mirror_partners as mirror_partners
+from ._stereo import symmetric_targets as symmetric_targets

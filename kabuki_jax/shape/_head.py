@@ -1,0 +1,91 @@
+"""A head as the arrays the shape fits need (a pytree, so batches can share or stack it)."""
+
+from __future__ import annotations
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+from jaxtyping import Array, Bool, Float, Int
+
+from ..face import FaceModel
+
+__all__ = ["ShapeHead", "shape_head", "vertex_normals"]
+
+# Regions whose vertices never make the drawn face outline: eye sockets, the mouth interior and
+# the lips (the eyes and teeth are other parts anyway).
+_NOT_CONTOUR = ("eyes", "mouth")
+
+
+class ShapeHead(eqx.Module):
+    """The arrays of a :class:`~kabuki_jax.face.FaceModel` that the shape fits use.
+
+    Attributes
+    ----------
+    vertices : (V, 3) neutral vertices, model units.
+    modes : (K, V, 3) identity modes (unit RMS over the skin), or K = 0 for a head without.
+    std : (K,) prior standard deviations of the mode coefficients (model units).
+    faces : (F, 3) triangles (for the vertex normals of the occluding contour).
+    mirror : (V,) the left/right mirror map.
+    contour : (C,) the vertices that may lie on the face's occluding contour (skin, outside the
+        eye sockets and the mouth).
+    """
+
+    vertices: Float[Array, "V 3"]
+    modes: Float[Array, "K V 3"]
+    std: Float[Array, " K"]
+    faces: Int[Array, "F 3"]
+    mirror: Int[Array, " V"]
+    contour: Int[Array, " C"]
+
+    def shape(self, z: Float[Array, " K"]) -> Float[Array, "V 3"]:
+        """Vertices of the identity with whitened coefficients ``z`` (prior ``z ~ N(0, I)``)."""
+        return self.vertices + jnp.einsum("k,kvd->vd", z * self.std, self.modes)
+
+
+def shape_head(
+    head: FaceModel, num_modes: int | None = None, dtype=None, *, contour: Bool | None = None
+) -> ShapeHead:
+    """:class:`ShapeHead` of ``head`` with its first ``num_modes`` identity modes (default all).
+
+    ``contour`` overrides the (V,) mask of occluding-contour candidates. A head without an
+    identity basis gives K = 0 modes (the fits then only refine the pose).
+    """
+    if not isinstance(head, FaceModel):
+        raise ValueError(f"`head` should be a FaceModel, not {type(head).__name__}.")
+    dtype = jnp.result_type(float) if dtype is None else dtype
+    n = len(head.vertices)
+    basis = head.identity
+    k_all = 0 if basis is None else basis.num_modes
+    k = k_all if num_modes is None else num_modes
+    if not (isinstance(k, int) and 0 <= k <= k_all):
+        raise ValueError(f"`num_modes` should be an int in [0, {k_all}], not {num_modes!r}.")
+    if k:
+        modes, std = basis.modes[:k], basis.std[:k]
+    else:
+        modes, std = np.zeros((0, n, 3), np.float32), np.zeros(0, np.float32)
+    if contour is None:
+        contour = head.parts["skin"].copy()
+        for name in _NOT_CONTOUR:
+            if name in head.regions:
+                contour &= ~head.regions[name]
+    contour = np.asarray(contour, bool)
+    if contour.shape != (n,) or not contour.any():
+        raise ValueError(f"`contour` should be a (V,) = ({n},) mask with at least one vertex.")
+    return ShapeHead(
+        vertices=jnp.asarray(head.vertices, dtype),
+        modes=jnp.asarray(modes, dtype),
+        std=jnp.asarray(std, dtype),
+        faces=jnp.asarray(head.faces, jnp.int32),
+        mirror=jnp.asarray(head.mirror, jnp.int32),
+        contour=jnp.asarray(np.flatnonzero(contour), jnp.int32),
+    )
+
+
+def vertex_normals(vertices: Float[Array, "V 3"], faces: Int[Array, "F 3"]) -> Float[Array, "V 3"]:
+    """Area-weighted unit vertex normals (outward for counter-clockwise faces)."""
+    a, b, c = (vertices[faces[:, i]] for i in range(3))
+    fn = jnp.cross(b - a, c - a)
+    n = jax.ops.segment_sum(jnp.repeat(fn, 3, axis=0), faces.reshape(-1), len(vertices))
+    norm = jnp.linalg.norm(n, axis=1, keepdims=True)
+    return n / jnp.where(norm > 0, norm, 1.0)

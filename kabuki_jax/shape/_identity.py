@@ -1,0 +1,297 @@
+"""Pose and identity from feature points under a Gaussian identity prior (issue 9 §1).
+
+Between the paper's rigid registration and its exact multilevel RBF deformation (Xu, Akama &
+Tanaka §3) the head takes the most probable identity of its statistical model. The model is
+``X(z) = X̄ + Σ_k z_k σ_k B_k`` with whitened coefficients ``z ~ N(0, I)`` (``B_k`` unit-RMS
+modes, ``σ_k`` their standard deviations), and the image points ``y_i = P_θ(X_i(z)) + ε_i``,
+``ε_i ~ N(0, s² I)`` with ``s`` the point noise in pixels. The MAP estimate minimises
+
+.. math::  \\sum_i \\lVert P_θ(X_i(z)) - y_i \\rVert^2 / s^2 + \\lVert z \\rVert^2
+
+jointly over the pose θ (rotation vector, image translation, log scale) and ``z``, by
+``optimistix`` least squares (Levenberg–Marquardt by default). The ridge weight is ``λ = s²``
+(pixels²): it is the point noise, and it is *chosen from the data*, not set by hand:
+
+``rule="evidence"`` (default)
+    type-II maximum likelihood of ``s²`` (MacKay 1992; Bishop, *PRML* §3.5): with the
+    projection linearised in ``z`` at the estimate, ``J`` (2n × K) and ``r₀ = y − P + J z``,
+    the marginal likelihood is ``r₀ ~ N(0, s² I + J Jᵀ)``. With ``J = U S Vᵀ``,
+
+    .. math::  -2 \\log p = \\sum_j \\log(s^2 + S_j^2) + (N - r)\\log s^2
+               + \\sum_j \\frac{(u_j·r_0)^2}{s^2 + S_j^2} + \\frac{\\lVert r_0\\rVert^2
+               - \\sum_j (u_j·r_0)^2}{s^2}
+
+    (``N`` = 2 × valid points, ``r`` = rank), minimised over a log grid of ``s``.
+``rule="gcv"``
+    generalised cross-validation of the ridge problem (Golub, Heath & Wahba 1979; Orr's
+    formulas in ``reference/rbf.md``): ``GCV(λ) = N ‖r₀ − J ẑ_λ‖² / (N − Σ S²/(S²+λ))²``.
+``rule="fixed"``
+    ``s`` = ``noise_px`` as given.
+
+The fit alternates (a fixed number of rounds, so it is jit and vmap safe): match the outline
+points to the occluding contour (:func:`match_outline`), solve the MAP problem at the current
+``s``, re-choose ``s``. Outline points enter as point-to-vertex residuals like the feature
+points, with their matched contour vertices.
+"""
+
+from __future__ import annotations
+
+import math
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import optimistix as optx
+from jaxtyping import Array, ArrayLike, Bool, Float, Int
+
+from ..camera import Pose, _project_rt, rotvec_to_matrix
+from ._head import ShapeHead
+from ._outline import match_outline
+
+__all__ = ["IdentityFit", "IdentitySettings", "choose_noise", "fit_identity"]
+
+_RULES = ("evidence", "gcv", "fixed")
+
+
+class IdentitySettings(eqx.Module):
+    """Settings of :func:`fit_identity`.
+
+    Attributes
+    ----------
+    rule : how the point noise ``s`` (and so ``λ = s²``) is chosen: ``"evidence"``,
+        ``"gcv"`` or ``"fixed"`` (see the module docstring).
+    noise_px : () the noise in pixels for ``"fixed"``, and the starting value otherwise.
+    fit_pose : () False holds the pose at its starting value (identity only).
+    outline_weight : () weight of an outline residual relative to a feature point's.
+    rounds : outer rounds (outline re-matching and noise re-estimation).
+    solver : the least-squares solver of each round.
+    max_steps : its step limit.
+    """
+
+    rule: str = eqx.field(static=True, default="evidence")
+    noise_px: Float[Array, ""] = eqx.field(default=2.0, converter=jnp.asarray)
+    fit_pose: Bool[Array, ""] = eqx.field(default=True, converter=jnp.asarray)
+    outline_weight: Float[Array, ""] = eqx.field(default=1.0, converter=jnp.asarray)
+    rounds: int = eqx.field(static=True, default=4)
+    solver: optx.AbstractLeastSquaresSolver = optx.LevenbergMarquardt(rtol=1e-6, atol=1e-6)
+    max_steps: int = eqx.field(static=True, default=256)
+
+    def __check_init__(self):
+        if self.rule not in _RULES:
+            raise ValueError(f"`rule` should be one of {_RULES}, not {self.rule!r}.")
+        if not (isinstance(self.rounds, int) and self.rounds >= 1):
+            raise ValueError(f"`rounds` should be an int >= 1, not {self.rounds!r}.")
+
+
+class IdentityFit(eqx.Module):
+    """The result of :func:`fit_identity`.
+
+    Attributes
+    ----------
+    pose : the fitted pose.
+    z : (K,) whitened identity coefficients (prior N(0, I)).
+    vertices : (V, 3) the fitted identity, model space (neutral + Σ z σ B).
+    errors_px : (n,) reprojection error of each feature point (0 where masked).
+    outline_errors_px : (m,) distance of each outline point to its matched contour vertex.
+    outline_index : (m,) the matched contour vertices.
+    noise_px : () the chosen point noise ``s`` (``λ = s²``).
+    result : ``optimistix.RESULTS`` of the last round's solve.
+    num_steps : () solver steps, all rounds.
+    """
+
+    pose: Pose
+    z: Float[Array, " K"]
+    vertices: Float[Array, "V 3"]
+    errors_px: Float[Array, " n"]
+    outline_errors_px: Float[Array, " m"]
+    outline_index: Int[Array, " m"]
+    noise_px: Float[Array, ""]
+    result: optx.RESULTS
+    num_steps: Int[Array, ""]
+
+
+def _noise_grid(radius: Array) -> Array:
+    # From 1e-4 to 0.3 of the points' RMS radius: below is float32 rounding, above no fit.
+    return radius * jnp.logspace(-4.0, math.log10(0.3), 97, dtype=radius.dtype)
+
+
+def choose_noise(
+    J: Float[Array, "N K"],
+    r0: Float[Array, " N"],
+    n_valid: Int[Array, ""],
+    grid: Float[Array, " G"],
+    rule: str = "evidence",
+) -> Float[Array, ""]:
+    """The point noise ``s`` on ``grid`` that maximises the evidence or minimises GCV.
+
+    ``J`` is the whitened design (rows of masked points zero), ``r₀`` the linearised data,
+    ``n_valid`` the number of valid rows. Formulas in the module docstring.
+    """
+    u, sv, _ = jnp.linalg.svd(J, full_matrices=False)
+    eps = jnp.finfo(J.dtype).eps
+    keep = sv > eps * jnp.max(sv, initial=0.0) * max(J.shape)
+    s2 = jnp.where(keep, sv**2, 0.0)
+    a2 = jnp.where(keep, (u.T @ r0) ** 2, 0.0)
+    rank = jnp.sum(keep)
+    total = jnp.sum(r0**2)
+    rest = jnp.maximum(total - jnp.sum(a2), 0.0)
+    n = n_valid.astype(J.dtype)
+    lam = grid[:, None] ** 2  # (G, 1)
+    if rule == "evidence":
+        score = (
+            jnp.sum(jnp.where(keep, jnp.log(lam + s2), 0.0), axis=1)
+            + (n - rank) * jnp.log(lam[:, 0])
+            + jnp.sum(a2 / (lam + s2), axis=1)
+            + rest / lam[:, 0]
+        )
+    else:  # gcv
+        shrink = lam / (lam + s2)  # (G, K): residual factor of each singular direction
+        resid = rest + jnp.sum(jnp.where(keep, a2 * shrink**2, 0.0), axis=1)
+        dof = n - jnp.sum(jnp.where(keep, s2 / (lam + s2), 0.0), axis=1)
+        score = n * resid / jnp.maximum(dof, eps) ** 2
+    return grid[jnp.argmin(score)]
+
+
+class _Args(eqx.Module):
+    base: Array  # (n + m, 3) neutral positions of the feature and matched outline vertices
+    modes: Array  # (K, n + m, 3) their σ-scaled modes
+    y: Array  # (n + m, 2)
+    w: Array  # (n + m,) weights (mask × outline weight)
+    pose0: Pose
+    radius: Array
+    fit_pose: Array
+    noise: Array
+
+
+def _pose_params(x: Array, pose0: Pose, radius: Array, fit_pose: Array):
+    """Rotation vector, image translation and scale from the update ``x[:6]`` of ``pose0``."""
+    xp = jnp.where(fit_pose, x[:6], 0.0)
+    return pose0.rotvec + xp[:3], pose0.t + radius * xp[3:5], pose0.scale * jnp.exp(xp[5])
+
+
+def _to_pose(x: Array, pose0: Pose, radius: Array, fit_pose: Array) -> Pose:
+    rotvec, t, s = _pose_params(x, pose0, radius, fit_pose)
+    return Pose(rotvec, t, s, pose0.focal, pose0.principal_point)
+
+
+def _points(x: Array, a: _Args) -> Array:
+    rotvec, t, s = _pose_params(x, a.pose0, a.radius, a.fit_pose)
+    p = a.base + jnp.einsum("k,knd->nd", x[6:], a.modes)
+    c = a.pose0.principal_point
+    return _project_rt(rotvec_to_matrix(rotvec), t, s, 1 / a.pose0.focal, c, p)
+
+
+def _residuals(x: Array, a: _Args):
+    r = (_points(x, a) - a.y) * (a.w / a.noise)[:, None]
+    return r, x[6:]
+
+
+@eqx.filter_jit
+def fit_identity(
+    head: ShapeHead,
+    vertex_index: Int[Array, " n"],
+    image_points: Float[Array, "n 2"],
+    mask: Bool[Array, " n"],
+    pose: Pose,
+    settings: IdentitySettings | None = None,
+    outline: Float[ArrayLike, "m 2"] | None = None,
+    outline_mask: Bool[ArrayLike, " m"] | None = None,
+    *,
+    throw: bool = True,
+) -> IdentityFit:
+    """Pose and identity coefficients from feature (and outline) points; see the module doc.
+
+    Parameters
+    ----------
+    head : the head's arrays (:func:`shape_head`); its K modes are fitted (K = 0: pose only).
+    vertex_index, image_points, mask : (n,) head vertices of the feature points, (n, 2) their
+        pixels, (n,) which are given (masked rows may be NaN).
+    pose : the starting pose (the rigid registration).
+    settings : :class:`IdentitySettings` (default ``IdentitySettings()``).
+    outline, outline_mask : (m, 2) drawn outline pixels and (m,) which are given, or None.
+    throw : raise if the solve fails; otherwise report it in ``result``.
+
+    Minimum input: the rigid registration's (four points); the prior keeps the identity
+    determined however few points there are.
+    """
+    settings = IdentitySettings() if settings is None else settings
+    dtype = head.vertices.dtype
+    y = jnp.where(mask[:, None], image_points, 0.0).astype(dtype)
+    n = vertex_index.shape[0]
+    if outline is None:
+        outline = jnp.zeros((0, 2), dtype)
+        outline_mask = jnp.zeros((0,), bool)
+    outline = jnp.asarray(outline, dtype)
+    outline_mask = (
+        jnp.ones(outline.shape[0], bool) if outline_mask is None else jnp.asarray(outline_mask)
+    )
+    m = outline.shape[0]
+    k = head.std.shape[0]
+    pose = jax.tree_util.tree_map(lambda a: jnp.asarray(a, dtype), pose)
+
+    w_pts = mask.astype(dtype)
+    n_valid = jnp.sum(mask) + jnp.sum(outline_mask)
+    centre = (w_pts @ y) / jnp.maximum(jnp.sum(w_pts), 1.0)
+    radius = jnp.sqrt((w_pts @ jnp.sum((y - centre) ** 2, axis=1)) / jnp.maximum(w_pts.sum(), 1))
+    radius = jnp.where(radius > 0, radius, 1.0)
+    grid = _noise_grid(radius)
+    scaled = head.modes * head.std[:, None, None]
+
+    def make_args(x: Array, noise: Array) -> tuple[_Args, Array, Array]:
+        o_index, o_mask = jnp.zeros((m,), jnp.int32), outline_mask
+        if m:  # re-match the outline to the contour of the current shape and pose
+            cur = _to_pose(x, pose, radius, settings.fit_pose)
+            match = match_outline(head.shape(x[6:]), head, cur, outline, outline_mask)
+            o_index, o_mask = match.vertex_index, match.mask
+        idx = jnp.concatenate([vertex_index, o_index])
+        args = _Args(
+            base=head.vertices[idx],
+            modes=scaled[:, idx],
+            y=jnp.concatenate([y, jnp.where(o_mask[:, None], outline, 0.0)]),
+            w=jnp.concatenate([w_pts, o_mask.astype(dtype) * settings.outline_weight]),
+            pose0=pose,
+            radius=radius,
+            fit_pose=settings.fit_pose,
+            noise=noise,
+        )
+        return args, o_index, o_mask
+
+    def round_(carry, _):
+        x, noise, steps, _result = carry
+        args, _, _ = make_args(x, noise)
+        sol = optx.least_squares(
+            _residuals, settings.solver, x, args, max_steps=settings.max_steps, throw=False
+        )
+        x = sol.value
+        if settings.rule != "fixed" and k:
+            # Linearise the projection in z (pixels per unit of z) at the estimate.
+            J = jax.jacfwd(lambda z: _points(jnp.concatenate([x[:6], z]), args))(x[6:])
+            J = (J * args.w[:, None, None]).reshape(-1, k)
+            r0 = ((args.y - _points(x, args)) * args.w[:, None]).reshape(-1) + J @ x[6:]
+            noise = choose_noise(J, r0, n_valid, grid, settings.rule)
+        return (x, noise, steps + sol.stats["num_steps"], sol.result), None
+
+    init = (
+        jnp.zeros(6 + k, dtype),
+        jnp.asarray(settings.noise_px, dtype),
+        jnp.asarray(0),
+        optx.RESULTS.successful,
+    )
+    (x, noise, steps, result), _ = jax.lax.scan(round_, init, None, length=settings.rounds)
+    args, o_index, o_mask = make_args(x, noise)
+    fitted = _to_pose(x, pose, radius, settings.fit_pose)
+    q = _points(x, args)
+    err = jnp.linalg.norm(q - args.y, axis=1)
+    if throw:
+        x = result.error_if(x, result != optx.RESULTS.successful)
+    return IdentityFit(
+        pose=fitted,
+        z=x[6:],
+        vertices=head.shape(x[6:]),
+        errors_px=jnp.where(mask, err[:n], 0.0),
+        outline_errors_px=jnp.where(o_mask, err[n:], 0.0),
+        outline_index=o_index,
+        noise_px=noise,
+        result=result,
+        num_steps=steps,
+    )

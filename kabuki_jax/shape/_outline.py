@@ -1,0 +1,93 @@
+"""Drawn outline points matched to the head's occluding contour (issue 9 §3; paper fig. 6).
+
+An outline point (the drawn jaw, cheek or forehead line, or a ``.pts`` jaw point 1–17) names
+no vertex: it lies on the silhouette of the face. In a given pose, the occluding contour is
+where the surface turns away from the viewer, ``n · v ≈ 0`` with ``v`` the viewing direction
+in model space. Each outline point is matched to the closest (in the image) contour vertex; the
+fit re-chooses the matches as the pose and shape change, as eos does for the jaw line
+(Huber et al., "A multiresolution 3D morphable face model and fitting framework", 2016).
+"""
+
+from __future__ import annotations
+
+import equinox as eqx
+import jax.numpy as jnp
+from jaxtyping import Array, Bool, Float, Int
+
+from ..camera import Pose, project
+from ._head import ShapeHead, vertex_normals
+
+__all__ = ["OutlineMatch", "contour_vertices", "match_outline"]
+
+#: |n · v| below which a vertex counts as on the occluding contour (about 78° from the view).
+CONTOUR_COS = 0.2
+
+
+class OutlineMatch(eqx.Module):
+    """Outline points matched to contour vertices.
+
+    Attributes
+    ----------
+    vertex_index : (m,) the matched head vertex of each outline point (0 where masked).
+    distance_px : (m,) image distance from each point to its vertex (0 where masked).
+    mask : (m,) which outline points were matched (given, and some contour vertex exists).
+    """
+
+    vertex_index: Int[Array, " m"]
+    distance_px: Float[Array, " m"]
+    mask: Bool[Array, " m"]
+
+
+def contour_vertices(
+    vertices: Float[Array, "V 3"], head: ShapeHead, pose: Pose, cos_max: float = CONTOUR_COS
+) -> Bool[Array, " C"]:
+    """Which of ``head.contour`` lie on the occluding contour of ``vertices`` in ``pose``.
+
+    The view direction in model space is the camera's z axis (the third row of ``R``) for the
+    orthographic camera; for a pinhole camera it is the ray to each vertex.
+    """
+    normals = vertex_normals(vertices, head.faces)[head.contour]
+    R = pose.matrix().astype(vertices.dtype)
+    cam = vertices[head.contour] @ R.T
+    # The ray from the camera centre to the vertex: cam + T in the camera frame of a pinhole
+    # (camera.Pose.translation_3d), the constant -z for the orthographic camera.
+    T = jnp.where(pose.is_perspective, pose.translation_3d(), 0.0).astype(vertices.dtype)
+    ray = jnp.where(pose.is_perspective, cam + T, jnp.array([0.0, 0.0, -1.0], vertices.dtype))
+    ray = ray / jnp.linalg.norm(ray, axis=-1, keepdims=True)
+    cos = jnp.abs(jnp.sum((normals @ R.T) * ray, axis=-1))
+    return cos < cos_max
+
+
+def match_outline(
+    vertices: Float[Array, "V 3"],
+    head: ShapeHead,
+    pose: Pose,
+    outline: Float[Array, "m 2"],
+    mask: Bool[Array, " m"],
+    cos_max: float = CONTOUR_COS,
+) -> OutlineMatch:
+    """Match each drawn outline point to the closest occluding-contour vertex in the image.
+
+    Parameters
+    ----------
+    vertices : (V, 3) the current head shape (model space).
+    head : its :class:`ShapeHead` (contour candidates, faces).
+    pose : the current pose.
+    outline : (m, 2) outline pixels, in any order; rows where ``mask`` is False are ignored.
+    mask : (m,) which outline points are given.
+
+    jit and vmap safe; the choice is an ``argmin`` over a fixed candidate set.
+    """
+    on = contour_vertices(vertices, head, pose, cos_max)
+    q = project(pose, vertices[head.contour])  # (C, 2)
+    o = jnp.where(mask[:, None], outline, 0.0)
+    d2 = jnp.sum((o[:, None, :] - q[None, :, :]) ** 2, axis=-1)  # (m, C)
+    d2 = jnp.where(on[None, :], d2, jnp.inf)
+    best = jnp.argmin(d2, axis=1)
+    found = mask & jnp.any(on)
+    dist = jnp.sqrt(jnp.take_along_axis(d2, best[:, None], axis=1)[:, 0])
+    return OutlineMatch(
+        vertex_index=jnp.where(found, head.contour[best], 0),
+        distance_px=jnp.where(found, dist, 0.0),
+        mask=found,
+    )

@@ -1,0 +1,269 @@
+"""kabuki_jax.shape: identity prior fit, noise choice, outline matching, symmetry stereo."""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import optimistix as optx
+import pytest
+import trimesh
+
+from kabuki_jax.camera import Pose, project
+from kabuki_jax.deform import unproject_at_depth
+from kabuki_jax.face import load_head
+from kabuki_jax.shape import (
+    IdentitySettings,
+    StereoSettings,
+    choose_noise,
+    contour_vertices,
+    fit_identity,
+    match_outline,
+    mirror_partners,
+    shape_head,
+    symmetric_targets,
+    vertex_normals,
+)
+
+
+@pytest.fixture(scope="module")
+def ict():
+    return load_head("ict")
+
+
+@pytest.fixture(scope="module")
+def mh():
+    return load_head("makehuman")
+
+
+def aligned_error(a, b):
+    """Mean distance after the best similarity transform of a onto b (Umeyama)."""
+    a, b = np.asarray(a, float), np.asarray(b, float)
+    ma, mb = a.mean(0), b.mean(0)
+    u, s, vt = np.linalg.svd((b - mb).T @ (a - ma))
+    d = np.diag([1, 1, np.sign(np.linalg.det(u @ vt))])
+    r = u @ d @ vt
+    k = np.trace(np.diag(s) @ d) / np.sum((a - ma) ** 2)
+    return np.linalg.norm(k * (a - ma) @ r.T + mb - b, axis=1).mean()
+
+
+# ----------------------------------------------------------------------------- the noise
+
+
+def reference_scores(J, r0, grid):
+    """Evidence (−2 log p) and GCV by dense linear algebra, no SVD tricks."""
+    n = len(r0)
+    ev, gcv = [], []
+    for s in grid:
+        C = s**2 * np.eye(n) + J @ J.T
+        _, logdet = np.linalg.slogdet(C)
+        ev.append(logdet + r0 @ np.linalg.solve(C, r0))
+        H = J @ np.linalg.solve(J.T @ J + s**2 * np.eye(J.shape[1]), J.T)
+        res = r0 - H @ r0
+        gcv.append(n * res @ res / (n - np.trace(H)) ** 2)
+    return grid[np.argmin(ev)], grid[np.argmin(gcv)]
+
+
+@pytest.mark.parametrize("k", [5, 30])  # fewer and more unknowns than rows
+def test_choose_noise_matches_dense_reference(k):
+    rng = np.random.default_rng(k)
+    J = rng.standard_normal((24, k)) * np.geomspace(3.0, 0.1, k)
+    r0 = J @ rng.standard_normal(k) + 0.7 * rng.standard_normal(24)
+    grid = np.geomspace(0.01, 10.0, 61)
+    ref_ev, ref_gcv = reference_scores(J, r0, grid)
+    args = (jnp.asarray(J), jnp.asarray(r0), jnp.asarray(24), jnp.asarray(grid))
+    assert float(choose_noise(*args, rule="evidence")) == pytest.approx(ref_ev, rel=1e-5)
+    assert float(choose_noise(*args, rule="gcv")) == pytest.approx(ref_gcv, rel=1e-5)
+
+
+def test_evidence_finds_the_noise():
+    rng = np.random.default_rng(3)
+    J = rng.standard_normal((400, 10)) * 5
+    grid = np.geomspace(0.01, 10.0, 121)
+    for noise in (0.1, 1.0, 3.0):
+        r0 = J @ rng.standard_normal(10) + noise * rng.standard_normal(400)
+        got = choose_noise(jnp.asarray(J), jnp.asarray(r0), jnp.asarray(400), jnp.asarray(grid))
+        assert float(got) == pytest.approx(noise, rel=0.15)
+
+
+# ------------------------------------------------------------------------ identity fit
+
+
+@pytest.fixture(scope="module")
+def ict_problem(ict):
+    """An ICT identity (modes 0–19) seen at 30° yaw through its 51 inner iBUG points."""
+    sh = shape_head(ict, 20)
+    rng = np.random.default_rng(0)
+    z = rng.standard_normal(20)
+    X = sh.shape(jnp.asarray(z, sh.vertices.dtype))
+    idx = jnp.asarray(ict.ibug68[17:])
+    pose = Pose.from_yaw_pitch_roll(30.0, 5.0, 0.0, t=(300.0, 300.0), scale=2000.0)
+    y = project(pose, X[idx]) + 0.5 * rng.standard_normal((len(idx), 2))
+    start = Pose.from_yaw_pitch_roll(26.0, 2.0, 1.0, t=(304.0, 297.0), scale=1950.0)
+    return sh, X, idx, jnp.asarray(y, sh.vertices.dtype), pose, start
+
+
+def test_fit_identity_recovers_shape_and_pose(ict, ict_problem):
+    sh, X, idx, y, _, start = ict_problem
+    mask = jnp.ones(len(idx), bool)
+    fit = fit_identity(sh, idx, y, mask, start)
+    assert fit.result == optx.RESULTS.successful
+    face = ict.regions["face_part"]
+    before = aligned_error(sh.vertices[face], X[face])
+    after = aligned_error(fit.vertices[face], X[face])
+    assert after < 0.5 * before
+    np.testing.assert_allclose(fit.pose.yaw_pitch_roll_deg(), [30.0, 5.0, 0.0], atol=1.5)
+    # The evidence finds the 0.5 px clicking noise to within a factor of 2.
+    assert 0.25 < float(fit.noise_px) < 1.0
+    assert float(jnp.sqrt(jnp.mean(fit.errors_px**2))) < 1.0
+
+
+def test_fit_identity_vmaps_and_holds_the_pose(ict_problem):
+    sh, _, idx, y, pose, _ = ict_problem
+    mask = jnp.ones(len(idx), bool)
+    ys = jnp.stack([y, y + 1.0])
+    masks = jnp.stack([mask, mask.at[:10].set(False)])
+    settings = IdentitySettings(fit_pose=False, rounds=2)
+    fits = jax.vmap(lambda yy, mm: fit_identity(sh, idx, yy, mm, pose, settings))(ys, masks)
+    assert fits.vertices.shape == (2, *sh.vertices.shape)
+    # The pose is held exactly; masked points get zero error.
+    np.testing.assert_allclose(fits.pose.rotvec, np.stack([pose.rotvec] * 2), atol=1e-6)
+    assert np.all(np.asarray(fits.errors_px[1, :10]) == 0)
+    one = fit_identity(sh, idx, ys[1], masks[1], pose, settings)
+    np.testing.assert_allclose(fits.z[1], one.z, atol=2e-3)
+
+
+def test_fit_identity_reports_or_raises_failure(ict_problem):
+    sh, _, idx, y, _, start = ict_problem
+    mask = jnp.ones(len(idx), bool)
+    settings = IdentitySettings(max_steps=1, rounds=1)
+    fit = fit_identity(sh, idx, y, mask, start, settings, throw=False)
+    assert fit.result != optx.RESULTS.successful
+    with pytest.raises(Exception, match="maximum number of steps"):
+        fit_identity(sh, idx, y, mask, start, settings, throw=True)
+
+
+def test_identity_settings_errors():
+    with pytest.raises(ValueError, match="`rule` should be one of"):
+        IdentitySettings(rule="aic")
+    with pytest.raises(ValueError, match="`rounds` should be an int"):
+        IdentitySettings(rounds=0)
+
+
+def test_shape_head_errors(mh):
+    with pytest.raises(ValueError, match="`head` should be a FaceModel"):
+        shape_head("ict")
+    with pytest.raises(ValueError, match="`num_modes` should be an int in"):
+        shape_head(mh, 101)
+    with pytest.raises(ValueError, match="`contour` should be"):
+        shape_head(mh, 1, contour=np.zeros(len(mh.vertices), bool))
+    assert shape_head(mh, 0).modes.shape == (0, len(mh.vertices), 3)
+
+
+# ------------------------------------------------------------------------------ outline
+
+
+def test_vertex_normals_match_trimesh(mh):
+    v = np.asarray(mh.vertices, np.float64)
+    ours = np.asarray(vertex_normals(jnp.asarray(v), jnp.asarray(mh.faces)))
+    ref = trimesh.Trimesh(v, mh.faces, process=False).vertex_normals
+    used = np.bincount(mh.faces.ravel(), minlength=len(v)) > 0
+    cos = np.sum(ours[used] * ref[used], axis=1)
+    assert np.percentile(cos, 5) > 0.98
+
+
+@pytest.mark.parametrize("yaw", [0.0, 40.0])
+def test_match_outline_finds_the_contour(mh, yaw):
+    sh = shape_head(mh, 0)
+    pose = Pose.from_yaw_pitch_roll(yaw, 0.0, 0.0, t=(256.0, 256.0), scale=1500.0)
+    on = np.asarray(contour_vertices(sh.vertices, sh, pose))
+    cand = np.asarray(sh.contour)[on]
+    rng = np.random.default_rng(0)
+    truth = rng.choice(cand, 12, replace=False)
+    outline = project(pose, sh.vertices[truth]) + 0.3 * rng.standard_normal((12, 2))
+    mask = jnp.ones(12, bool).at[3].set(False)
+    m = match_outline(sh.vertices, sh, pose, outline, mask)
+    # Independent reference: brute force over the contour vertices in NumPy.
+    q = np.asarray(project(pose, sh.vertices[cand]))
+    d = np.linalg.norm(np.asarray(outline)[:, None] - q[None], axis=-1)
+    ref = cand[np.argmin(d, axis=1)]
+    valid = np.asarray(mask)
+    np.testing.assert_array_equal(np.asarray(m.vertex_index)[valid], ref[valid])
+    assert np.all(np.asarray(m.distance_px)[valid] < 1.5) and not bool(m.mask[3])
+    # Contour vertices face sideways: |n · view| < 0.2 by construction, and the frontal
+    # contour includes the widest points of the head.
+    if yaw == 0.0:
+        x = np.asarray(sh.vertices)[cand, 0]
+        skin = np.asarray(sh.vertices)[mh.parts["skin"], 0]
+        assert x.max() > 0.95 * skin.max()
+
+
+def test_identity_fit_with_outline(ict, ict_problem):
+    sh, X, idx, y, pose, start = ict_problem
+    # The jaw line of the true shape, as a drawing would show it (no vertex names).
+    on = np.asarray(contour_vertices(X, sh, pose))
+    cand = np.asarray(sh.contour)[on]
+    jaw = cand[(np.asarray(X)[cand, 1] < -0.06) & (np.asarray(X)[cand, 2] > -0.02)]
+    outline = project(pose, X[jaw[::3]])
+    mask = jnp.ones(len(idx), bool)
+    fit = fit_identity(sh, idx, y, mask, start, outline=outline)
+    assert fit.outline_index.shape == (len(jaw[::3]),)
+    assert float(jnp.median(fit.outline_errors_px)) < 3.0
+
+
+# ------------------------------------------------------------------------------- stereo
+
+
+def stereo_problem(head, yaw, seed=1):
+    sh = shape_head(head)
+    rng = np.random.default_rng(seed)
+    X = np.asarray(sh.shape(jnp.asarray(2 * rng.standard_normal(100), sh.vertices.dtype)))
+    X = 0.5 * (X + X[head.mirror] * [-1, 1, 1])  # a symmetric face
+    idx = np.array([i for n, i in head.fdp.items() if head.parts["skin"][i]])
+    row = {int(v): r for r, v in enumerate(idx)}
+    partner = np.array(
+        [-1 if head.mirror[i] == i else row.get(int(head.mirror[i]), -1) for i in idx]
+    )
+    on_plane = head.vertices[idx, 0] == 0
+    # The library's helper agrees with this independent table.
+    got = mirror_partners(
+        jnp.asarray(head.vertices), jnp.asarray(idx), jnp.ones(len(idx), bool), head.mirror
+    )
+    np.testing.assert_array_equal(got[0], partner)
+    np.testing.assert_array_equal(got[1], on_plane)
+    pose = Pose.from_yaw_pitch_roll(yaw, 0.0, 0.0, t=(300.0, 300.0), scale=2000.0)
+    return X, idx, partner, on_plane, pose
+
+
+@pytest.mark.parametrize("yaw", [20.0, 45.0, 70.0])
+def test_stereo_recovers_depth(mh, yaw):
+    X, idx, partner, on_plane, pose = stereo_problem(mh, yaw)
+    rng = np.random.default_rng(2)
+    y = project(pose, jnp.asarray(X[idx])) + 0.3 * rng.standard_normal((len(idx), 2))
+    mask = jnp.ones(len(idx), bool)
+    p = jnp.asarray(mh.vertices[idx])
+    st = symmetric_targets(p, y, mask, partner, on_plane, pose)
+    inplane = unproject_at_depth(pose, p, y)
+    view = np.asarray(pose.matrix())[2]  # the depth direction in model space
+    depth_err = np.abs((np.asarray(st.targets) - X[idx]) @ view).mean()
+    depth_err_inplane = np.abs((np.asarray(inplane) - X[idx]) @ view).mean()
+    assert depth_err < 0.5 * depth_err_inplane
+    # Exact at the given points, and the plane points keep x = 0 up to the exactness step.
+    np.testing.assert_allclose(project(pose, st.targets), y, atol=2e-3)
+    assert bool(jnp.all(st.paired[partner >= 0]))
+
+
+def test_stereo_frontal_is_in_plane_and_vmaps(mh):
+    X, idx, partner, on_plane, pose = stereo_problem(mh, 0.0)
+    y = project(pose, jnp.asarray(X[idx]))
+    mask = jnp.ones(len(idx), bool).at[5].set(False)
+    p = jnp.asarray(mh.vertices[idx])
+    st = symmetric_targets(p, y, mask, partner, on_plane, pose)
+    inplane = unproject_at_depth(pose, p, y)
+    np.testing.assert_allclose(st.targets[mask], inplane[mask], atol=1e-5)
+    np.testing.assert_array_equal(st.targets[5], p[5])
+    poses = jax.tree_util.tree_map(lambda a: jnp.stack([a, a]), pose)
+    both = jax.vmap(lambda q, ps: symmetric_targets(p, q, mask, partner, on_plane, ps))(
+        jnp.stack([y, y]), poses
+    )
+    np.testing.assert_allclose(both.targets[1], st.targets, atol=1e-6)
+    custom = symmetric_targets(p, y, mask, partner, on_plane, pose, StereoSettings(prior=1e-3))
+    assert custom.targets.shape == st.targets.shape
