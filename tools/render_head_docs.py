@@ -5,7 +5,11 @@ point labelled (points hidden behind the surface, e.g. the teeth and tongue, are
 ``docs/head_regions.png``: the influence regions (front and three-quarter view) and, on the
 right, the ``face_part`` mask.
 
-Run by hand: ``python tools/render_head_docs.py [--size 1200]``.
+``--head ict`` renders the ICT head instead, to ``docs/ict_head_*.png``, plus
+``docs/ict_head_ibug68.png`` (its 68 iBUG landmarks); ``docs/head_ibug68.png`` is the MakeHuman
+head's iBUG map.
+
+Run by hand: ``python tools/render_head_docs.py [--size 1200] [--head makehuman|ict]``.
 """
 
 from __future__ import annotations
@@ -40,16 +44,24 @@ def framing(head):
     return 0.5 * (lo + hi), float((hi - lo).max())
 
 
-def fdp_figures(head, size: int) -> None:
+def ibug_figure(head, size: int, prefix: str) -> None:
+    centre, extent = framing(head)
+    labels = {str(k + 1): head.vertices[i] for k, i in enumerate(head.ibug68)}
+    cam = view_camera("front", centre, 0.6 * extent, size=(size, size), margin=0.02)
+    image = render(head.vertices, head.faces, cam, labels=labels, supersample=2)
+    save_png(DOCS / f"{prefix}head_ibug68.png", image)
+
+
+def fdp_figures(head, size: int, prefix: str = "") -> None:
     centre, extent = framing(head)
     labels = {name: head.vertices[i] for name, i in head.fdp.items()}
     for view in ("front", "three_quarter", "side"):
         cam = view_camera(view, centre, extent, size=(size, size), margin=0.02)
         image = render(head.vertices, head.faces, cam, labels=labels, supersample=2)
-        save_png(DOCS / f"head_fdp_{view}.png", image)
+        save_png(DOCS / f"{prefix}head_fdp_{view}.png", image)
 
 
-def regions_figure(head, size: int) -> None:
+def regions_figure(head, size: int, prefix: str = "") -> None:
     centre, extent = framing(head)
     colours = np.full((len(head.vertices), 3), 0.9)
     for name, rgb in REGION_COLOURS.items():
@@ -69,17 +81,23 @@ def regions_figure(head, size: int) -> None:
     panels[2] = draw_labels(
         panels[2], {"face_part": (0.04 * size, 0.05 * size)}, color=(0.8, 0.1, 0.1)
     )
-    save_png(DOCS / "head_regions.png", np.concatenate(panels, axis=1))
+    save_png(DOCS / f"{prefix}head_regions.png", np.concatenate(panels, axis=1))
 
 
 def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("--size", type=int, default=1200)
+    parser.add_argument("--head", default="makehuman", choices=("makehuman", "ict"))
+    parser.add_argument("--only-ibug", action="store_true", help="only the iBUG-68 figure")
     args = parser.parse_args(argv)
     DOCS.mkdir(exist_ok=True)
-    head = load_head()
-    fdp_figures(head, args.size)
-    regions_figure(head, args.size // 2)
+    head = load_head(args.head)
+    prefix = "" if args.head == "makehuman" else f"{args.head}_"
+    ibug_figure(head, args.size, prefix)
+    if args.only_ibug:
+        return
+    fdp_figures(head, args.size, prefix)
+    regions_figure(head, args.size // 2, prefix)
 
 
 if __name__ == "__main__":

@@ -14,9 +14,11 @@ or the pinhole camera linearised at each point), one 3 × 3 system per point:
            = A_iᵀ r_i + M A_jᵀ r_j
 
 with ``A_i`` the 2 × 3 projection Jacobian, ``r_i`` the image residual, ``A_j, r_j`` present
-only when the partner is given too. ``μ`` is a Gaussian prior ``D ~ N(0, (s/μ)² I)``; it is
-tiny, so a point without a given partner gets the minimum-norm displacement, which is today's
-in-plane one, and a pair gets its least-squares mirror solution. Plane points (nose, chin,
+only when the partner is given too. ``μ = (s / τ)²`` is the MAP weight of a Gaussian prior
+``D ~ N(0, τ² I)`` against point noise ``s`` (pixels): a point without a given partner gets the
+minimum-norm displacement, which is today's in-plane one, and a pair gets its mirror solution
+where the view carries depth (``2 s_img² sin² θ ≫ μ``). Near a frontal view the depth is not
+observed and the prior keeps it at 0 (without it, noise / sin θ would set the depth). Plane points (nose, chin,
 philtrum) keep x = 0 (``κ`` large) and use the view's freedom for depth. Finally each point
 gets the in-plane correction of its remaining residual, so the targets project onto the
 drawing *exactly*; ``mirror_residual_px`` reports how far the drawing was from symmetric.
@@ -42,11 +44,14 @@ class StereoSettings(eqx.Module):
 
     Attributes
     ----------
-    prior : () ``μ`` relative to the mean of ``‖A_i‖²`` (the prior on the displacements).
-    plane_weight : () ``κ`` relative to the same (how hard plane points keep x = 0).
+    noise_px : () point noise ``s`` in pixels (e.g. the identity fit's ``noise_px``).
+    prior_std : () ``τ``, the prior standard deviation of a displacement, model units (5 mm:
+        what is left after the identity prior).
+    plane_weight : () ``κ`` relative to the mean ``‖A_i‖²`` (how hard plane points keep x = 0).
     """
 
-    prior: Float[Array, ""] = eqx.field(default=1e-6, converter=jnp.asarray)
+    noise_px: Float[Array, ""] = eqx.field(default=2.0, converter=jnp.asarray)
+    prior_std: Float[Array, ""] = eqx.field(default=0.005, converter=jnp.asarray)
     plane_weight: Float[Array, ""] = eqx.field(default=1e6, converter=jnp.asarray)
 
 
@@ -139,7 +144,7 @@ def symmetric_targets(
     lhs = (
         N
         + jnp.where(has[:, None, None], Nm, 0.0)
-        + settings.prior * scale * eye
+        + (settings.noise_px / settings.prior_std) ** 2 * eye
         + jnp.where(on_plane[:, None, None], settings.plane_weight * scale * ex, 0.0)
     )
     rhs = b + jnp.where(has[:, None], bm, 0.0)

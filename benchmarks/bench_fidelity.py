@@ -1,0 +1,436 @@
+"""3D fidelity from a few points: rigid head, MRBF, identity prior (two routes), symmetry stereo.
+
+Issue 9's measurement, made without circularity: ground-truth faces come from one model and are
+fitted with the other.
+
+``mh-targets``
+    MakeHuman artist shape targets (head shape, chin, nose, mouth, eyes, brows, cheeks, ears;
+    random weights, mostly symmetric) on the MakeHuman neutral. Fitted with the MakeHuman head
+    (rigid, MRBF, route (b): the ICT PCA modes carried onto it) and with the ICT head (route
+    (a)). The ICT modes never saw these shapes.
+``ict-ids``
+    ICT identities drawn from all 100 PCA modes on the ICT neutral, fitted with the MakeHuman
+    head (rigid, MRBF, route (b)) and with the ICT head restricted to its first 40 modes
+    (``ict-40``, route (a)): modes 40–99 of the truth lie outside the fitted ones, but modes
+    0–39 are shared, so this row is partly in-model (an upper bound for route (a)).
+
+Each face is seen at yaw 0°, 45° and 90° through the 19 iBUG-crosswalk FDPs (points whose
+surface faces away from the camera are dropped), in a scaled orthographic camera at 2000 px/m
+(a face about 400 px tall) with 0.5 px clicking noise. Score: the mean distance from the
+ground-truth face (``face_part`` vertices) to the fitted surface after a similarity
+alignment on the 19 points' 3D positions (the issue's protocol), in mm; ratios are against the
+rigid generic (MakeHuman) head at the same yaw.
+
+Also the Sharaku print's own held-out points: fit on 17 annotated points and predict the held-out
+eyelids, brow middles, nostril, nose base and lip middles (pixels), and the time per drawing.
+
+Run: ``python benchmarks/bench_fidelity.py [--faces 6] [--out benchmarks/RESULTS_fidelity.md]``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import datetime as dt
+import json
+import pathlib
+import platform
+import time
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+from scipy.spatial import cKDTree
+
+from kabuki_jax.camera import Pose, project
+from kabuki_jax.deform import deform_arrays
+from kabuki_jax.face import IBUG68_TO_MPEG4, load_head
+from kabuki_jax.rbf import fit_multilevel
+from kabuki_jax.register import register
+from kabuki_jax.shape import (
+    IdentitySettings,
+    StereoSettings,
+    fit_identity,
+    mirror_partners,
+    shape_head,
+    symmetric_targets,
+    vertex_normals,
+)
+
+ROOT = pathlib.Path(__file__).resolve().parent.parent
+NAMES19 = tuple(IBUG68_TO_MPEG4.values())
+YAWS = (0.0, 45.0, 90.0)
+SCALE = 2000.0
+NOISE = 0.5
+SHARAKU_HELD_OUT = ("3.1", "3.2", "3.3", "3.4", "4.3", "4.4", "9.2", "9.15", "2.2", "2.3")
+_M = np.array([-1.0, 1.0, 1.0])
+
+
+# ------------------------------------------------------------------------- ground truth
+
+
+def mh_target_faces(mh, n, rng):
+    """MakeHuman neutral + random shape targets (sided ones mostly applied to both sides)."""
+    names = sorted(mh.shape_targets)
+    faces = []
+    for _ in range(n):
+        weights = {}
+        for name in rng.choice(names, 10, replace=False):
+            w = float(rng.uniform(0.3, 1.0))
+            weights[name] = w
+            for a, b in (("l-", "r-"), ("r-", "l-")):
+                if name.startswith(a) and rng.uniform() < 0.8:
+                    weights[b + name[2:]] = w
+        faces.append(mh.morph(shape_weights=weights).astype(np.float64))
+    return faces
+
+
+def ict_identity_faces(ict, n, rng):
+    basis = ict.identity
+    out = []
+    for _ in range(n):
+        z = rng.standard_normal(basis.num_modes)
+        out.append(ict.vertices + np.einsum("k,kvd->vd", z * basis.std, basis.modes))
+    return [o.astype(np.float64) for o in out]
+
+
+EOS_SHARE = ROOT.parent / "shared" / "data" / "eos_share"
+
+
+class SurreyHead:
+    """The Surrey Face Model (eos's ``sfm_shape_3448``, non-commercial, benchmark only) as a
+    ground-truth head: its triangles, the 19 crosswalk FDPs through ``ibug_to_sfm.txt``, and
+    the whole (face-only) mesh as the scored region."""
+
+    def __init__(self):
+        import eos
+
+        self.eos = eos
+        self.model = eos.morphablemodel.load_model(str(EOS_SHARE / "sfm_shape_3448.bin"))
+        shape = self.model.get_shape_model()
+        self.shape = shape
+        self.faces = np.array(shape.get_triangle_list(), np.int64)
+        ibug = {}
+        for line in (EOS_SHARE / "ibug_to_sfm.txt").read_text().splitlines():
+            parts = line.split("#")[0].split("=")
+            if len(parts) == 2 and parts[0].strip().isdigit():
+                ibug[int(parts[0])] = int(parts[1])
+        self.ibug = ibug
+        self.fdp = {name: ibug[num] for num, name in IBUG68_TO_MPEG4.items()}
+        n = len(np.asarray(shape.get_mean())) // 3
+        self.regions = {"face_part": np.ones(n, bool)}
+        self.mapper = eos.core.LandmarkMapper(str(EOS_SHARE / "ibug_to_sfm.txt"))
+
+    def sample(self, rng):
+        coeffs = rng.standard_normal(self.shape.get_num_principal_components())
+        v = np.asarray(self.shape.draw_sample(coeffs.tolist())).reshape(-1, 3)
+        return v.astype(np.float64) * 1e-3  # millimetres → metres
+
+    def fit_eos(self, y, mask, size=800):
+        """eos 1.5's linear shape-and-pose fit on the same points (in-model for eos)."""
+        eos = self.eos
+        lms = [
+            eos.core.Landmark(str(num), [float(y[k, 0]), float(y[k, 1])])
+            for k, num in enumerate(IBUG68_TO_MPEG4)
+            if mask[k]
+        ]
+        mm = eos.morphablemodel.MorphableModel(
+            self.shape,
+            eos.morphablemodel.load_blendshapes(str(EOS_SHARE / "expression_blendshapes_3448.bin")),
+            color_model=eos.morphablemodel.PcaModel(),
+            vertex_definitions=None,
+            texture_coordinates=self.model.get_texture_coordinates(),
+        )
+        mesh, *_ = eos.fitting.fit_shape_and_pose(mm, lms, self.mapper, size, size, 5, None, 30.0)
+        return np.asarray(mesh.vertices, np.float64) * 1e-3
+
+
+# ----------------------------------------------------------------------------- scoring
+
+
+def similarity(src, dst):
+    ms, md = src.mean(0), dst.mean(0)
+    u, s, vt = np.linalg.svd((dst - md).T @ (src - ms))
+    d = np.diag([1, 1, np.sign(np.linalg.det(u @ vt))])
+    r = u @ d @ vt
+    k = np.trace(np.diag(s) @ d) / np.sum((src - ms) ** 2)
+    return lambda x: k * (x - ms) @ r.T + md
+
+
+def surface_tree(vertices, faces, per_edge=3):
+    bary = np.array(
+        [(i, j, per_edge - i - j) for i in range(per_edge + 1) for j in range(per_edge + 1 - i)],
+        float,
+    )
+    pts = np.einsum("kb,fbd->fkd", bary / per_edge, vertices[faces]).reshape(-1, 3)
+    return cKDTree(pts)
+
+
+def score(fitted, head, gt, gt_head):
+    """Mean GT face → fitted surface distance (mm) after similarity alignment on the 19 FDPs."""
+    src = fitted[[head.fdp[n] for n in NAMES19]]
+    dst = gt[[gt_head.fdp[n] for n in NAMES19]]
+    aligned = similarity(src, dst)(fitted)
+    parts = getattr(head, "parts", None)
+    skin_faces = head.faces if parts is None else head.faces[parts["skin"][head.faces].all(1)]
+    d, _ = surface_tree(aligned, skin_faces).query(gt[gt_head.regions["face_part"]])
+    return 1e3 * float(d.mean())
+
+
+# ------------------------------------------------------------------------------ fitting
+
+
+def observe(gt, gt_head, yaw, rng):
+    """Image points of the 19 FDPs at ``yaw`` and which of them face the camera."""
+    pose = Pose.from_yaw_pitch_roll(yaw, 0.0, 0.0, t=(400.0, 400.0), scale=SCALE)
+    idx = np.array([gt_head.fdp[n] for n in NAMES19])
+    normals = np.asarray(vertex_normals(jnp.asarray(gt), jnp.asarray(gt_head.faces)))
+    view = np.asarray(pose.matrix())[2]
+    mask = normals[idx] @ view > 0.05
+    y = np.asarray(project(pose, jnp.asarray(gt[idx]))) + NOISE * rng.standard_normal((19, 2))
+    return y, mask
+
+
+def rigid_pose(head, y, mask, yaw_hint):
+    model = head.fdp_positions(NAMES19).astype(np.float64)
+    reg = register(model, y, mask=mask, loss="huber")
+    yaw = float(reg.pose.yaw_pitch_roll_deg()[0])
+    if yaw_hint > 20 and yaw < 10:  # the pipeline's view hint: restart on the drawn side
+        init = Pose.from_yaw_pitch_roll(60.0, t=np.asarray(reg.pose.t), scale=float(reg.pose.scale))
+        reg = register(model, y, mask=mask, loss="huber", init=init)
+    return reg.pose
+
+
+def mrbf(vertices, head, pose, y, mask, idx):
+    d = deform_arrays(
+        jnp.asarray(vertices), idx, jnp.asarray(y), jnp.asarray(mask), head.mirror, pose
+    )
+    return np.asarray(d.vertices), float(jnp.max(d.error_px))
+
+
+def stereo_mrbf(vertices, head, pose, y, mask, idx, noise):
+    """Symmetry-stereo targets, then the multilevel RBF through them (and mirrored partners).
+
+    What ``deform_arrays`` does, with its constant-depth targets replaced by
+    :func:`kabuki_jax.shape.symmetric_targets` (the wiring the pipeline will get).
+    """
+    v, m = jnp.asarray(vertices), jnp.asarray(mask)
+    partner, on_plane = mirror_partners(v, idx, m, head.mirror)
+    settings = StereoSettings(noise_px=noise)
+    st = symmetric_targets(v[idx], jnp.asarray(y), m, partner, on_plane, pose, settings)
+    p, pm = v[idx], v[jnp.asarray(head.mirror)[idx]]
+    # Mirror a point onto its partner only where the partner is not given itself.
+    same = jnp.all(pm[:, None] == p[None], -1) & m[None]
+    hidden = m & ~on_plane & ~jnp.any(same, 1)
+    rbf = fit_multilevel(
+        jnp.concatenate([p, pm]),
+        jnp.concatenate([st.displacement, st.displacement * _M]),
+        mask=jnp.concatenate([m, hidden]),
+        lambda_floor=1e-4,
+    )
+    new = v + rbf(v)
+    err = jnp.where(m, jnp.linalg.norm(project(pose, new[idx]) - y, axis=1), 0.0)
+    return np.asarray(new), float(jnp.max(err))
+
+
+class Fitter:
+    """One head's methods, compiled once (19 padded points, masks for visibility)."""
+
+    def __init__(self, head, num_modes=None):
+        self.head = head
+        self.sh = shape_head(head, num_modes) if head.identity is not None else None
+        self.idx = jnp.asarray([head.fdp[n] for n in NAMES19])
+
+    def prior(self, pose, y, mask):
+        fit = fit_identity(
+            self.sh, self.idx, jnp.asarray(y), jnp.asarray(mask), pose, IdentitySettings()
+        )
+        return np.asarray(fit.vertices, np.float64), fit.pose, float(fit.noise_px)
+
+    def all(self, y, mask, yaw):
+        h = self.head
+        pose = rigid_pose(h, y, mask, yaw)
+        out = {"rigid": h.vertices.astype(np.float64)}
+        out["MRBF"], e1 = mrbf(h.vertices.astype(np.float64), h, pose, y, mask, self.idx)
+        pv, ppose, noise = self.prior(pose, y, mask)
+        out["prior"] = pv
+        out["prior+MRBF"], e2 = mrbf(pv, h, ppose, y, mask, self.idx)
+        out["prior+stereo+MRBF"], e3 = stereo_mrbf(pv, h, ppose, y, mask, self.idx, noise)
+        return out, max(e1, e2, e3), noise
+
+
+# ------------------------------------------------------------------------------ Sharaku
+
+
+def sharaku(fitters):
+    data = json.loads((ROOT / "tests/data/sharaku_oniji_met37358.points.json").read_text())
+    pts = data["points"]
+    fit_names = [n for n in pts if n not in SHARAKU_HELD_OUT]
+    rows = {}
+    for label, f in fitters.items():
+        h = f.head
+        names = [n for n in fit_names if n in h.fdp]
+        model = h.fdp_positions(names).astype(np.float64)
+        y = np.array([pts[n] for n in names], float)
+        mask = np.ones(len(names), bool)
+        reg = register(model, y, mask=mask, loss="huber")
+        if float(reg.pose.yaw_pitch_roll_deg()[0]) > 0:  # view "right": yaw < 0
+            init = Pose.from_yaw_pitch_roll(
+                -60.0, t=np.asarray(reg.pose.t), scale=float(reg.pose.scale)
+            )
+            reg = register(model, y, mask=mask, loss="huber", init=init)
+        idx = jnp.asarray([h.fdp[n] for n in names])
+        held = [h.fdp[n] for n in SHARAKU_HELD_OUT]
+        truth = np.array([pts[n] for n in SHARAKU_HELD_OUT])
+
+        def err(vertices, pose, held=held, truth=truth):
+            q = np.asarray(project(pose, jnp.asarray(vertices[held])))
+            return float(np.linalg.norm(q - truth, axis=1).mean())
+
+        v0 = h.vertices.astype(np.float64)
+        rows[(label, "rigid")] = err(v0, reg.pose)
+        rows[(label, "MRBF")] = err(mrbf(v0, h, reg.pose, y, mask, idx)[0], reg.pose)
+        if f.sh is not None:
+            fit = fit_identity(f.sh, idx, jnp.asarray(y), jnp.asarray(mask), reg.pose)
+            pv = np.asarray(fit.vertices, np.float64)
+            rows[(label, "prior")] = err(pv, fit.pose)
+            rows[(label, "prior+MRBF")] = err(mrbf(pv, h, fit.pose, y, mask, idx)[0], fit.pose)
+            sv = stereo_mrbf(pv, h, fit.pose, y, mask, idx, float(fit.noise_px))[0]
+            rows[(label, "prior+stereo+MRBF")] = err(sv, fit.pose)
+    return rows
+
+
+# ------------------------------------------------------------------------------- report
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--faces", type=int, default=6)
+    ap.add_argument("--out", type=pathlib.Path, default=ROOT / "benchmarks" / "RESULTS_fidelity.md")
+    args = ap.parse_args(argv)
+    jax.config.update("jax_enable_x64", True)
+    rng = np.random.default_rng(0)
+    mh, ict = load_head("makehuman"), load_head("ict")
+    fitters = {"makehuman": Fitter(mh), "ict": Fitter(ict), "ict-40": Fitter(ict, 40)}
+    surrey = SurreyHead()
+    sets = {
+        "surrey": (surrey, [surrey.sample(rng) for _ in range(args.faces)], ("makehuman", "ict")),
+        "mh-targets": (mh, mh_target_faces(mh, args.faces, rng), ("makehuman", "ict")),
+        "ict-ids": (ict, ict_identity_faces(ict, args.faces, rng), ("makehuman", "ict-40")),
+    }
+    table = {}
+    worst_px = 0.0
+    noises = []
+    t0 = time.perf_counter()
+    for set_name, (gt_head, faces, heads) in sets.items():
+        for yaw in YAWS:
+            for gt in faces:
+                y, mask = observe(gt, gt_head, yaw, rng)
+                if set_name == "surrey":  # eos on its own model: an in-model reference
+                    key = (set_name, "eos (in-model)", "linear shape fit", yaw)
+                    table.setdefault(key, []).append(
+                        score(surrey.fit_eos(y, mask), surrey, gt, surrey)
+                    )
+                for label in heads:
+                    f = fitters[label]
+                    out, px, noise = f.all(y, mask, yaw)
+                    worst_px = max(worst_px, px)
+                    noises.append(noise)
+                    for method, verts in out.items():
+                        key = (set_name, label, method, yaw)
+                        table.setdefault(key, []).append(score(verts, f.head, gt, gt_head))
+        print(f"{set_name} done ({time.perf_counter() - t0:.0f} s)", flush=True)
+
+    # Time per drawing (compiled): rigid + MRBF against prior + MRBF, MakeHuman head.
+    f = fitters["makehuman"]
+    y, mask = observe(sets["mh-targets"][1][0], mh, 45.0, rng)
+    times = {}
+    v0 = mh.vertices.astype(np.float64)
+    for label, fn in (
+        ("rigid+MRBF", lambda: mrbf(v0, mh, rigid_pose(mh, y, mask, 45), y, mask, f.idx)),
+        ("rigid+prior+MRBF", lambda: mrbf(*_prior_then(f, y, mask), y, mask, f.idx)),
+    ):
+        fn()
+        t = time.perf_counter()
+        for _ in range(3):
+            fn()
+        times[label] = (time.perf_counter() - t) / 3
+
+    sh_rows = sharaku({k: fitters[k] for k in ("makehuman", "ict")})
+    report = render(table, sets, worst_px, noises, times, sh_rows, args.faces)
+    print(report)
+    args.out.write_text(report)
+
+
+def _prior_then(f, y, mask):
+    pose = rigid_pose(f.head, y, mask, 45)
+    pv, ppose, _ = f.prior(pose, y, mask)
+    return pv, f.head, ppose
+
+
+def render(table, sets, worst_px, noises, times, sh_rows, n_faces):
+    lines = [
+        "# Fidelity benchmark (issue 9)",
+        "",
+        f"Run {dt.datetime.now(dt.UTC):%Y-%m-%d %H:%M} UTC on {platform.machine()}, "
+        f"JAX {jax.__version__}, float64, on a shared 2-core machine (timings are ratios of "
+        "runs side by side). Produced by `benchmarks/bench_fidelity.py`; the method is in its "
+        "docstring.",
+        "",
+        f"{n_faces} faces per set; 19 points; 0.5 px noise; error = mean distance (mm) from the "
+        "ground-truth face to the fitted surface after similarity alignment on the 19 points. "
+        "Ratio = against the rigid MakeHuman head at the same yaw (the issue's 1.00×).",
+        "",
+    ]
+    for set_name, (_, _, heads) in sets.items():
+        lines += [f"## Ground truth: {set_name}", ""]
+        lines += ["| head | method | " + " | ".join(f"yaw {y:.0f}°" for y in YAWS) + " |"]
+        lines += ["| --- | --- | " + " | ".join("---" for _ in YAWS) + " |"]
+        base = {y: np.mean(table[(set_name, "makehuman", "rigid", y)]) for y in YAWS}
+        for label in heads:
+            for method in ("rigid", "MRBF", "prior", "prior+MRBF", "prior+stereo+MRBF"):
+                cells = []
+                for y in YAWS:
+                    e = np.mean(table[(set_name, label, method, y)])
+                    cells.append(f"{e:.2f} mm ({e / base[y]:.2f}×)")
+                route = "(b)" if label == "makehuman" else "(a)"
+                route = route if "prior" in method else ""
+                lines.append(f"| {label} | {method} {route} | " + " | ".join(cells) + " |")
+        if set_name == "surrey":
+            cells = []
+            for y in YAWS:
+                e = np.mean(table[(set_name, "eos (in-model)", "linear shape fit", y)])
+                cells.append(f"{e:.2f} mm ({e / base[y]:.2f}×)")
+            lines.append(
+                "| eos 1.5 (Surrey, in-model) | linear shape fit | " + " | ".join(cells) + " |"
+            )
+        lines.append("")
+    lines += [
+        f"Given points after every MRBF step: worst reprojection error {worst_px:.2e} px.",
+        f"Point noise chosen by the evidence: median {np.median(noises):.2f} px "
+        f"(true 0.5 px; the rest is model mismatch), range {min(noises):.2f}–{max(noises):.2f}.",
+        "",
+        "## Sharaku print: held-out points",
+        "",
+        "Fit on 17 annotated points, predict the 10 held-out ones "
+        f"({', '.join(SHARAKU_HELD_OUT)}); mean image error in pixels, ratio against the rigid "
+        "fit of the same head.",
+        "",
+        "| head | method | error px | ratio |",
+        "| --- | --- | --- | --- |",
+    ]
+    for (label, method), e in sh_rows.items():
+        lines.append(f"| {label} | {method} | {e:.2f} | {e / sh_rows[(label, 'rigid')]:.2f}× |")
+    lines += [
+        "",
+        "## Time per drawing (compiled, MakeHuman head, 45°)",
+        "",
+        "| pipeline | s | ratio |",
+        "| --- | --- | --- |",
+    ]
+    for label, t in times.items():
+        lines.append(f"| {label} | {t:.3f} | {t / times['rigid+MRBF']:.2f}× |")
+    return "\n".join(lines) + "\n"
+
+
+if __name__ == "__main__":
+    main()
