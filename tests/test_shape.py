@@ -265,5 +265,6 @@ def test_stereo_frontal_is_in_plane_and_vmaps(mh):
         jnp.stack([y, y]), poses
     )
     np.testing.assert_allclose(both.targets[1], st.targets, atol=1e-6)
-    custom = symmetric_targets(p, y, mask, partner, on_plane, pose, StereoSettings(noise_px=0.5, prior_std=0.01))
+    settings = StereoSettings(noise_px=0.5, prior_std=0.01)
+    custom = symmetric_targets(p, y, mask, partner, on_plane, pose, settings)
     assert custom.targets.shape == st.targets.shape

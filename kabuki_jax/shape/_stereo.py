@@ -18,10 +18,11 @@ only when the partner is given too. ``μ = (s / τ)²`` is the MAP weight of a G
 ``D ~ N(0, τ² I)`` against point noise ``s`` (pixels): a point without a given partner gets the
 minimum-norm displacement, which is today's in-plane one, and a pair gets its mirror solution
 where the view carries depth (``2 s_img² sin² θ ≫ μ``). Near a frontal view the depth is not
-observed and the prior keeps it at 0 (without it, noise / sin θ would set the depth). Plane points (nose, chin,
-philtrum) keep x = 0 (``κ`` large) and use the view's freedom for depth. Finally each point
-gets the in-plane correction of its remaining residual, so the targets project onto the
-drawing *exactly*; ``mirror_residual_px`` reports how far the drawing was from symmetric.
+observed and the prior keeps it at 0 (without it, noise / sin θ would set the depth). Plane
+points (nose, chin, philtrum) keep x = 0 (``κ`` large) and use the view's freedom for depth.
+Finally each point gets the in-plane correction of its remaining residual, so the targets
+project onto the drawing *exactly*; ``mirror_residual_px`` reports how far the drawing was
+from symmetric.
 """
 
 from __future__ import annotations
