@@ -63,6 +63,7 @@ SCALE = 2000.0
 NOISE = 0.5
 SHARAKU_HELD_OUT = ("3.1", "3.2", "3.3", "3.4", "4.3", "4.4", "9.2", "9.15", "2.2", "2.3")
 _M = np.array([-1.0, 1.0, 1.0])
+NOTES = "## Notes"
 
 
 # ------------------------------------------------------------------------- ground truth
@@ -340,25 +341,32 @@ def main(argv=None):
                         table.setdefault(key, []).append(score(verts, f.head, gt, gt_head))
         print(f"{set_name} done ({time.perf_counter() - t0:.0f} s)", flush=True)
 
-    # Time per drawing (compiled): rigid + MRBF against prior + MRBF, MakeHuman head.
+    # Time per drawing (compiled): rigid + MRBF against rigid + prior + MRBF, MakeHuman head.
+    # Interleaved repeats and the median, because the machine is shared.
     f = fitters["makehuman"]
     y, mask = observe(sets["mh-targets"][1][0], mh, 45.0, rng)
-    times = {}
     v0 = mh.vertices.astype(np.float64)
-    for label, fn in (
-        ("rigid+MRBF", lambda: mrbf(v0, mh, rigid_pose(mh, y, mask, 45), y, mask, f.idx)),
-        ("rigid+prior+MRBF", lambda: mrbf(*_prior_then(f, y, mask), y, mask, f.idx)),
-    ):
+    runs = {
+        "rigid+MRBF": lambda: mrbf(v0, mh, rigid_pose(mh, y, mask, 45), y, mask, f.idx),
+        "rigid+prior+MRBF": lambda: mrbf(*_prior_then(f, y, mask), y, mask, f.idx),
+    }
+    samples = {k: [] for k in runs}
+    for fn in runs.values():
         fn()
-        t = time.perf_counter()
-        for _ in range(3):
+    for _ in range(9):
+        for label, fn in runs.items():
+            t = time.perf_counter()
             fn()
-        times[label] = (time.perf_counter() - t) / 3
+            samples[label].append(time.perf_counter() - t)
+    times = {k: float(np.median(v)) for k, v in samples.items()}
 
     sh_rows = sharaku({k: fitters[k] for k in ("makehuman", "ict")})
     report = render(table, sets, worst_px, noises, times, sh_rows, args.faces)
     print(report)
-    args.out.write_text(report)
+    # Hand-written notes below the tables survive a re-run.
+    old = args.out.read_text() if args.out.is_file() else ""
+    notes = old[old.index(NOTES) :] if NOTES in old else ""
+    args.out.write_text(report + ("\n" + notes if notes else ""))
 
 
 def _prior_then(f, y, mask):
@@ -422,7 +430,7 @@ def render(table, sets, worst_px, noises, times, sh_rows, n_faces):
         lines.append(f"| {label} | {method} | {e:.2f} | {e / sh_rows[(label, 'rigid')]:.2f}× |")
     lines += [
         "",
-        "## Time per drawing (compiled, MakeHuman head, 45°)",
+        "## Time per drawing (compiled, MakeHuman head, 45°, median of 9 interleaved runs)",
         "",
         "| pipeline | s | ratio |",
         "| --- | --- | --- |",

@@ -44,12 +44,21 @@ class ShapeHead(eqx.Module):
 
 
 def shape_head(
-    head: FaceModel, num_modes: int | None = None, dtype=None, *, contour: Bool | None = None
+    head: FaceModel,
+    num_modes: int | None = None,
+    dtype=None,
+    *,
+    symmetric: bool = False,
+    contour: Bool | None = None,
 ) -> ShapeHead:
     """:class:`ShapeHead` of ``head`` with its first ``num_modes`` identity modes (default all).
 
-    ``contour`` overrides the (V,) mask of occluding-contour candidates. A head without an
-    identity basis gives K = 0 modes (the fits then only refine the pose).
+    ``symmetric=True`` keeps only each mode's left/right symmetric part,
+    ``(B + M B[mirror]) / 2`` with ``M = diag(−1, 1, 1)``, rescaled to unit RMS with its
+    standard deviation scaled alike: a prior over symmetric faces (the paper's assumption),
+    under which a point seen on one side also shapes the other. ``contour`` overrides the (V,)
+    mask of occluding-contour candidates. A head without an identity basis gives K = 0 modes
+    (the fits then only refine the pose).
     """
     if not isinstance(head, FaceModel):
         raise ValueError(f"`head` should be a FaceModel, not {type(head).__name__}.")
@@ -61,7 +70,11 @@ def shape_head(
     if not (isinstance(k, int) and 0 <= k <= k_all):
         raise ValueError(f"`num_modes` should be an int in [0, {k_all}], not {num_modes!r}.")
     if k:
-        modes, std = basis.modes[:k], basis.std[:k]
+        modes, std = basis.modes[:k].astype(np.float64), basis.std[:k].astype(np.float64)
+        if symmetric:
+            modes = 0.5 * (modes + modes[:, head.mirror] * np.array([-1.0, 1.0, 1.0]))
+            rms = np.sqrt((modes[:, head.parts["skin"]] ** 2).sum(-1).mean(-1))
+            modes, std = modes / rms[:, None, None], std * rms
     else:
         modes, std = np.zeros((0, n, 3), np.float32), np.zeros(0, np.float32)
     if contour is None:
