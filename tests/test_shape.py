@@ -268,3 +268,13 @@ def test_stereo_frontal_is_in_plane_and_vmaps(mh):
     settings = StereoSettings(noise_px=0.5, prior_std=0.01)
     custom = symmetric_targets(p, y, mask, partner, on_plane, pose, settings)
     assert custom.targets.shape == st.targets.shape
+
+
+def test_symmetric_modes(mh):
+    sh = shape_head(mh, 5, symmetric=True)
+    modes = np.asarray(sh.modes)
+    np.testing.assert_allclose(modes[:, mh.mirror], modes * [-1, 1, 1], atol=1e-6)
+    rms = np.sqrt((modes[:, mh.parts["skin"]] ** 2).sum(-1).mean(-1))
+    np.testing.assert_allclose(rms, 1.0, rtol=1e-6)
+    # The symmetric part of a mode never has more variance than the mode.
+    assert np.all(np.asarray(sh.std) <= np.asarray(shape_head(mh, 5).std) * (1 + 1e-6))

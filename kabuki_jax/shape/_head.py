@@ -72,9 +72,14 @@ def shape_head(
     if k:
         modes, std = basis.modes[:k].astype(np.float64), basis.std[:k].astype(np.float64)
         if symmetric:
+
+            def rms(m):
+                return np.sqrt((m[:, head.parts["skin"]] ** 2).sum(-1).mean(-1))
+
+            before = rms(modes)  # 1 up to the asset's float16 rounding
             modes = 0.5 * (modes + modes[:, head.mirror] * np.array([-1.0, 1.0, 1.0]))
-            rms = np.sqrt((modes[:, head.parts["skin"]] ** 2).sum(-1).mean(-1))
-            modes, std = modes / rms[:, None, None], std * rms
+            after = rms(modes)
+            modes, std = modes / after[:, None, None], std * after / before
     else:
         modes, std = np.zeros((0, n, 3), np.float32), np.zeros(0, np.float32)
     if contour is None:
