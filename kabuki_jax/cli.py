@@ -115,6 +115,9 @@ def build_parser() -> argparse.ArgumentParser:
     )
     demo.add_argument("--out", type=Path, required=True, help="output directory")
     _add_fit_options(demo)
+    from .edit._cli import add_parser as add_edit_parser
+
+    add_edit_parser(sub)
     return parser
 
 
@@ -307,6 +310,10 @@ def main(argv: Sequence[str] | None = None) -> int:
     try:
         if args.command == "fit":
             _run_fit(args, say)
+        elif args.command == "edit":
+            from .edit._cli import run as run_edit
+
+            run_edit(args, say)
         else:
             _run_demo(args, say)
     except (KabukiInputError, FileNotFoundError, FileExistsError) as e:

@@ -1,0 +1,49 @@
+"""The one place where the editor calls the fitting pipeline.
+
+Everything the editor fits goes through these two functions, so that a change of the
+pipeline's signature is a change here and nowhere else in :mod:`kabuki_jax.edit`.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+
+import numpy as np
+
+from ..face import FaceModel
+from ..io import FeaturePoints
+from ..pipeline import FaceFit, KumadoriInput, fit_drawing
+from ..register import FIXABLE_PARAMETERS
+
+__all__ = ["FIXABLE_PARAMETERS", "fit_full", "fit_live"]
+
+
+def fit_live(
+    image: np.ndarray,
+    points: FeaturePoints,
+    *,
+    head: FaceModel,
+    fix: Mapping[str, float] | None,
+) -> FaceFit:
+    """Registration and deformation only (no texture): what a drag needs (paper fig. 6)."""
+    return fit_drawing(image, points, head=head, fix=dict(fix or {}) or None, texture_size=0)
+
+
+def fit_full(
+    image: np.ndarray,
+    points: FeaturePoints,
+    *,
+    head: FaceModel,
+    fix: Mapping[str, float] | None,
+    kumadori: KumadoriInput | None = None,
+    texture_size: int = 1024,
+) -> FaceFit:
+    """The whole fit, texture (and Kumadori make-up) included, as ``kabuki-jax fit`` runs it."""
+    return fit_drawing(
+        image,
+        points,
+        head=head,
+        fix=dict(fix or {}) or None,
+        kumadori=kumadori,
+        texture_size=texture_size,
+    )
