@@ -20,3 +20,12 @@ from .pipeline import fit_drawing as fit_drawing
 
 __version__ = "0.1.0"
 from .export import export_fit as export_fit
+
+
+def __getattr__(name: str):
+    # `kj.widgets` on first use: anywidget is only needed in notebooks.
+    if name == "widgets":
+        import importlib
+
+        return importlib.import_module(".widgets", __name__)
+    raise AttributeError(f"module 'kabuki_jax' has no attribute {name!r}")

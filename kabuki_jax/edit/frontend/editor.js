@@ -575,12 +575,12 @@ class Editor {
       c.append(title);
       c.addEventListener("pointerenter", () => (this.hover.textContent = title.textContent));
       c.addEventListener("pointerleave", () => (this.hover.textContent = ""));
-      c.addEventListener("pointerdown", (e) => this.startDrag(e, m, c));
+      c.addEventListener("pointerdown", (e) => this.startDrag(e, m));
       g.append(c);
     }
   }
 
-  startDrag(e, m, node) {
+  startDrag(e, m) {
     e.stopPropagation();
     e.preventDefault();
     this.selected = m.name;
@@ -588,7 +588,7 @@ class Editor {
     const xy0 = [...m.xy];
     let moved = false;
     let before = null;
-    node.setPointerCapture(e.pointerId);
+    // Listen on the window: a refit redraws every marker, this node included, mid-drag.
     const live = (xy) => {
       if (this.tab === "kumadori") this.doc.kpoints[m.name] = xy;
       else if (m.kind === "extra") this.doc.extra.find((x) => x.name === m.name).xy = xy;
@@ -611,16 +611,16 @@ class Editor {
       if (this.tab === "drawing" && this.anchorIndex < 0) this.requestRefit();
     };
     const up = () => {
-      node.removeEventListener("pointermove", move);
-      node.removeEventListener("pointerup", up);
+      window.removeEventListener("pointermove", move);
+      window.removeEventListener("pointerup", up);
       if (moved) {
         this.undoStack.push(before);
         this.redoStack = [];
         this.afterChange(true);
       } else this.draw();
     };
-    node.addEventListener("pointermove", move);
-    node.addEventListener("pointerup", up);
+    window.addEventListener("pointermove", move);
+    window.addEventListener("pointerup", up);
   }
 
   // ---------------------------------------------------------------- 3D picking

@@ -1,0 +1,212 @@
+"""The editor in a real browser: Debian's chromium (headless, WebGL) driven by Playwright.
+
+One page goes through the issue's steps in order: load, click the six anchors, drag a marker
+(the saved JSON moves by the dragged amount, the 3D canvas re-renders), undo, a failing refit
+shown in the page, and the confirmation before an existing points file is replaced.
+Skips only when chromium (or Playwright) is absent; CI installs both.
+"""
+
+from __future__ import annotations
+
+import json
+import shutil
+
+import numpy as np
+import pytest
+
+CHROMIUM = shutil.which("chromium")
+if CHROMIUM is None:
+    pytest.skip(
+        "Debian's chromium is not installed (apt-get install chromium)", allow_module_level=True
+    )
+playwright = pytest.importorskip("playwright.sync_api")
+
+from test_edit_helpers import ANCHOR_NAMES, drawing  # noqa: E402
+
+from kabuki_jax.edit import EditServer, EditSession  # noqa: E402
+from kabuki_jax.io import FeaturePoints, read_points  # noqa: E402
+
+ARGS = [
+    "--headless",
+    "--no-sandbox",
+    "--disable-background-networking",
+    "--disable-component-update",
+    "--disable-sync",
+    "--no-first-run",
+]
+FIT_TIMEOUT_MS = 240_000  # the first fit compiles (tens of seconds on 2 shared cores)
+
+
+@pytest.fixture(scope="module")
+def env(tmp_path_factory):
+    image, truth = drawing()
+    tmp = tmp_path_factory.mktemp("edit")
+    session = EditSession(image, points_path=tmp / "d.points.json", out_dir=tmp / "fit")
+    session.warm_up()
+    server = EditServer(session).start()
+    pw = playwright.sync_playwright().start()
+    browser = pw.chromium.launch(executable_path=CHROMIUM, args=ARGS)
+    page = browser.new_page(viewport={"width": 1280, "height": 800})
+    errors: list[str] = []
+    page.on("pageerror", lambda e: errors.append(str(e)))
+    page.goto(server.url)
+    yield {"page": page, "truth": truth, "session": session, "errors": errors, "server": server}
+    browser.close()
+    pw.stop()
+    server.stop()
+
+
+def _to_screen(page, xy):
+    svg = page.locator('[data-testid="drawing"]')
+    box = svg.bounding_box()
+    s, tx, ty = (float(svg.get_attribute(f"data-{k}")) for k in ("scale", "tx", "ty"))
+    return box["x"] + tx + s * xy[0], box["y"] + ty + s * xy[1], s
+
+
+def _wait_fits(page, n):
+    page.wait_for_selector(f'.kj-editor[data-fits="{n}"]', timeout=FIT_TIMEOUT_MS)
+
+
+def _marker(page, name):
+    return page.locator(f'.kj-marker[data-name="{name}"]')
+
+
+def _canvas_pixels(page) -> np.ndarray:
+    import cv2
+
+    png = page.locator(".kj-3d-canvas").screenshot()
+    return cv2.imdecode(np.frombuffer(png, np.uint8), cv2.IMREAD_COLOR).astype(np.int16)
+
+
+def test_1_anchors_then_every_fdp(env):
+    page, truth = env["page"], env["truth"]
+    page.wait_for_selector('[data-testid="anchor-name"]', timeout=30_000)
+    neutral = _canvas_pixels(page)
+    for i, name in enumerate(ANCHOR_NAMES):
+        assert page.locator('[data-testid="anchor-name"]').text_content().startswith(name)
+        x, y, _ = _to_screen(page, truth[name])
+        page.mouse.click(x, y)
+        if i < len(ANCHOR_NAMES) - 1:
+            assert _marker(page, name).get_attribute("data-kind") == "placed"
+    _wait_fits(page, 1)
+    assert page.locator('[data-testid="guide"]').is_hidden()
+    assert page.locator(".kj-editor").get_attribute("data-refit") == "ok"
+    # Every FDP of the head is now a marker; the placed ones are where they were clicked.
+    n_markers = page.locator(".kj-marker").count()
+    assert n_markers >= 70
+    assert page.locator('.kj-marker[data-kind="hidden"]').count() > 0
+    cx = float(_marker(page, "9.3").get_attribute("cx"))
+    assert abs(cx - truth["9.3"][0]) < 0.5 / float(
+        page.locator('[data-testid="drawing"]').get_attribute("data-scale")
+    )
+    # A suggested marker sits at the head's projection, near the drawing's own point.
+    sx, sy = (float(_marker(page, "3.8").get_attribute(k)) for k in ("cx", "cy"))
+    assert np.hypot(sx - truth["3.8"][0], sy - truth["3.8"][1]) < 3.0
+    # Hovering names the point; hidden points can be switched off.
+    _marker(page, "3.8").hover()
+    assert page.locator('[data-testid="hover"]').text_content().startswith("3.8: inner corner")
+    page.locator('[data-testid="show-hidden"]').uncheck()
+    assert page.locator('.kj-marker[data-kind="hidden"]').count() == 0
+    assert page.locator(".kj-marker").count() < n_markers
+    page.locator('[data-testid="show-hidden"]').check()
+    # The 3D view shows the fitted, textured face instead of the neutral head.
+    assert np.abs(_canvas_pixels(page) - neutral).mean() > 1.0
+    assert not env["errors"]
+
+
+def test_2_drag_moves_the_saved_point_and_rerenders(env):
+    page, truth, session = env["page"], env["truth"], env["session"]
+    before = _canvas_pixels(page)
+    x, y, s = _to_screen(page, truth["9.3"])
+    dx, dy = 36.0, -22.0
+    fits = int(page.locator(".kj-editor").get_attribute("data-fits"))
+    page.mouse.move(x, y)
+    page.mouse.down()
+    for k in range(1, 7):
+        page.mouse.move(x + dx * k / 6, y + dy * k / 6)
+    page.mouse.up()
+    _wait_until_fits_above(page, fits)
+    latency = float(page.locator(".kj-editor").get_attribute("data-latency"))
+    after = _canvas_pixels(page)
+    assert np.abs(after - before).mean() > 0.05, "the 3D view did not re-render"
+    # Save: the JSON holds the dragged point moved by the dragged amount, the rest unchanged.
+    page.locator('[data-testid="save"]').click()
+    page.wait_for_selector('.kj-editor[data-saved="1"]', timeout=30_000)
+    saved = read_points(session.points_path)
+    got = dict(zip(saved.names, saved.xy.tolist(), strict=True))
+    assert set(got) == set(ANCHOR_NAMES)
+    np.testing.assert_allclose(
+        got["9.3"], [truth["9.3"][0] + dx / s, truth["9.3"][1] + dy / s], atol=0.6 / s + 1e-3
+    )
+    for n in ANCHOR_NAMES[:-1]:
+        if n != "9.3":
+            np.testing.assert_allclose(got[n], truth[n], atol=0.6 / s + 1e-3)
+    print(f"browser refit latency after the drag: {latency:.0f} ms")
+
+
+def _wait_until_fits_above(page, n, timeout_ms=FIT_TIMEOUT_MS):
+    import time
+
+    t0 = time.monotonic()
+    while time.monotonic() - t0 < timeout_ms / 1e3:
+        root = page.locator(".kj-editor")
+        if int(root.get_attribute("data-fits") or 0) > n and root.get_attribute("data-refit"):
+            if page.locator(".kj-editor").get_attribute("data-refit") in ("ok", "error"):
+                return
+        page.wait_for_timeout(50)
+    raise AssertionError("no refit finished in time")
+
+
+def test_3_undo_restores_the_point_and_redo_moves_it_again(env):
+    page, truth = env["page"], env["truth"]
+    moved = float(_marker(page, "9.3").get_attribute("cx"))
+    fits = int(page.locator(".kj-editor").get_attribute("data-fits"))
+    page.locator('[data-testid="undo"]').click()
+    assert float(_marker(page, "9.3").get_attribute("cx")) == pytest.approx(
+        truth["9.3"][0], abs=1e-4
+    )
+    _wait_until_fits_above(page, fits)
+    page.locator('[data-testid="redo"]').click()
+    assert float(_marker(page, "9.3").get_attribute("cx")) == pytest.approx(moved, abs=1e-6)
+    page.locator('[data-testid="undo"]').click()
+
+
+def test_4_a_failed_refit_is_shown_and_the_page_recovers(env):
+    page = env["page"]
+    for name in ANCHOR_NAMES[:3]:
+        fits = int(page.locator(".kj-editor").get_attribute("data-fits"))
+        _marker(page, name).dispatch_event("pointerdown")  # select it without a drag
+        _marker(page, name).dispatch_event("pointerup")
+        page.locator('[data-testid="delete"]').click()
+        _wait_until_fits_above(page, fits)
+    msg = page.locator('[data-testid="message"]')
+    assert msg.get_attribute("data-kind") == "error"
+    assert "Refit failed" in msg.text_content() and "at least 4" in msg.text_content()
+    for _ in range(3):
+        page.locator('[data-testid="undo"]').click()
+    _wait_until_fits_above(page, int(page.locator(".kj-editor").get_attribute("data-fits")) - 1)
+    page.wait_for_selector('.kj-editor[data-refit="ok"]', timeout=FIT_TIMEOUT_MS)
+    assert msg.get_attribute("data-kind") != "error"
+
+
+def test_5_an_existing_file_is_replaced_only_after_confirming(env):
+    page, session = env["page"], env["session"]
+    other = session.points_path.with_name("other.points.json")
+    other.write_text(FeaturePoints(("2.1",), np.array([[1.0, 2.0]])).to_json())
+    session.points_path = other  # a file this session has not written
+    asked: list[str] = []
+
+    def dismiss(d):
+        asked.append(d.message)
+        d.dismiss()
+
+    page.once("dialog", dismiss)
+    page.locator('[data-testid="save"]').click()
+    page.wait_for_timeout(500)
+    assert asked and "exists" in asked[0]
+    assert json.loads(other.read_text())["points"] == {"2.1": [1.0, 2.0]}
+    page.once("dialog", lambda d: d.accept())
+    page.locator('[data-testid="save"]').click()
+    page.wait_for_selector('.kj-editor[data-saved="2"]', timeout=30_000)
+    assert read_points(other).names == ANCHOR_NAMES
+    assert not env["errors"]
