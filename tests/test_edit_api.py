@@ -432,3 +432,25 @@ def test_kumadori_needs_a_makeup_image(scene, head):
     assert c.get(url("api/kumadori.png")).status_code == 404
     assert post(c, "api/kumadori/suggest", {"points": {}}).status_code == 404
     assert post(c, "api/kumadori/preview", {"points": {}}).status_code == 404
+
+
+@pytest.mark.slow
+def test_kumadori_preview_maps_the_makeup_onto_the_fit(client, session, scene):
+    import trimesh
+
+    pts = {"points": {}}
+    r = post(client, "api/kumadori/preview", {"points": {"3.12": [70.0, 110.0]}})
+    assert r.status_code == 422  # too few points
+    sug = post(client, "api/kumadori/suggest", pts).json()["fdps"]
+    six = {"points": {n: sug[n] for n in ANCHOR_NAMES}, "view": "front"}
+    r = post(client, "api/kumadori/preview", six)
+    assert r.status_code == 409 and "fit the drawing first" in r.json()["error"]
+    assert post(client, "api/refit", payload(scene[1])).status_code == 200
+    r = post(client, "api/kumadori/preview", six)
+    assert r.status_code == 200, r.text
+    glb = client.get(url(f"api/fit/{r.json()['fit']}.glb")).content
+    mesh = trimesh.load(io.BytesIO(glb), file_type="glb", force="mesh", process=False)
+    tex = np.asarray(mesh.visual.material.baseColorTexture.convert("RGB"))
+    # The red band of the sheet shows up in the face's texture, over the white base.
+    red = (tex[:, :, 0] > 150) & (tex[:, :, 1] < 90) & (tex[:, :, 2] < 90)
+    assert red.mean() > 0.002

@@ -210,3 +210,22 @@ def test_5_an_existing_file_is_replaced_only_after_confirming(env):
     page.wait_for_selector('.kj-editor[data-saved="2"]', timeout=30_000)
     assert read_points(other).names == ANCHOR_NAMES
     assert not env["errors"]
+
+
+def test_6_add_a_point_picked_on_the_3d_head(env):
+    page = env["page"]
+    fits = int(page.locator(".kj-editor").get_attribute("data-fits"))
+    page.locator('[data-testid="add-point"]').click()
+    box = page.locator(".kj-3d-canvas").bounding_box()
+    page.mouse.click(box["x"] + box["width"] / 2, box["y"] + box["height"] * 0.45)
+    extra = page.locator('.kj-marker[data-kind="extra"]')
+    assert extra.count() == 1
+    assert extra.get_attribute("data-name") == "extra1"
+    _wait_until_fits_above(page, fits)
+    assert page.locator(".kj-editor").get_attribute("data-refit") == "ok"
+    page.locator('[data-testid="save"]').click()
+    page.wait_for_selector('.kj-editor[data-saved="3"]', timeout=30_000)
+    saved = read_points(env["session"].points_path)
+    assert [e.name for e in saved.extra] == ["extra1"]
+    assert 0 <= saved.extra[0].vertex < len(env["session"].head.vertices)
+    assert not env["errors"]

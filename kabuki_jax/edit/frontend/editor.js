@@ -91,6 +91,7 @@ class Editor {
       kumadori: btn("Kumadori", () => this.setTab("kumadori"), "tab-kumadori"),
     };
     if (!this.st.kumadori) this.tabs.kumadori.disabled = true;
+    this.tabs.drawing.classList.add("on");
     this.viewSel = el("select", { "data-testid": "view", title: "which side the drawing shows" });
     for (const v of ["auto", "front", "left", "right"]) this.viewSel.append(el("option", {}, v));
     this.viewSel.value = this.doc.view;
@@ -477,6 +478,7 @@ class Editor {
 
   async refitLoop() {
     this.inflight = true;
+    this.root.dataset.busy = "1";
     while (this.dirty) {
       this.dirty = false;
       const t0 = performance.now();
@@ -489,15 +491,22 @@ class Editor {
       this.fit = reply.body;
       const glb = await this.backend.glb(this.fit.fit);
       if (this.tab === "drawing") await this.viewer.show(glb);
+      if (!this.oriented) {
+        // Look at the first fit from the drawing's side (yaw > 0 shows the subject's left).
+        this.viewer.orbitTo(this.fit.pose.yaw_deg);
+        this.oriented = true;
+      }
       const ms = performance.now() - t0;
       this.latencies.push(ms);
       this.root.dataset.latency = String(ms);
+      this.root.dataset.latencies = this.latencies.map((t) => t.toFixed(0)).join(" ");
       this.syncHolds();
       this.draw();
       this.showNumbers(ms);
       this.say("Fitted. Drag a marker to refine; hover for its name.");
     }
     this.inflight = false;
+    this.root.dataset.busy = "0";
     this.root.dataset.fits = String(Number(this.root.dataset.fits || 0) + 1);
     this.root.dataset.refit = this.msg.dataset.kind === "error" ? "error" : "ok";
     if (this.tab === "kumadori") this.requestSuggest();

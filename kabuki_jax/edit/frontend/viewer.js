@@ -107,7 +107,7 @@ export class FaceViewer {
   _frame() {
     this.mesh.geometry.computeBoundingSphere();
     const s = this.mesh.geometry.boundingSphere;
-    const d = (s.radius / Math.sin(THREE.MathUtils.degToRad(this.camera.fov / 2))) * 0.72;
+    const d = (s.radius / Math.sin(THREE.MathUtils.degToRad(this.camera.fov / 2))) * 0.85;
     this.controls.target.copy(s.center);
     this.camera.position.set(s.center.x, s.center.y, s.center.z + d);
     this.camera.near = d / 50;
