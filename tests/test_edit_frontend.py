@@ -73,3 +73,39 @@ def test_edit_command_missing_image(tmp_path, capsys):
 
     assert main(["edit", str(tmp_path / "none.png"), "--no-browser"]) == 2
     assert "none.png" in capsys.readouterr().err
+
+
+def test_the_command_serves_loopback_behind_a_token(tmp_path):
+    """`kabuki-jax edit --no-browser` prints its URL, serves it, refuses others, stops on ^C."""
+    import json
+    import signal
+    import subprocess
+    import sys
+    import urllib.error
+    import urllib.request
+
+    import numpy as np
+
+    from kabuki_jax.io import write_image
+
+    image = write_image(tmp_path / "d.png", np.full((40, 30, 3), 200, np.uint8))
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "kabuki_jax.cli", "edit", str(image), "--no-browser", "--quiet"],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
+    try:
+        line = proc.stdout.readline()
+        assert line.startswith("kabuki-jax edit: http://127.0.0.1:"), line + proc.stderr.read()
+        url = line.split()[-1]
+        assert re.fullmatch(r"http://127\.0\.0\.1:\d+/[A-Za-z0-9_-]{22}/", url)
+        with urllib.request.urlopen(url + "api/state", timeout=60) as r:
+            assert json.loads(r.read())["image"]["size"] == [30, 40]
+        with pytest.raises(urllib.error.HTTPError) as e:
+            urllib.request.urlopen(url.rsplit("/", 2)[0] + "/wrong/api/state", timeout=60)
+        assert e.value.code == 403
+    finally:
+        proc.send_signal(signal.SIGINT)
+        _, err = proc.communicate(timeout=60)
+    assert proc.returncode == 0, err

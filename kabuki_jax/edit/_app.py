@@ -71,10 +71,10 @@ class _Guard:
         self.allowed_hosts = allowed_hosts
 
     async def __call__(self, scope, receive, send):
-        if scope["type"] != "http":
-            if scope["type"] == "lifespan":
-                return await self.app(scope, receive, send)
-            return None  # websockets are not used
+        if scope["type"] == "lifespan":
+            return await self.app(scope, receive, send)
+        if scope["type"] != "http":  # websockets are not used (uvicorn runs with ws="none")
+            return await send({"type": "websocket.close", "code": 1008})
         headers = dict(scope.get("headers") or [])
         host = headers.get(b"host", b"").decode("latin-1").lower()
         if self.allowed_hosts is not None and host not in self.allowed_hosts:

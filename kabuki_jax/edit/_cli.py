@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import argparse
+import os
+import sys
 import threading
 from collections.abc import Callable
 from pathlib import Path
@@ -95,7 +97,8 @@ def run(args: argparse.Namespace, say: Callable[[str], None]) -> None:
     )
     server = EditServer(session)
     # Compile the fit while the user finds the first anchor: the first drag is then fast.
-    threading.Thread(target=session.warm_up, daemon=True).start()
+    warm = threading.Thread(target=session.warm_up, daemon=True)
+    warm.start()
     print(f"kabuki-jax edit: {server.url}", flush=True)
     print(f"  points file: {points_path}{'' if points else ' (new)'}; export: {out}/", flush=True)
     print("  press Ctrl-C to stop", flush=True)
@@ -103,4 +106,14 @@ def run(args: argparse.Namespace, say: Callable[[str], None]) -> None:
         import webbrowser
 
         webbrowser.open(server.url)
-    server.serve_forever()
+    try:
+        server.serve_forever()
+    except KeyboardInterrupt:  # uvicorn re-raises Ctrl-C after its graceful shutdown
+        pass
+    print("kabuki-jax edit: stopped", flush=True)
+    if warm.is_alive():
+        # XLA aborts the process if the interpreter exits while it compiles in a thread;
+        # nothing is left to clean up (the server has shut down, every write was atomic).
+        sys.stdout.flush()
+        sys.stderr.flush()
+        os._exit(0)

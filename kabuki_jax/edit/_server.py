@@ -14,8 +14,9 @@ __all__ = ["EditServer"]
 class EditServer:
     """The editor for ``session``, bound to a free loopback port (chosen by the system).
 
-    The socket is bound here, before uvicorn starts, so the port in :attr:`url` is the one
-    served and no other process can take it in between.
+    The socket is bound and listening here, before uvicorn starts, so the port in :attr:`url`
+    is the one served, no other process can take it in between, and a browser opened at once
+    waits for the server instead of being refused.
     """
 
     def __init__(self, session: EditSession, *, token: str | None = None):
@@ -25,6 +26,7 @@ class EditServer:
         self.token = token or new_token()
         self.socket = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
         self.socket.bind(("127.0.0.1", 0))
+        self.socket.listen(64)  # connections made before uvicorn runs wait in the backlog
         self.port = int(self.socket.getsockname()[1])
         self.url = f"http://127.0.0.1:{self.port}/{self.token}/"
         self.app = create_app(session, self.token, port=self.port)

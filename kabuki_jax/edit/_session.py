@@ -155,7 +155,9 @@ def parse_points_payload(
     Raises
     ------
     EditRequestError
-        With status 400 for a malformed payload and 422 for points that cannot be fitted.
+        Status 400 for a payload that is not a points request at all (unknown keys, a bad
+        ``fix``, too many extras, a vertex the head lacks) and 422 for points that fail the
+        points file's checks.
     """
     if not isinstance(payload, Mapping):
         raise EditRequestError("the request must be a JSON object")
@@ -172,9 +174,8 @@ def parse_points_payload(
             d, source=source, image_size=image_size, min_points=min_points
         )
     except KabukiInputError as e:
-        structural = ("must be", "unknown", "no 'points'", "MPEG-4", "not a", "non-finite")
-        status = 400 if any(s in str(e) for s in structural) else 422
-        raise EditRequestError(str(e), status=status) from None
+        # The points file's own checks (names, pairs, view, inside the image, count, spread).
+        raise EditRequestError(str(e), status=422) from None
     for e in points.extra:
         if e.vertex >= n_vertices:
             raise EditRequestError(
@@ -394,7 +395,10 @@ class EditSession:
         }
         extra = {e.name: [float(xy[e.vertex, 0]), float(xy[e.vertex, 1])] for e in fit.points.extra}
         yaw, pitch, roll = (float(a) for a in np.asarray(pose.yaw_pitch_roll_deg()))
-        errors = {n: float(e) for n, e in fit.point_errors_px().items()}
+        # FaceFit.point_errors_px, in NumPy: eager JAX on (n,) arrays would compile afresh for
+        # every new number of points, i.e. on each point the user places.
+        err = np.linalg.norm(xy[np.asarray(fit.vertex_index)] - fit.image_points, axis=1)
+        errors = {n: float(e) for n, e in zip(fit.names, err, strict=True)}
         reg_err = np.asarray(fit.registration.errors)[: len(fit.names)]
         summary = {
             "fdps": fdps,
