@@ -26,9 +26,9 @@ from .io import FeaturePoints
 
 __all__ = ["FaceViewer", "PointEditor"]
 
-_STATIC = resources.files("kabuki_jax.edit") / "static"
-_ESM = Path(str(_STATIC / "kabuki_edit.js"))
-_CSS = Path(str(_STATIC / "edit.css"))
+_EDIT = resources.files("kabuki_jax.edit")
+_ESM = Path(str(_EDIT / "static" / "kabuki_edit.js"))
+_CSS = Path(str(_EDIT / "frontend" / "edit.css"))
 
 
 class PointEditor(anywidget.AnyWidget):

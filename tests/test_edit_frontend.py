@@ -21,7 +21,6 @@ def test_bundle_was_built_from_the_current_sources():
     digest = hashlib.sha256(b"".join((src / f).read_bytes() for f in files)).hexdigest()
     banner = (EDIT / "static" / "kabuki_edit.js").read_text().splitlines()[0]
     assert f"sources sha256 {digest}" in banner, "run tools/vendor_frontend.sh"
-    assert (EDIT / "static" / "edit.css").read_bytes() == (src / "edit.css").read_bytes()
 
 
 def test_three_is_pinned_and_licensed():

@@ -29,7 +29,7 @@ __all__ = ["STATIC_FILES", "create_app", "new_token"]
 #: Every file the app serves besides the API, by URL name → (package file, content type).
 STATIC_FILES: dict[str, tuple[str, str]] = {
     "index.html": ("index.html", "text/html; charset=utf-8"),
-    "edit.css": ("edit.css", "text/css; charset=utf-8"),
+    "edit.css": ("../frontend/edit.css", "text/css; charset=utf-8"),
     "kabuki_edit.js": ("kabuki_edit.js", "text/javascript; charset=utf-8"),
     "three-LICENSE.txt": ("vendor/three/LICENSE", "text/plain; charset=utf-8"),
 }
