@@ -138,6 +138,9 @@ def build_parser() -> argparse.ArgumentParser:
     from .animate import _cli as animate_cli
 
     animate_cli.add_parser(sub)
+    from .edit._cli import add_parser as add_edit_parser
+
+    add_edit_parser(sub)
     return parser
 
 
@@ -361,6 +364,10 @@ def main(argv: Sequence[str] | None = None) -> int:
             from .animate import _cli as animate_cli
 
             animate_cli.run(args, say)
+        elif args.command == "edit":
+            from .edit._cli import run as run_edit
+
+            run_edit(args, say)
         else:
             _run_demo(args, say)
     except KabukiInputError as e:
