@@ -45,14 +45,20 @@ and needs no normalisation constraint.
 
 from __future__ import annotations
 
+import abc
 import math
 
 import equinox as eqx
 import jax
 import jax.numpy as jnp
+import numpy as np
 from jaxtyping import Array, ArrayLike, Bool, Float
 
 __all__ = [
+    "RENDER_AXES",
+    "AbstractCamera",
+    "Orthographic",
+    "Perspective",
     "Pose",
     "euler_to_matrix",
     "euler_to_rotvec",
@@ -160,16 +166,26 @@ def euler_to_rotvec(
     return _quat_to_rotvec(q)
 
 
-def _angles_to_matrix(angles_rad: Array) -> Array:
-    """``[yaw, pitch, roll]`` in radians (module convention) → 3×3 rotation."""
+def _angles_to_matrix(angles_rad, xp=jnp):
+    """``[yaw, pitch, roll]`` in radians (module convention) → 3×3 rotation.
+
+    The one Euler-to-matrix function of the project: ``xp`` is ``jax.numpy`` (traced, the
+    default) or ``numpy`` (the renderer's float64 cameras).
+    """
     ay, ax, az = _euler_angles_rad(angles_rad[0], angles_rad[1], angles_rad[2])
-    cy, sy, cx, sx = jnp.cos(ay), jnp.sin(ay), jnp.cos(ax), jnp.sin(ax)
-    cz, sz = jnp.cos(az), jnp.sin(az)
-    one, zero = jnp.ones_like(cy), jnp.zeros_like(cy)
-    ry = jnp.array([[cy, zero, sy], [zero, one, zero], [-sy, zero, cy]])
-    rx = jnp.array([[one, zero, zero], [zero, cx, -sx], [zero, sx, cx]])
-    rz = jnp.array([[cz, -sz, zero], [sz, cz, zero], [zero, zero, one]])
+    cy, sy, cx, sx = xp.cos(ay), xp.sin(ay), xp.cos(ax), xp.sin(ax)
+    cz, sz = xp.cos(az), xp.sin(az)
+    one, zero = xp.ones_like(cy), xp.zeros_like(cy)
+    ry = xp.array([[cy, zero, sy], [zero, one, zero], [-sy, zero, cy]])
+    rx = xp.array([[one, zero, zero], [zero, cx, -sx], [zero, sx, cx]])
+    rz = xp.array([[cz, -sz, zero], [sz, cz, zero], [zero, zero, one]])
     return ry @ rx @ rz
+
+
+#: The renderer's camera axes (OpenCV's: x right, y down, z forward) in this module's camera
+#: frame (x right, y up, z towards the viewer): ``R_render = RENDER_AXES @ R``. The one
+#: conversion between the two, used by :mod:`kabuki_jax.render`.
+RENDER_AXES = ((1.0, 0.0, 0.0), (0.0, -1.0, 0.0), (0.0, 0.0, -1.0))
 
 
 def euler_to_matrix(
@@ -321,3 +337,89 @@ def view_depth(pose: Pose, points: Float[ArrayLike, "*batch 3"]) -> Float[Array,
     constant ``f / s``). Use it for visibility and z-ordering.
     """
     return -(_check_points(points) @ pose.matrix().T)[..., 2]
+
+
+# --- camera models for fitting -----------------------------------------------------------
+
+
+class AbstractCamera(eqx.Module):
+    """The camera a drawing is registered with (settings, not a pose).
+
+    Both kinds end up as the one projection of the module docstring: the orthographic camera
+    is ``focal = inf``. So the camera kind is data inside the compiled fit, and a change of
+    camera or focal length never recompiles it.
+    """
+
+    @abc.abstractmethod
+    def focal_length(self, dtype) -> Float[Array, ""]:
+        """The focal length in pixels (``inf`` for the orthographic camera)."""
+
+    @abc.abstractmethod
+    def principal_point_or_nan(self, dtype) -> Float[Array, "2"]:
+        """The principal point in pixels, NaN where the fit should choose it."""
+
+
+class Orthographic(AbstractCamera):
+    """The scaled orthographic camera ``q = t + s Π(R p)`` of the paper's registration."""
+
+    def focal_length(self, dtype) -> Float[Array, ""]:
+        return jnp.asarray(math.inf, dtype)
+
+    def principal_point_or_nan(self, dtype) -> Float[Array, "2"]:
+        return jnp.full(2, jnp.nan, dtype)
+
+
+class Perspective(AbstractCamera):
+    """A pinhole camera with focal length ``focal`` (pixels, finite and > 0).
+
+    ``principal_point`` (pixels) defaults to the centroid of the drawing's valid points; pass
+    the image centre when the framing of the drawing is known.
+    """
+
+    focal: Float[Array, ""]
+    principal_point: Float[Array, "2"] | None
+
+    def __init__(self, focal: float | Float[ArrayLike, ""], principal_point=None):
+        from .io import KabukiInputError
+
+        try:
+            value = _real_scalar(focal, "focal")
+        except ValueError as err:
+            raise KabukiInputError(str(err)) from None
+        if not (math.isfinite(value) and value > 0):
+            raise KabukiInputError(
+                f"`focal` should be a finite number of pixels > 0, not {value!r}"
+            )
+        self.focal = jnp.asarray(value, _float_dtype(value))
+        if principal_point is None:
+            self.principal_point = None
+        else:
+            pp = np.asarray(principal_point, dtype=float)
+            if pp.shape != (2,) or not np.all(np.isfinite(pp)):
+                raise KabukiInputError(
+                    f"`principal_point` should be 2 finite pixels, not {principal_point!r}"
+                )
+            self.principal_point = jnp.asarray(pp, _float_dtype(0.0))
+
+    def focal_length(self, dtype) -> Float[Array, ""]:
+        return self.focal.astype(dtype)
+
+    def principal_point_or_nan(self, dtype) -> Float[Array, "2"]:
+        if self.principal_point is None:
+            return jnp.full(2, jnp.nan, dtype)
+        return self.principal_point.astype(dtype)
+
+
+def _real_scalar(value, name: str) -> float:
+    """A Python float from a real number; ``bool`` and non-numbers raise ``ValueError``."""
+    if isinstance(value, bool) or isinstance(value, np.bool_):
+        raise ValueError(f"`{name}` should be a number, not {value!r}.")
+    try:
+        arr = np.asarray(value)
+    except Exception:
+        raise ValueError(f"`{name}` should be a number, not {value!r}.") from None
+    if arr.shape != () or not (
+        np.issubdtype(arr.dtype, np.floating) or np.issubdtype(arr.dtype, np.integer)
+    ):
+        raise ValueError(f"`{name}` should be a real number, not {value!r}.")
+    return float(arr)

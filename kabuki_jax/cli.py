@@ -6,6 +6,7 @@ import argparse
 import os
 import sys
 import time
+import warnings
 from collections.abc import Sequence
 from pathlib import Path
 
@@ -27,7 +28,9 @@ points file format (JSON; pixel coordinates, origin top-left, x right, y down):
 """
 
 
-# Large enough for any print scan; a typo beyond it would only run out of memory after the fit.
+# The bounds of TextureSettings (kabuki_jax.pipeline), stated here too so that `--help` and the
+# argument checks need no JAX import.
+MIN_TEXTURE_SIZE = 16
 MAX_TEXTURE_SIZE = 8192
 
 
@@ -73,7 +76,13 @@ def _add_fit_options(p: argparse.ArgumentParser) -> None:
     g.add_argument("--kernel", default="gaussian", help="RBF kernel name (default gaussian)")
     g.add_argument("--shrink", type=float, default=0.6, help="radius shrink per level, (0, 1)")
     g.add_argument("--no-symmetry", action="store_true", help="do not mirror hidden points")
-    g.add_argument("--texture-size", type=int, default=1024, help="texture side, texels")
+    g.add_argument(
+        "--texture-size",
+        type=int,
+        default=1024,
+        help=f"texture side, texels, in [{MIN_TEXTURE_SIZE}, {MAX_TEXTURE_SIZE}] (0: none)",
+    )
+    g.add_argument("--no-texture", action="store_true", help="geometry only, no texture")
     g.add_argument("--overwrite", action="store_true", help="replace existing outputs")
     g.add_argument("--quiet", action="store_true", help="no progress messages")
 
@@ -115,19 +124,68 @@ def build_parser() -> argparse.ArgumentParser:
     )
     demo.add_argument("--out", type=Path, required=True, help="output directory")
     _add_fit_options(demo)
+    _add_batch_parsers(sub)
     return parser
 
 
+BATCH_EPILOG = """\
+DIR holds NAME.json (or NAME.pts) points files, each with an optional image NAME.png, .jpg,
+.jpeg, .tif or .tiff beside it. OUT/NAME/ gets the files 'fit' writes (only face.glb,
+face.obj and fit.json without an image or with --no-texture); OUT/summary.json lists every
+drawing with its status, pose, reprojection errors and, for failures, the reason. Each
+drawing's directory appears complete or not at all; a rerun skips the drawings already done.
+Ctrl-C stops after the drawing being written.
+
+exit status: 0 every drawing succeeded; 1 some drawings failed (see the summary); 2 a user
+error stopped the run before it began (bad DIR or option); 130 interrupted (rerun to go on).
+"""
+
+
+def _add_batch_parsers(sub) -> None:
+    batch = sub.add_parser(
+        "fit-batch",
+        help="fit every drawing of a directory, many at once",
+        description="Fit a collection: registration and deformation run batched on all devices.",
+        epilog=BATCH_EPILOG,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    batch.add_argument("dir", type=Path, help="directory of points files (and images)")
+    batch.add_argument("--out", type=Path, required=True, help="output directory")
+    batch.add_argument(
+        "--chunk", type=int, default=64, help="drawings per compiled batch (default 64)"
+    )
+    batch.add_argument(
+        "--shard",
+        default="0/1",
+        metavar="I/N",
+        help="fit only the drawings of shard I of N (a stable split by name; each shard "
+        "writes summary-I-of-N.json, joined by merge-summaries)",
+    )
+    _add_fit_options(batch)
+    merge = sub.add_parser(
+        "merge-summaries",
+        help="join the summaries of fit-batch shards into summary.json",
+        description="Join OUT/summary-I-of-N.json of every shard into OUT/summary.json.",
+        epilog="exit status: 0 every shard present and every drawing succeeded; 1 otherwise; "
+        "2 a user error (no summaries, shards of different splits).",
+    )
+    merge.add_argument("out", type=Path, help="the fit-batch output directory")
+    merge.add_argument("files", type=Path, nargs="*", help="summary files (default: all in OUT)")
+    merge.add_argument("--quiet", action="store_true", help="no report")
+
+
 def _fit_kwargs(args: argparse.Namespace) -> dict:
+    """The settings Modules the fit flags describe (checked with the flags' names first)."""
     from .io import KabukiInputError
 
     if not 0 < args.shrink < 1:
         raise KabukiInputError(f"--shrink should lie in (0, 1), got {args.shrink}")
     if args.max_levels < 1:
         raise KabukiInputError(f"--max-levels should be ≥ 1, got {args.max_levels}")
-    if not 0 <= args.texture_size <= MAX_TEXTURE_SIZE:
+    if args.texture_size != 0 and not MIN_TEXTURE_SIZE <= args.texture_size <= MAX_TEXTURE_SIZE:
         raise KabukiInputError(
-            f"--texture-size should lie in [0, {MAX_TEXTURE_SIZE}] texels, got {args.texture_size}"
+            f"--texture-size should lie in [{MIN_TEXTURE_SIZE}, {MAX_TEXTURE_SIZE}] texels "
+            f"(or be 0: no texture), got {args.texture_size}"
         )
     from .rbf import KERNELS
 
@@ -139,19 +197,31 @@ def _fit_kwargs(args: argparse.Namespace) -> dict:
         raise KabukiInputError("--focal is only used with --camera perspective")
     if args.focal is not None and not 0 < args.focal < float("inf"):
         raise KabukiInputError(f"--focal should be a finite number > 0, got {args.focal}")
-    return dict(
+    from .camera import Orthographic, Perspective
+    from .deform import MAX_LEVELS, DeformationSettings
+    from .pipeline import TextureSettings
+    from .register import L2, Cauchy, Huber, RegistrationSettings, default_solver
+
+    if args.max_levels > MAX_LEVELS:
+        raise KabukiInputError(f"--max-levels should be ≤ {MAX_LEVELS}, got {args.max_levels}")
+    registration = RegistrationSettings(
+        camera=Orthographic() if args.camera == "ortho" else Perspective(args.focal),
+        loss={"l2": L2, "huber": Huber, "cauchy": Cauchy}[args.loss](),
+        solver=None if args.method == "lm" else default_solver("cg"),
         fix=_parse_fix(args.fix),
-        camera=args.camera,
-        focal=args.focal,
-        method=args.method,
-        loss=args.loss,
-        rigid=args.rigid,
-        symmetric=not args.no_symmetry,
-        kernel=args.kernel.lower(),
-        shrink=args.shrink,
-        max_levels=args.max_levels,
-        texture_size=args.texture_size,
     )
+    deformation = None
+    if not args.rigid:
+        deformation = DeformationSettings(
+            kernel=args.kernel.lower(),
+            shrink=args.shrink,
+            max_levels=args.max_levels,
+            symmetric=not args.no_symmetry,
+        )
+    texture = None
+    if args.texture_size and not args.no_texture:
+        texture = TextureSettings(size=args.texture_size)
+    return dict(registration=registration, deformation=deformation, texture=texture)
 
 
 def _parse_fix(items: Sequence[str]) -> dict[str, float] | None:
@@ -199,6 +269,8 @@ def _check_output(out: Path, names: Sequence[str], overwrite: bool) -> None:
 
 
 def _report(fit, out: Path, elapsed: float) -> None:
+    for text in fit.warnings:
+        print(f"kabuki-jax: warning: {text}", file=sys.stderr)
     errs = fit.point_errors_px()
     reg = fit.registration
     yaw, pitch, roll = (float(a) for a in fit.pose.yaw_pitch_roll_deg())
@@ -221,6 +293,7 @@ def _report(fit, out: Path, elapsed: float) -> None:
 
 
 def _run_fit(args: argparse.Namespace, say: _Progress) -> None:
+    from .batch import KabukiViewWarning
     from .export import OUTPUT_FILES, export_fit
     from .io import KabukiInputError, read_image, read_points
     from .pipeline import KumadoriInput, fit_drawing
@@ -238,7 +311,9 @@ def _run_fit(args: argparse.Namespace, say: _Progress) -> None:
         kpts = read_points(args.kumadori_points, image_size=(kimg.shape[1], kimg.shape[0]))
         kumadori = KumadoriInput(kimg, kpts, parameterisation=args.kumadori_projection)
     t0 = time.perf_counter()
-    fit = fit_drawing(image, points, kumadori=kumadori, progress=say, **kwargs)
+    with warnings.catch_warnings():  # reported by _report, as one line each
+        warnings.simplefilter("ignore", KabukiViewWarning)
+        fit = fit_drawing(image, points, kumadori=kumadori, progress=say, **kwargs)
     export_fit(fit, args.out, overwrite=args.overwrite, progress=say)
     _report(fit, args.out, time.perf_counter() - t0)
 
@@ -290,6 +365,48 @@ def _run_demo(args: argparse.Namespace, say: _Progress) -> None:
     print("the demo inputs were drawn by kabuki_jax itself (see input_*.png)")
 
 
+def _run_fit_batch(args: argparse.Namespace, say: _Progress) -> int:
+    from .collection import fit_collection, parse_shard, progress_bar
+    from .io import KabukiInputError
+
+    if args.chunk < 1 or args.chunk > 4096:
+        raise KabukiInputError(f"--chunk should lie in [1, 4096], got {args.chunk}")
+    shard = parse_shard(args.shard)
+    if not args.dir.is_dir():
+        raise KabukiInputError(f"{args.dir}: not a directory of points files")
+    settings = _fit_kwargs(args)
+    status, counts = fit_collection(
+        args.dir,
+        args.out,
+        settings=settings,
+        chunk=args.chunk,
+        shard=shard,
+        texture=settings["texture"] is not None,
+        overwrite=args.overwrite,
+        progress_bar=progress_bar(args.quiet),
+        log=say,
+    )
+    counts_text = ", ".join(f"{v} {k}" for k, v in counts.items()) or "no drawings"
+    print(
+        f"{args.out}: {counts_text}" + (" (interrupted: rerun to go on)" if status == 130 else "")
+    )
+    return status
+
+
+def _run_merge(args: argparse.Namespace) -> int:
+    from .collection import merge_summaries
+
+    status, merged = merge_summaries(args.out, args.files)
+    if not args.quiet:
+        counts = ", ".join(f"{v} {k}" for k, v in merged["counts"].items()) or "no drawings"
+        missing = merged["missing_shards"]
+        print(
+            f"{args.out / 'summary.json'}: {merged['shards']} shard(s), {counts}"
+            + (f"; missing shards {missing}" if missing else "")
+        )
+    return status
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     """Run the command with ``argv`` (default ``sys.argv[1:]``) and return its exit code.
 
@@ -307,6 +424,10 @@ def main(argv: Sequence[str] | None = None) -> int:
     try:
         if args.command == "fit":
             _run_fit(args, say)
+        elif args.command == "fit-batch":
+            return _run_fit_batch(args, say)
+        elif args.command == "merge-summaries":
+            return _run_merge(args)
         else:
             _run_demo(args, say)
     except (KabukiInputError, FileNotFoundError, FileExistsError) as e:

@@ -23,19 +23,162 @@ masks, for batches of drawings with different visible points).
 
 from __future__ import annotations
 
+import dataclasses
+import math
 from collections.abc import Callable
+from typing import Any
 
 import equinox as eqx
 import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array, ArrayLike, Bool, Float, Int
 
-from .camera import Pose, project
-from .rbf import AbstractKernel, MultilevelRBF, fit_multilevel
+from .camera import Pose, _float_dtype, _real_scalar, project
+from .io import KabukiInputError
+from .rbf import RIDGE_METHODS, AbstractKernel, MultilevelRBF, fit_multilevel, resolve_kernel
 
-__all__ = ["Deformation", "deform_arrays", "unproject_at_depth"]
+__all__ = [
+    "MAX_LEVELS",
+    "Deformation",
+    "DeformationSettings",
+    "deform_arrays",
+    "unproject_at_depth",
+]
+
+#: The most RBF levels a deformation may ask for (each level is one SVD of the constraints).
+MAX_LEVELS = 64
 
 _MIRROR = np.array([-1.0, 1.0, 1.0])
+
+
+def _number(value, name: str) -> float:
+    try:
+        return _real_scalar(value, name)
+    except ValueError as err:
+        raise KabukiInputError(str(err)) from None
+
+
+class DeformationSettings(eqx.Module):
+    """The multilevel RBF deformation of §3.2 (paper: wide ridge kernels first, then narrower).
+
+    Parameters
+    ----------
+    kernel
+        A kernel name from ``kabuki_jax.rbf.KERNELS``, a kernel Module (its parameters are
+        arrays, so they can be tuned by autodiff) or a function ``fn(r, radius)``.
+    shrink
+        The factor ``a`` in (0, 1) by which every radius shrinks from one level to the next.
+    tol
+        Stop when the summed error at the constraints falls below it (model units); ``None``:
+        exact to working precision.
+    max_levels
+        The most levels, 1 to ``MAX_LEVELS`` (``1`` is the single-level ridge RBF the paper
+        compares against).
+    ridge
+        λ of every level: ``"gcv"`` (default), ``"global_ridge"``, ``"loocv"`` or a fixed λ ≥ 0.
+    lambda_floor
+        The smallest λ of a level relative to s_max², in [0, 1). A face has a few dozen
+        constraints spread over a head: with wide kernels GCV on exact data picks a
+        near-interpolating λ (≈ 1e-12 s_max² in float64), which overshoots between the points.
+        1e-4 keeps the coarse levels smooth in both float32 and float64 and leaves exactness
+        to the narrow levels (measured: 30–40% lower image error over the face in float64).
+    symmetric
+        Mirror the displacement of given points onto hidden partners and keep plane points
+        on x = 0 (the paper's figure 8).
+
+    The numbers are arrays: a new ``shrink``, ``tol``, λ or floor reuses the compiled fit.
+    """
+
+    kernel: AbstractKernel
+    shrink: Float[Array, ""]
+    tol: Float[Array, ""] | None
+    ridge: str | Float[Array, ""]
+    lambda_floor: Float[Array, ""]
+    symmetric: Bool[Array, ""]
+    max_levels: int = eqx.field(static=True)
+
+    def __init__(
+        self,
+        kernel: AbstractKernel | str | Callable = "gaussian",
+        shrink: float = 0.6,
+        tol: float | None = None,
+        max_levels: int = 16,
+        ridge: str | float = "gcv",
+        lambda_floor: float = 1e-4,
+        symmetric: bool = True,
+    ):
+        from .rbf import KERNELS
+
+        if isinstance(kernel, str) and kernel.lower() not in KERNELS:
+            raise KabukiInputError(
+                f"unknown `kernel` {kernel[:80]!r}; choose from {', '.join(sorted(KERNELS))}"
+            )
+        try:
+            self.kernel = resolve_kernel(kernel)
+        except (TypeError, ValueError) as err:
+            raise KabukiInputError(str(err).splitlines()[0]) from None
+        dtype = _float_dtype(0.0)
+        a = _number(shrink, "shrink")
+        if not 0 < a < 1:
+            raise KabukiInputError(f"`shrink` should lie in (0, 1), not {a!r}")
+        self.shrink = jnp.asarray(a, dtype)
+        if tol is None:
+            self.tol = None
+        else:
+            t = _number(tol, "tol")
+            if not (math.isfinite(t) and t >= 0):
+                raise KabukiInputError(f"`tol` should be finite and ≥ 0, not {t!r}")
+            self.tol = jnp.asarray(t, dtype)
+        if (
+            isinstance(max_levels, bool)
+            or not isinstance(max_levels, int | np.integer)
+            or not 1 <= max_levels <= MAX_LEVELS
+        ):
+            raise KabukiInputError(
+                f"`max_levels` should be an int in [1, {MAX_LEVELS}], not {max_levels!r}"
+            )
+        self.max_levels = int(max_levels)
+        if isinstance(ridge, str):
+            if ridge not in RIDGE_METHODS:
+                raise KabukiInputError(
+                    f"`ridge` should be one of {', '.join(RIDGE_METHODS)} or a fixed λ ≥ 0, "
+                    f"not {ridge[:80]!r}"
+                )
+            self.ridge = ridge
+        else:
+            lam = _number(ridge, "ridge")
+            if not (math.isfinite(lam) and lam >= 0):
+                raise KabukiInputError(f"`ridge` as a fixed λ should be finite and ≥ 0, not {lam}")
+            self.ridge = jnp.asarray(lam, dtype)
+        floor = _number(lambda_floor, "lambda_floor")
+        if not 0 <= floor < 1:
+            raise KabukiInputError(f"`lambda_floor` should lie in [0, 1), not {floor!r}")
+        self.lambda_floor = jnp.asarray(floor, dtype)
+        if not isinstance(symmetric, bool | np.bool_):
+            raise KabukiInputError(f"`symmetric` should be True or False, not {symmetric!r}")
+        self.symmetric = jnp.asarray(bool(symmetric))
+
+    @property
+    def score_label(self) -> str:
+        """The criterion each level's ``score`` holds: LOOCV for ``ridge="loocv"``, else GCV."""
+        return "loocv" if isinstance(self.ridge, str) and self.ridge == "loocv" else "gcv"
+
+    def to_json(self) -> dict[str, Any]:
+        """A JSON-ready description (what ``fit.json`` records)."""
+        params = {
+            f.name: np.asarray(getattr(self.kernel, f.name)).tolist()
+            for f in dataclasses.fields(self.kernel)
+            if eqx.is_array(getattr(self.kernel, f.name))
+        }
+        return {
+            "kernel": {"type": type(self.kernel).__name__, **params},
+            "shrink": float(self.shrink),
+            "tol": None if self.tol is None else float(self.tol),
+            "max_levels": self.max_levels,
+            "ridge": self.ridge if isinstance(self.ridge, str) else float(self.ridge),
+            "lambda_floor": float(self.lambda_floor),
+            "symmetric": bool(self.symmetric),
+        }
 
 
 class Deformation(eqx.Module):
@@ -89,14 +232,7 @@ def deform_arrays(
     mask: Bool[Array, " n"],
     mirror: Int[Array, " V"],
     pose: Pose,
-    *,
-    symmetric: bool = True,
-    kernel: AbstractKernel | str | Callable = "gaussian",
-    shrink: float | Float[Array, ""] = 0.6,
-    tol: float | None = None,
-    max_levels: int = 16,
-    ridge: str | float = "gcv",
-    lambda_floor: float | None = 1e-4,
+    settings: DeformationSettings | None = None,
 ) -> Deformation:
     """Deform ``vertices`` so that the masked-in feature vertices project onto ``image_points``.
 
@@ -111,17 +247,10 @@ def deform_arrays(
     mask : (n,) which points are given.
     mirror : (V,) the head's left/right mirror map.
     pose : the registered pose.
-    symmetric : add mirrored constraints for hidden partners and keep plane points on x = 0.
-    kernel, shrink, tol, max_levels, ridge : the multilevel RBF settings (``max_levels=1`` is
-        the single-level ridge RBF the paper compares against).
-    lambda_floor : the smallest λ of a level relative to s_max². A face has a few dozen
-        constraints spread over a head: with wide kernels GCV on exact data picks a
-        near-interpolating λ (≈ 1e-12 s_max² in float64), which overshoots between the points.
-        1e-4 keeps the coarse levels smooth in both float32 and float64 and leaves exactness to
-        the narrow levels (measured: 30–40% lower image error over the face in float64).
+    settings : the :class:`DeformationSettings` (default ``DeformationSettings()``).
     """
+    settings = DeformationSettings() if settings is None else settings
     dtype = vertices.dtype
-    n = vertex_index.shape[0]
     p = vertices[vertex_index]
     q = jnp.where(mask[:, None], image_points, 0.0).astype(dtype)
     target = unproject_at_depth(pose, p, q)
@@ -131,23 +260,21 @@ def deform_arrays(
     pm = vertices[mirror_index]
     # Compare positions, not indices: UV seams split a vertex into copies at one position.
     on_plane = jnp.all(pm == p, axis=1)
-    if symmetric:
-        # A plane point may slide along the viewing ray (its projection stays put): use that
-        # freedom to cancel its x displacement. The slide is −D_x / view_x, which grows as the
-        # view turns frontal, so it is used only from 30° of yaw and never made longer than the
-        # in-plane move itself: a stylised drawing that no rigid pose fits (a nose drawn past
-        # the far eye) must not become a nose several centimetres long.
-        view = pose.matrix().astype(dtype)[2]  # the camera's z axis in model coordinates
-        usable = jnp.abs(view[0]) > 0.5
-        alpha = jnp.where(usable, -D[:, 0] / jnp.where(usable, view[0], 1.0), 0.0)
-        reach = jnp.linalg.norm(D, axis=1)
-        alpha = jnp.clip(alpha, -reach, reach)
-        D = jnp.where((on_plane & mask)[:, None], D + alpha[:, None] * view, D)
-        same = jnp.all(pm[:, None, :] == p[None, :, :], axis=-1)
-        partner_given = jnp.any(same & mask[None, :], axis=1)
-        mirrored_mask = mask & ~partner_given & ~on_plane
-    else:
-        mirrored_mask = jnp.zeros((n,), bool)
+    symmetric = settings.symmetric
+    # A plane point may slide along the viewing ray (its projection stays put): use that
+    # freedom to cancel its x displacement. The slide is −D_x / view_x, which grows as the
+    # view turns frontal, so it is used only from 30° of yaw and never made longer than the
+    # in-plane move itself: a stylised drawing that no rigid pose fits (a nose drawn past
+    # the far eye) must not become a nose several centimetres long.
+    view = pose.matrix().astype(dtype)[2]  # the camera's z axis in model coordinates
+    usable = jnp.abs(view[0]) > 0.5
+    alpha = jnp.where(usable, -D[:, 0] / jnp.where(usable, view[0], 1.0), 0.0)
+    reach = jnp.linalg.norm(D, axis=1)
+    alpha = jnp.clip(alpha, -reach, reach)
+    D = jnp.where((symmetric & on_plane & mask)[:, None], D + alpha[:, None] * view, D)
+    same = jnp.all(pm[:, None, :] == p[None, :, :], axis=-1)
+    partner_given = jnp.any(same & mask[None, :], axis=1)
+    mirrored_mask = symmetric & mask & ~partner_given & ~on_plane
     centres = jnp.concatenate([p, pm], axis=0)
     targets = jnp.concatenate([D, D * jnp.asarray(_MIRROR, dtype)], axis=0)
     cmask = jnp.concatenate([mask, mirrored_mask])
@@ -155,13 +282,13 @@ def deform_arrays(
     rbf = fit_multilevel(
         centres,
         targets,
-        kernel=kernel,
-        shrink=shrink,
-        tol=tol,
-        max_levels=max_levels,
-        ridge=ridge,
+        kernel=settings.kernel,
+        shrink=settings.shrink.astype(dtype),
+        tol=None if settings.tol is None else settings.tol.astype(dtype),
+        max_levels=settings.max_levels,
+        ridge=settings.ridge if isinstance(settings.ridge, str) else settings.ridge.astype(dtype),
         mask=cmask,
-        lambda_floor=lambda_floor,
+        lambda_floor=settings.lambda_floor.astype(dtype),
     )
     displacement = rbf(vertices)
     new_vertices = vertices + displacement

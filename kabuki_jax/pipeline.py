@@ -4,30 +4,127 @@ Xu, Akama & Tanaka, "3D Face Modeling from Ancient Kabuki Drawings": register th
 MPEG-4 head to the clicked feature points (rotation, translation, scale), deform it with the
 multilevel RBF network so that the points are met exactly (§3), map the drawing — and a
 Kumadori make-up image, through the same network — onto it as texture (§4).
+
+Each stage takes one settings Module (:class:`~kabuki_jax.register.RegistrationSettings`,
+:class:`~kabuki_jax.deform.DeformationSettings`, :class:`TextureSettings`). The geometry of
+one drawing is the batch of one of :func:`kabuki_jax.batch.fit_drawings`: there is one code
+path, compiled once for all settings values.
 """
 
 from __future__ import annotations
 
 import dataclasses
-import math
-import time
 from collections.abc import Callable, Mapping
 from typing import Any
 
-import jax.numpy as jnp
+import equinox as eqx
 import numpy as np
 
 from .camera import Pose, project
-from .deform import Deformation, deform_arrays
-from .face import FDP_TABLE, FaceModel, load_head
+from .deform import Deformation, DeformationSettings
+from .face import FDP_TABLE, FaceModel
 from .io import FeaturePoints, KabukiInputError, check_degenerate
-from .register import MIN_POINTS, Registration, register
+from .register import MIN_POINTS, Registration, RegistrationSettings
 
-__all__ = ["FaceFit", "KumadoriInput", "fit_drawing", "resolve_points"]
+__all__ = [
+    "DEFAULT",
+    "MAX_TEXTURE_SIZE",
+    "MIN_TEXTURE_SIZE",
+    "FaceFit",
+    "FitError",
+    "FitResult",
+    "KumadoriInput",
+    "TextureSettings",
+    "fit_drawing",
+    "resolve_points",
+    "result_message",
+    "result_name",
+]
 
 Progress = Callable[[str], None]
 
-_BUCKET = 96  # padded number of feature points (all FDPs of the head plus room for extras)
+#: Texture sides accepted by :class:`TextureSettings` (and ``--texture-size``): below 16 the
+#: dilation of the bake eats the whole chart; beyond 8192 a typo only runs out of memory.
+MIN_TEXTURE_SIZE = 16
+MAX_TEXTURE_SIZE = 8192
+_FILLS = ("mirror", "skin")
+
+
+class _Default:
+    """The marker for "the default settings of this stage" (``None`` means "no stage")."""
+
+    def __repr__(self) -> str:
+        return "DEFAULT"
+
+
+#: Pass as ``deformation=`` or ``texture=`` for the stage's default settings.
+DEFAULT: Any = _Default()
+
+
+class FitResult(eqx.Enumeration):
+    """The outcome of one drawing's fit (like ``optimistix.RESULTS``)."""
+
+    successful = ""
+    invalid_input = "the input was rejected"
+    registration_failed = "the pose solve did not converge"
+    faces_away = "the points fit only a head facing away: are left and right swapped?"
+    deformation_failed = "the RBF deformation produced non-finite vertices"
+
+
+def result_name(result) -> str:
+    """The member name of a (concrete, scalar) :class:`FitResult` item."""
+    index = int(np.asarray(result._value))
+    for name, item in FitResult._name_to_item.items():
+        if int(np.asarray(item._value)) == index:
+            return name
+    raise ValueError(f"not a FitResult index: {index}")
+
+
+def result_message(result) -> str:
+    """The one-line message of a (concrete, scalar) :class:`FitResult` item."""
+    return FitResult._index_to_message[int(np.asarray(result._value))]
+
+
+class FitError(KabukiInputError):
+    """A drawing could not be fitted (``fit_drawing(..., throw=True)``); ``.result`` says why."""
+
+    def __init__(self, message: str, result=None):
+        super().__init__(message)
+        self.result = result
+
+
+class TextureSettings(eqx.Module):
+    """How the drawing becomes the head's texture (paper §4).
+
+    Parameters
+    ----------
+    size
+        Texture side in texels, an int in [``MIN_TEXTURE_SIZE``, ``MAX_TEXTURE_SIZE``].
+    fill
+        Texels the drawing does not see: ``"mirror"`` (from the other side of the face) or
+        ``"skin"`` (a flat skin colour).
+    """
+
+    size: int = eqx.field(static=True)
+    fill: str = eqx.field(static=True)
+
+    def __init__(self, size: int = 1024, fill: str = "mirror"):
+        if (
+            isinstance(size, bool)
+            or not isinstance(size, int | np.integer)
+            or not MIN_TEXTURE_SIZE <= size <= MAX_TEXTURE_SIZE
+        ):
+            raise KabukiInputError(
+                f"`size` should be an int in [{MIN_TEXTURE_SIZE}, {MAX_TEXTURE_SIZE}] texels, "
+                f"not {str(size)[:80]!r}"
+            )
+        if fill not in _FILLS:
+            raise KabukiInputError(f"`fill` should be 'mirror' or 'skin', not {str(fill)[:80]!r}")
+        self.size = int(size)
+        self.fill = fill
+
+    def to_json(self) -> dict[str, Any]:
+        return {"size": self.size, "fill": self.fill}
 
 
 @dataclasses.dataclass(frozen=True)
@@ -39,15 +136,22 @@ class KumadoriInput:
     parameterisation: str = "frontal"
     white_transparent: bool = True
 
+    def to_json(self) -> dict[str, Any]:
+        return {
+            "parameterisation": self.parameterisation,
+            "white_transparent": self.white_transparent,
+            "points": str(self.points.source),
+        }
+
 
 @dataclasses.dataclass(frozen=True, eq=False)
 class FaceFit:
-    """The result of :func:`fit_drawing`.
+    """The result of :func:`fit_drawing` (one drawing of :func:`~kabuki_jax.batch.fit_drawings`).
 
     Attributes
     ----------
     head : the generic head that was fitted.
-    image : (H, W, 3) the drawing.
+    image : (H, W, 3) the drawing, or ``None`` for a geometry-only fit without one.
     points : the feature points used.
     names : names of the points used, in order (FDP names and extra names).
     vertex_index : (n,) their head vertices.
@@ -57,12 +161,15 @@ class FaceFit:
     vertices : (V, 3) the reconstructed head, model space (y up, face towards +z, metres).
     texture : (S, S, 3) uint8 texture in the head's UV layout, or ``None``.
     drawing_texture, kumadori : the texture stages' own results (or ``None``).
-    timings : seconds per stage.
-    options : the settings used.
+    result : the :class:`FitResult` of this drawing; ``message`` says it in one line.
+    warnings : things the fit noticed but did not fail on (a pose that contradicts ``view``).
+    registration_settings, deformation_settings, texture_settings : what was used (``None``
+        for a stage that did not run).
+    timings : seconds per stage (a batch's geometry time is shared out over its drawings).
     """
 
     head: FaceModel
-    image: np.ndarray
+    image: np.ndarray | None
     points: FeaturePoints
     names: tuple[str, ...]
     vertex_index: np.ndarray
@@ -73,12 +180,27 @@ class FaceFit:
     texture: np.ndarray | None
     drawing_texture: Any
     kumadori: Any
+    result: Any
+    message: str
+    warnings: tuple[str, ...]
+    registration_settings: RegistrationSettings
+    deformation_settings: DeformationSettings | None
+    texture_settings: TextureSettings | None
+    kumadori_input: KumadoriInput | None
     timings: Mapping[str, float]
-    options: Mapping[str, Any]
 
     @property
     def pose(self) -> Pose:
         return self.registration.pose
+
+    @property
+    def status(self) -> str:
+        """The :class:`FitResult` member name (``"successful"``, ``"faces_away"``, ...)."""
+        return result_name(self.result)
+
+    @property
+    def ok(self) -> bool:
+        return self.status == "successful"
 
     def projected(self, names: tuple[str, ...] | None = None) -> dict[str, list[float]]:
         """Projection of FDPs of the reconstructed head into the drawing (all by default)."""
@@ -98,54 +220,31 @@ class FaceFit:
         return {n: float(e) for n, e in zip(self.names, err, strict=True)}
 
     def levels(self) -> list[dict[str, float]]:
-        """λ, score and residual of every fitted RBF level (empty for a rigid fit)."""
+        """λ, score and residual of every fitted RBF level (empty for a rigid fit).
+
+        The score is labelled by its criterion: ``"loocv"`` when λ was chosen by LOOCV,
+        ``"gcv"`` otherwise (GCV is what a fixed λ or the global ridge reports).
+        """
         if self.deformation is None:
             return []
         rbf = self.deformation.rbf
-        n = int(rbf.n_levels)
+        label = self.deformation_settings.score_label
         return [
             {
                 "level": i,
                 "lambda": float(rbf.lam[i]),
-                "gcv": float(rbf.score[i]),
+                label: float(rbf.score[i]),
                 "residual_sum": float(rbf.residual_sum[i]),
                 "residual_max": float(rbf.residual_max[i]),
             }
-            for i in range(n)
+            for i in range(int(rbf.n_levels))
         ]
 
     def summary(self) -> dict[str, Any]:
-        """The content of ``fit.json``."""
-        pose = self.pose
-        yaw, pitch, roll = (float(a) for a in np.asarray(pose.yaw_pitch_roll_deg()))
-        reg_err = np.asarray(self.registration.errors)[: len(self.names)]
-        return {
-            "pose": {
-                "yaw_deg": yaw,
-                "pitch_deg": pitch,
-                "roll_deg": roll,
-                "rotvec": [float(a) for a in np.asarray(pose.rotvec)],
-                "translation_px": [float(a) for a in np.asarray(pose.t)],
-                "scale_px_per_unit": float(pose.scale),
-                "camera": "ortho" if not math.isfinite(float(pose.focal)) else "perspective",
-                "focal_px": float(pose.focal) if math.isfinite(float(pose.focal)) else None,
-                "registration_rms_px": float(self.registration.rms),
-            },
-            "levels": self.levels(),
-            "units": "metres",
-            "frame": "y up, face towards +z, subject's left at +x",
-            "image_size": [int(self.image.shape[1]), int(self.image.shape[0])],
-            "view": self.points.view,
-            "given_points": list(self.names),
-            "registration_error_px": {
-                n: float(e) for n, e in zip(self.names, reg_err, strict=True)
-            },
-            "fit_error_px": self.point_errors_px(),
-            "fdps_3d": self.fdps_3d(),
-            "projected_fdps": self.projected(),
-            "options": dict(self.options),
-            "timings_s": dict(self.timings),
-        }
+        """The content of ``fit.json`` (:func:`kabuki_jax.export.fit_summary`)."""
+        from .export import fit_summary
+
+        return fit_summary(self)
 
 
 def resolve_points(
@@ -218,194 +317,163 @@ def resolve_points(
     return names_k, verts_k, xy_k
 
 
-def _check_image(image: Any) -> np.ndarray:
+def check_image(image: Any, name: str = "image") -> np.ndarray:
+    """An (H, W, 3) uint8 RGB copy of ``image`` (grey (H, W) and RGBA are accepted).
+
+    The argument order (value, then its name) is that of the texture module's check.
+    """
     image = np.asarray(image)
     if image.ndim == 2:
         image = np.repeat(image[:, :, None], 3, axis=2)
     if image.ndim != 3 or image.shape[2] not in (3, 4) or image.dtype != np.uint8:
         raise KabukiInputError(
-            f"`image` should be an (H, W, 3) uint8 RGB array, got {image.dtype} {image.shape}"
+            f"`{name}` should be an (H, W, 3) uint8 RGB array, got {image.dtype} {image.shape}"
         )
     if image.shape[0] < 2 or image.shape[1] < 2:
-        raise KabukiInputError(f"`image` is too small: {image.shape[1]}×{image.shape[0]}")
+        raise KabukiInputError(f"`{name}` is too small: {image.shape[1]}×{image.shape[0]}")
     return np.ascontiguousarray(image[:, :, :3])
 
 
-def _yaw_matches_view(yaw: float, view: str) -> bool:
-    # "left": the drawing shows the subject's left side, which is yaw > 0 (kabuki_jax.camera).
-    return not ((view == "left" and yaw < -5) or (view == "right" and yaw > 5))
+def check_settings(registration, deformation, texture):
+    """The three stages' settings with defaults filled in; wrong types raise, naming the stage."""
+    registration = RegistrationSettings() if registration is DEFAULT else registration
+    deformation = DeformationSettings() if deformation is DEFAULT else deformation
+    texture = TextureSettings() if texture is DEFAULT else texture
+    if not isinstance(registration, RegistrationSettings):
+        raise KabukiInputError(
+            "`registration` should be a kabuki_jax.RegistrationSettings, "
+            f"not {type(registration).__name__}"
+        )
+    if deformation is not None and not isinstance(deformation, DeformationSettings):
+        raise KabukiInputError(
+            "`deformation` should be a kabuki_jax.DeformationSettings or None (rigid), "
+            f"not {type(deformation).__name__}"
+        )
+    if texture is not None and not isinstance(texture, TextureSettings):
+        raise KabukiInputError(
+            "`texture` should be a kabuki_jax.TextureSettings or None (no texture), "
+            f"not {type(texture).__name__}"
+        )
+    return registration, deformation, texture
+
+
+def bake_texture(
+    fit: FaceFit, texture: TextureSettings | None, kumadori: KumadoriInput | None, say: Progress
+) -> FaceFit:
+    """The texture stage (paper §4): the drawing, then the Kumadori make-up, into the UVs."""
+    if texture is None or fit.image is None:
+        return fit
+    import time
+
+    from . import texture as tex
+
+    head, timings = fit.head, dict(fit.timings)
+    say(f"baking the drawing into a {texture.size}² texture")
+    t0 = time.perf_counter()
+    drawing_tex = tex.bake_drawing_texture(
+        fit.vertices,
+        head.faces,
+        head.uvs,
+        fit.pose,
+        fit.image,
+        size=texture.size,
+        mirror=head.mirror if texture.fill == "mirror" else None,
+        fill=texture.fill,
+    )
+    image = drawing_tex.texture
+    timings["texture"] = time.perf_counter() - t0
+    kmap = None
+    if kumadori is not None:
+        say("mapping the Kumadori make-up")
+        t0 = time.perf_counter()
+        deformation = fit.deformation_settings or DeformationSettings()
+        dtype = np.asarray(fit.registration.rms).dtype
+        kmap = tex.map_kumadori(
+            fit.vertices.astype(dtype),  # the engine runs in the dtype of the fit
+            head.fdp,
+            kumadori.points,
+            region=head.regions["face_part"],
+            parameterisation=kumadori.parameterisation,
+            kernel=deformation.kernel,
+            shrink=deformation.shrink,
+            max_levels=deformation.max_levels,
+            tol=deformation.tol,
+            ridge=deformation.ridge,
+        )
+        image = tex.bake_kumadori(
+            fit.vertices,
+            head.faces,
+            head.uvs,
+            kmap,
+            check_image(kumadori.image, "kumadori.image"),
+            base=image,
+            white_transparent=kumadori.white_transparent,
+            size=texture.size,
+        )
+        timings["kumadori"] = time.perf_counter() - t0
+    return dataclasses.replace(
+        fit,
+        texture=image,
+        drawing_texture=drawing_tex,
+        kumadori=kmap,
+        texture_settings=texture,
+        kumadori_input=kumadori,
+        timings=timings,
+    )
 
 
 def fit_drawing(
-    image: np.ndarray,
+    image: np.ndarray | None,
     points: FeaturePoints,
     *,
     head: FaceModel | None = None,
-    camera: str = "ortho",
-    focal: float | None = None,
-    method: str = "lm",
-    loss: str = "huber",
-    fix: Mapping[str, float] | None = None,
-    rigid: bool = False,
-    symmetric: bool = True,
-    kernel: Any = "gaussian",
-    shrink: float = 0.6,
-    tol: float | None = None,
-    max_levels: int = 16,
-    texture_size: int = 1024,
-    fill: str = "mirror",
+    registration: RegistrationSettings = DEFAULT,
+    deformation: DeformationSettings | None = DEFAULT,
+    texture: TextureSettings | None = DEFAULT,
     kumadori: KumadoriInput | None = None,
     progress: Progress | None = None,
-) -> FaceFit:
+    throw: bool = True,
+    dtype=None,
+) -> FaceFit | None:
     """Fit the generic head to a drawing: register, deform, texture (paper §3–4).
 
     Parameters
     ----------
-    image : (H, W, 3) uint8 RGB drawing (grey (H, W) is accepted).
+    image : (H, W, 3) uint8 RGB drawing (grey (H, W) is accepted); ``None`` fits the geometry
+        only (no texture, points not checked against an image size).
     points : its feature points (MPEG-4 names and/or extra vertex points, pixels).
     head : the generic head (default :func:`kabuki_jax.face.load_head`).
-    camera, focal, method, loss, fix : registration settings (:func:`kabuki_jax.register`).
-        The default loss is Huber: the drawn face is never the generic head, and its most
-        individual features (a wide mouth, a long nose) would otherwise tilt the pose.
-    rigid : skip the deformation (registration only).
-    symmetric : mirror hidden partners and keep plane points on x = 0 (paper fig. 8).
-    kernel, shrink, tol, max_levels : the multilevel RBF (``max_levels=1``: single level).
-    texture_size : texture side in texels (0: no texture).
-    fill : how texels the drawing does not see are filled: "mirror" or "skin".
+    registration : :class:`~kabuki_jax.register.RegistrationSettings` (camera, loss, solver,
+        held pose parameters).
+    deformation : :class:`~kabuki_jax.deform.DeformationSettings` (kernel, shrink, tol, levels,
+        λ), or ``None`` for a rigid fit (registration only).
+    texture : :class:`TextureSettings` (size, fill), or ``None`` for no texture.
     kumadori : a make-up image with its points, mapped onto the face part and composited.
     progress : called with a short message as each stage starts.
+    throw : raise :class:`FitError` when the fit fails (a pose facing away, a solve that did
+        not converge); with ``throw=False`` the failure is in ``result`` and ``message``, and
+        rejected input (``KabukiInputError`` otherwise) returns ``None``.
+    dtype : the floating dtype of the fit (default: JAX's default float, float32 unless x64
+        is switched on).
 
-    Minimum input: four usable feature points that are not collinear (``MIN_POINTS``).
+    Minimum input: four usable feature points that are not collinear (``MIN_POINTS``). A fit
+    whose pose contradicts ``points.view`` warns (``KabukiViewWarning``) and records it in
+    ``warnings`` (and ``fit.json``).
     """
-    say = progress or (lambda _msg: None)
-    head = load_head() if head is None else head
-    image = _check_image(image)
-    if not isinstance(points, FeaturePoints):
-        raise KabukiInputError(f"`points` should be FeaturePoints, not {type(points).__name__}")
-    if not (isinstance(texture_size, int) and texture_size >= 0):
-        raise KabukiInputError(f"`texture_size` should be an int ≥ 0, got {texture_size!r}")
-    names, vidx, xy = resolve_points(head, points, (image.shape[1], image.shape[0]))
-    timings: dict[str, float] = {}
+    from .batch import fit_drawings
 
-    say(f"registering the head to {len(names)} points")
-    t0 = time.perf_counter()
-    dtype = jnp.result_type(float)
-    # Pad to a fixed bucket with a mask: every drawing of up to _BUCKET points then shares one
-    # compilation of the registration and the deformation (and batches stack directly).
-    n = len(names)
-    n_pad = max(_BUCKET, -(-n // 32) * 32)
-    mask = np.zeros(n_pad, bool)
-    mask[:n] = True
-    vidx_p = np.zeros(n_pad, np.int32)
-    vidx_p[:n] = vidx
-    xy_p = np.zeros((n_pad, 2))
-    xy_p[:n] = xy
-    model_points = np.asarray(head.vertices, np.float64)[vidx_p].astype(dtype)
-    kwargs = dict(camera=camera, focal=focal, method=method, loss=loss, fix=fix, mask=mask)
-    reg = register(model_points, xy_p.astype(dtype), **kwargs)
-    yaw = float(np.asarray(reg.pose.yaw_pitch_roll_deg())[0])
-    if not _yaw_matches_view(yaw, points.view):
-        init = Pose.from_yaw_pitch_roll(
-            60.0 if points.view == "left" else -60.0,
-            t=np.asarray(reg.pose.t),
-            scale=float(reg.pose.scale),
-        )
-        reg = register(model_points, xy_p.astype(dtype), init=init, **kwargs)
-    timings["register"] = time.perf_counter() - t0
-
-    vertices = np.asarray(head.vertices, dtype=np.float64).astype(dtype)
-    deformation = None
-    if not rigid:
-        say(f"deforming with a multilevel RBF (up to {max_levels} levels)")
-        t0 = time.perf_counter()
-        deformation = deform_arrays(
-            jnp.asarray(vertices),
-            jnp.asarray(vidx_p),
-            jnp.asarray(xy_p, dtype),
-            jnp.asarray(mask),
-            jnp.asarray(head.mirror),
-            reg.pose,
-            symmetric=symmetric,
-            kernel=kernel,
-            shrink=shrink,
-            tol=tol,
-            max_levels=max_levels,
-        )
-        vertices = np.asarray(deformation.vertices)
-        timings["deform"] = time.perf_counter() - t0
-    vertices = np.asarray(vertices, dtype=np.float64)
-
-    texture = drawing_tex = kmap = None
-    if texture_size:
-        from . import texture as tex
-
-        say(f"baking the drawing into a {texture_size}² texture")
-        t0 = time.perf_counter()
-        drawing_tex = tex.bake_drawing_texture(
-            vertices,
-            head.faces,
-            head.uvs,
-            reg.pose,
-            image,
-            size=texture_size,
-            mirror=head.mirror if fill == "mirror" else None,
-            fill=fill,
-        )
-        texture = drawing_tex.texture
-        timings["texture"] = time.perf_counter() - t0
-        if kumadori is not None:
-            say("mapping the Kumadori make-up")
-            t0 = time.perf_counter()
-            kmap = tex.map_kumadori(
-                vertices.astype(dtype),  # the engine runs in the default float dtype
-                head.fdp,
-                kumadori.points,
-                region=head.regions["face_part"],
-                parameterisation=kumadori.parameterisation,
-                kernel=kernel,
-                shrink=shrink,
-                max_levels=max_levels,
-            )
-            texture = tex.bake_kumadori(
-                vertices,
-                head.faces,
-                head.uvs,
-                kmap,
-                _check_image(kumadori.image),
-                base=texture,
-                white_transparent=kumadori.white_transparent,
-                size=texture_size,
-            )
-            timings["kumadori"] = time.perf_counter() - t0
-    options = {
-        "camera": camera,
-        "focal": focal,
-        "method": method,
-        "loss": loss,
-        "fix": dict(fix or {}),
-        "rigid": rigid,
-        "symmetric": symmetric,
-        "kernel": kernel if isinstance(kernel, str) else type(kernel).__name__,
-        "shrink": shrink,
-        "tol": tol,
-        "max_levels": max_levels,
-        "texture_size": texture_size,
-        "fill": fill,
-        "kumadori": None if kumadori is None else kumadori.parameterisation,
-    }
-    return FaceFit(
+    (item,) = fit_drawings(
+        [image],
+        [points],
         head=head,
-        image=image,
-        points=points,
-        names=names,
-        vertex_index=vidx,
-        image_points=xy,
-        registration=reg,
+        registration=registration,
         deformation=deformation,
-        vertices=vertices,
         texture=texture,
-        drawing_texture=drawing_tex,
-        kumadori=kmap,
-        timings=timings,
-        options=options,
+        kumadori=None if kumadori is None else [kumadori],
+        progress=progress,
+        throw=throw,
+        chunk=1,
+        dtype=dtype,
+        warn=True,
     )
+    return item.fit

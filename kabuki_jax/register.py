@@ -13,7 +13,8 @@ deformation makes the feature points exact. Here:
    mirror images of each other through that plane (the depth-flip / Necker ambiguity of a
    nearly flat face); both are refined and the one with the lower final loss is kept.
 3. ``optimistix`` refines ``[yaw, pitch, roll, t_x, t_y, log s]``: Levenberg–Marquardt by
-   default, the paper's nonlinear conjugate gradient with ``method="cg"``. Robust losses
+   default, the paper's nonlinear conjugate gradient with ``solver=optx.NonlinearCG(...)``
+   (:class:`RegistrationSettings`). Robust losses
    (Huber, Cauchy) reweight whole points, so one mis-clicked point loses its pull; fixed
    parameters are held through a mask, so batches with different overrides can be vmapped.
    The angles follow :mod:`kabuki_jax.camera` (yaw outermost), so they are singular only at
@@ -30,6 +31,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Mapping
+from typing import Any, ClassVar
 
 import equinox as eqx
 import jax
@@ -38,12 +40,31 @@ import numpy as np
 import optimistix as optx
 from jaxtyping import Array, ArrayLike, Bool, Float, Int
 
-from .camera import Pose, _angles_to_matrix, _float_dtype, _project_rt, matrix_to_euler, project
+from .camera import (
+    AbstractCamera,
+    Orthographic,
+    Pose,
+    _angles_to_matrix,
+    _float_dtype,
+    _project_rt,
+    _real_scalar,
+    matrix_to_euler,
+    project,
+)
+from .io import KabukiInputError
 
 __all__ = [
+    "COLLINEAR_RTOL",
     "FIXABLE_PARAMETERS",
+    "L2",
     "MIN_POINTS",
+    "VIEW_CODES",
+    "AbstractLoss",
+    "Cauchy",
+    "Huber",
     "Registration",
+    "RegistrationSettings",
+    "default_solver",
     "initial_poses",
     "register",
     "register_arrays",
@@ -57,12 +78,300 @@ FIXABLE_PARAMETERS: tuple[str, ...] = ("yaw_deg", "pitch_deg", "roll_deg", "tx",
 #: three points fit both mirror poses exactly, a fourth out of their plane separates them).
 MIN_POINTS = 4
 
-_CAMERAS = ("ortho", "perspective")
-_METHODS = ("lm", "cg")
-_LOSSES = ("l2", "huber", "cauchy")
+#: Points whose spread across their principal line is below this fraction of the spread along
+#: it are collinear (the same test as :func:`kabuki_jax.io.check_degenerate`).
+COLLINEAR_RTOL = 1e-2
+
+#: The view hints of a points file, as the integer codes the compiled fit uses.
+VIEW_CODES: tuple[str, ...] = ("auto", "front", "left", "right")
+
 # Default robust scale: 2% of the RMS radius of the image points (about 2 px on a face whose
 # points spread over 300 px), so that clicking noise stays in the quadratic zone.
 _AUTO_LOSS_SCALE = 0.02
+# Where the extra starting candidate begins for each view (yaw in degrees): a side view starts
+# turned to that side, the others frontal.
+_VIEW_START_YAW = (0.0, 0.0, 60.0, -60.0)
+# A pose "faces away" when the face's axis points more than 110° from the viewer: a profile
+# (90°) with some noise is still a face, a head seen from behind (149° was reported) is not.
+_FACING_MIN_COS = math.cos(math.radians(110.0))
+# A frontal drawing whose fit turns further than this contradicts its "front" label.
+_FRONT_MAX_YAW = 45.0
+# A side view's sign: "left" may reach this far to the other side before it contradicts.
+_SIDE_SLACK_YAW = 5.0
+
+
+# --- settings --------------------------------------------------------------------------------
+
+
+class AbstractLoss(eqx.Module):
+    """A robust loss ``ρ(e)`` on each point's reprojection distance ``e`` (pixels).
+
+    ``scale`` is the distance from which a point's pull is reduced; ``None`` takes 2% of the
+    RMS radius of the drawing's valid points. Every loss is passed to the compiled solve as an
+    integer code and a scale, so changing the loss never recompiles it.
+    """
+
+    scale: eqx.AbstractVar[Float[Array, ""] | None]
+    code: ClassVar[int]
+
+    def scale_or_nan(self, dtype) -> Float[Array, ""]:
+        if self.scale is None:
+            return jnp.asarray(jnp.nan, dtype)
+        return jnp.asarray(self.scale, dtype)
+
+    def to_json(self) -> dict[str, Any]:
+        return {"type": type(self).__name__, "scale_px": _json_scalar(self.scale)}
+
+
+def _loss_scale(value, name: str) -> Float[Array, ""] | None:
+    if value is None:
+        return None
+    number = _settings_scalar(value, name)
+    if not (math.isfinite(number) and number > 0):
+        raise KabukiInputError(f"`{name}` should be finite and > 0 (pixels), not {number!r}")
+    return jnp.asarray(number, _float_dtype(number))
+
+
+class L2(AbstractLoss):
+    """Least squares, ``ρ(e) = e²``."""
+
+    scale: None = None
+    code: ClassVar[int] = 0
+
+    def to_json(self) -> dict[str, Any]:
+        return {"type": "L2"}
+
+
+class Huber(AbstractLoss):
+    """Huber: ``ρ(e) = e²`` up to ``delta`` pixels and ``2·delta·e − delta²`` beyond."""
+
+    scale: Float[Array, ""] | None
+    code: ClassVar[int] = 1
+
+    def __init__(self, delta: float | None = None):
+        self.scale = _loss_scale(delta, "delta")
+
+    @property
+    def delta(self):
+        return self.scale
+
+
+class Cauchy(AbstractLoss):
+    """Cauchy (Lorentzian): ``ρ(e) = c² log(1 + e²/c²)``, ``c = scale`` pixels."""
+
+    scale: Float[Array, ""] | None
+    code: ClassVar[int] = 2
+
+    def __init__(self, scale: float | None = None):
+        self.scale = _loss_scale(scale, "scale")
+
+
+def _settings_scalar(value, name: str) -> float:
+    try:
+        return _real_scalar(value, name)
+    except ValueError as err:
+        raise KabukiInputError(str(err)) from None
+
+
+def _json_scalar(value) -> float | None:
+    return None if value is None else float(value)
+
+
+Solver = optx.AbstractLeastSquaresSolver | optx.AbstractMinimiser
+
+
+def default_solver(kind: str = "lm", dtype=None) -> Solver:
+    """The registration solver: ``"lm"`` (Levenberg–Marquardt) or ``"cg"`` (the paper's
+    nonlinear conjugate gradient), with ``rtol = atol = sqrt(eps)`` of ``dtype`` (default: the
+    default float dtype). Tighter would stall float32 on rounding noise; looser loses
+    accuracy."""
+    dtype = jnp.result_type(float) if dtype is None else dtype
+    tol = float(np.sqrt(np.finfo(dtype).eps))
+    if kind == "lm":
+        return optx.LevenbergMarquardt(rtol=tol, atol=tol)
+    if kind == "cg":
+        return optx.NonlinearCG(rtol=tol, atol=tol)
+    raise KabukiInputError(f"`kind` should be 'lm' or 'cg', not {kind!r}")
+
+
+class RegistrationSettings(eqx.Module):
+    """How the generic head is registered to a drawing (rotation, translation, scale).
+
+    Parameters
+    ----------
+    camera
+        :class:`~kabuki_jax.camera.Orthographic` (the paper's camera, default) or
+        :class:`~kabuki_jax.camera.Perspective` ``(focal)``.
+    loss
+        :class:`Huber` (default; the drawn face is never the generic head, and its most
+        individual features would otherwise tilt the pose), :class:`L2` or :class:`Cauchy`.
+    solver
+        An optimistix least-squares solver or minimiser, e.g.
+        ``optx.LevenbergMarquardt(rtol, atol)`` or the paper's ``optx.NonlinearCG(rtol, atol)``;
+        ``None`` is :func:`default_solver` for the dtype of the fit.
+    fix
+        Pose parameters held during the solve, keys from ``FIXABLE_PARAMETERS``:
+        ``"yaw_deg"``, ``"pitch_deg"``, ``"roll_deg"`` (degrees), ``"tx"``, ``"ty"`` (pixels:
+        where the model origin lands) and ``"scale"`` (pixels per model unit).
+    max_steps
+        Solver steps (default 256 for least squares, 2048 for a minimiser).
+    ambiguity
+        Candidate poses whose losses differ by less than this fraction are not told apart by
+        the points; the most frontal of them is kept (issue: a symmetric face fitted at +31° or
+        −31° depending on rounding).
+
+    Numeric settings are arrays, so new values reuse the compiled fit.
+    """
+
+    camera: AbstractCamera
+    loss: AbstractLoss
+    solver: Solver | None
+    fix_mask: Bool[Array, "6"]
+    fix_values: Float[Array, "6"]
+    ambiguity: Float[Array, ""]
+    max_steps: int | None = eqx.field(static=True)
+
+    def __init__(
+        self,
+        camera: AbstractCamera | None = None,
+        loss: AbstractLoss | None = None,
+        solver: Solver | None = None,
+        fix: Mapping[str, float] | None = None,
+        max_steps: int | None = None,
+        ambiguity: float = 0.01,
+    ):
+        camera = Orthographic() if camera is None else camera
+        loss = Huber() if loss is None else loss
+        if not isinstance(camera, AbstractCamera):
+            raise KabukiInputError(
+                "`camera` should be kabuki_jax.camera.Orthographic() or Perspective(focal), "
+                f"not {_short(camera)}"
+            )
+        if not isinstance(loss, AbstractLoss):
+            raise KabukiInputError(
+                f"`loss` should be L2(), Huber(delta) or Cauchy(scale), not {_short(loss)}"
+            )
+        if solver is not None and not isinstance(solver, Solver):
+            raise KabukiInputError(
+                "`solver` should be an optimistix least-squares solver or minimiser "
+                f"(e.g. optx.LevenbergMarquardt(rtol, atol)), not {_short(solver)}"
+            )
+        if max_steps is not None and (
+            isinstance(max_steps, bool)
+            or not isinstance(max_steps, int | np.integer)
+            or not 1 <= max_steps <= 100_000
+        ):
+            raise KabukiInputError(
+                f"`max_steps` should be an int in [1, 100000], not {_short(max_steps)}"
+            )
+        amb = _settings_scalar(ambiguity, "ambiguity")
+        if not 0 <= amb < 1:
+            raise KabukiInputError(f"`ambiguity` should lie in [0, 1), not {amb!r}")
+        fix_mask, fix_values = _fix_arrays(fix)
+        self.camera = camera
+        self.loss = loss
+        self.solver = solver
+        self.fix_mask = jnp.asarray(fix_mask)
+        self.fix_values = jnp.asarray(fix_values, _float_dtype(0.0))
+        self.ambiguity = jnp.asarray(amb, _float_dtype(0.0))
+        self.max_steps = None if max_steps is None else int(max_steps)
+
+    @property
+    def fix(self) -> dict[str, float]:
+        """The held parameters as a ``{name: value}`` mapping."""
+        mask, values = np.asarray(self.fix_mask), np.asarray(self.fix_values)
+        return {n: float(v) for n, m, v in zip(FIXABLE_PARAMETERS, mask, values, strict=True) if m}
+
+    def to_json(self) -> dict[str, Any]:
+        """A JSON-ready description (what ``fit.json`` records)."""
+        camera = {"type": type(self.camera).__name__}
+        if hasattr(self.camera, "focal"):
+            camera["focal_px"] = float(self.camera.focal)
+            pp = self.camera.principal_point
+            camera["principal_point_px"] = None if pp is None else [float(a) for a in pp]
+        solver = self.solver
+        return {
+            "camera": camera,
+            "loss": self.loss.to_json(),
+            "solver": None
+            if solver is None
+            else {
+                "type": type(solver).__name__,
+                "rtol": float(solver.rtol),
+                "atol": float(solver.atol),
+            },
+            "max_steps": self.max_steps,
+            "fix": self.fix,
+            "ambiguity": float(self.ambiguity),
+        }
+
+
+def _short(value: Any, limit: int = 80) -> str:
+    text = repr(value)
+    return text if len(text) <= limit else text[: limit - 1] + "…"
+
+
+def _fix_arrays(fix: Mapping[str, float] | None) -> tuple[np.ndarray, np.ndarray]:
+    fix_mask = np.zeros(len(FIXABLE_PARAMETERS), bool)
+    fix_values = np.zeros(len(FIXABLE_PARAMETERS), np.float64)
+    if fix is None:
+        return fix_mask, fix_values
+    if not isinstance(fix, Mapping):
+        raise KabukiInputError(
+            f"`fix` should be a mapping of parameter names to values, not {_short(fix)}"
+        )
+    for key, value in fix.items():
+        if key not in FIXABLE_PARAMETERS:
+            raise KabukiInputError(
+                f"`fix` has unknown key {_short(key)}; known keys: {', '.join(FIXABLE_PARAMETERS)}"
+            )
+        try:
+            number = _real_scalar(value, f"fix[{key!r}]")
+        except ValueError as err:
+            raise KabukiInputError(str(err)) from None
+        if not math.isfinite(number) or (key == "scale" and not number > 0):
+            what = "finite and > 0" if key == "scale" else "finite"
+            raise KabukiInputError(f"`fix[{key!r}]` must be {what}, not {number}")
+        index = FIXABLE_PARAMETERS.index(key)
+        fix_mask[index] = True
+        fix_values[index] = number
+    return fix_mask, fix_values
+
+
+class _RegArrays(eqx.Module):
+    """The numeric registration settings as arrays of one dtype (the compiled fit's input)."""
+
+    focal: Array
+    principal_point: Array  # NaN: the centroid of the valid image points
+    loss_code: Array
+    loss_scale: Array  # NaN: _AUTO_LOSS_SCALE of the RMS radius
+    fix_mask: Array
+    fix_values: Array
+    ambiguity: Array
+
+
+def _reg_arrays(settings: RegistrationSettings, dtype) -> _RegArrays:
+    return _RegArrays(
+        settings.camera.focal_length(dtype),
+        settings.camera.principal_point_or_nan(dtype),
+        jnp.asarray(settings.loss.code, jnp.int32),
+        settings.loss.scale_or_nan(dtype),
+        settings.fix_mask,
+        settings.fix_values.astype(dtype),
+        settings.ambiguity.astype(dtype),
+    )
+
+
+def _solver_for(settings: RegistrationSettings, dtype) -> tuple[Solver, int]:
+    solver = default_solver("lm", dtype) if settings.solver is None else settings.solver
+    if isinstance(getattr(solver, "search", None), optx.ClassicalTrustRegion):
+        solver = eqx.tree_at(lambda s: s.search, solver, _SameDtypeTrustRegion(solver.search))
+    least_squares = isinstance(solver, optx.AbstractLeastSquaresSolver)
+    max_steps = settings.max_steps or (256 if least_squares else 2048)
+    return solver, max_steps
+
+
+# --- the result --------------------------------------------------------------------------------
 
 
 class Registration(eqx.Module):
@@ -77,6 +386,11 @@ class Registration(eqx.Module):
     num_steps : () solver steps taken by the kept candidate.
     result : the ``optimistix.RESULTS`` of the kept candidate's solve.
     success : () the solve converged and there were at least ``MIN_POINTS`` valid points.
+    faces_away : () the kept pose shows the back of the head (no drawing does: left and right
+        are probably swapped).
+    view_agrees : () the kept pose agrees with the view hint ("left": yaw ≥ −5°, "right":
+        yaw ≤ 5°, "front": |yaw| ≤ 45°, "auto": always).
+    candidate : () which start won: 0 and 1 the closed-form mirror pair, 2 the view's start.
     """
 
     pose: Pose
@@ -86,6 +400,9 @@ class Registration(eqx.Module):
     num_steps: Int[Array, ""]
     result: optx.RESULTS
     success: Bool[Array, ""]
+    faces_away: Bool[Array, ""]
+    view_agrees: Bool[Array, ""]
+    candidate: Int[Array, ""]
 
 
 class _Frame(eqx.Module):
@@ -234,12 +551,6 @@ class _Problem(eqx.Module):
         return 0.5 * (r @ r)
 
 
-def _tolerances(dtype, rtol, atol) -> tuple[float, float]:
-    # Tighter than sqrt(eps) would stall float32 on rounding noise; looser loses accuracy.
-    default = float(np.sqrt(np.finfo(dtype).eps))
-    return (default if rtol is None else rtol), (default if atol is None else atol)
-
-
 class _SameDtypeTrustRegion(optx.AbstractSearch):
     """``optx.ClassicalTrustRegion`` whose state takes the dtype of ``y``.
 
@@ -257,35 +568,6 @@ class _SameDtypeTrustRegion(optx.AbstractSearch):
         return self.inner.step(first_step, y, y_eval, f_info, f_eval_info, state)
 
 
-def _levenberg_marquardt(rtol: float, atol: float) -> optx.LevenbergMarquardt:
-    solver = optx.LevenbergMarquardt(rtol=rtol, atol=atol)
-    return eqx.tree_at(lambda s: s.search, solver, _SameDtypeTrustRegion(solver.search))
-
-
-def _solve(problem: _Problem, x0: Array, method: str, max_steps: int, rtol, atol):
-    rtol, atol = _tolerances(x0.dtype, rtol, atol)
-    if method == "lm":
-        sol = optx.least_squares(
-            lambda x, pr: pr.residuals(x),
-            _levenberg_marquardt(rtol, atol),
-            x0,
-            problem,
-            max_steps=max_steps,
-            throw=False,
-        )
-    else:
-        sol = optx.minimise(
-            lambda x, pr: pr.objective(x),
-            optx.NonlinearCG(rtol=rtol, atol=atol),
-            x0,
-            problem,
-            max_steps=max_steps,
-            throw=False,
-        )
-    x = problem.effective(sol.value)
-    return x, problem.objective(sol.value), sol.result, sol.stats["num_steps"]
-
-
 def _prepare(model_points, image_points, mask) -> tuple[Array, Array, Array, Array, _Frame]:
     """Common dtype, hidden points zeroed, weights ``mask / n_valid`` and the normalisation."""
     dtype = _float_dtype(model_points, image_points)
@@ -297,34 +579,91 @@ def _prepare(model_points, image_points, mask) -> tuple[Array, Array, Array, Arr
     return p_px, q_px, mask, weights, _frame(p_px, q_px, weights)
 
 
-@eqx.filter_jit
-def _register_jit(
-    model_points,
-    image_points,
-    mask,
-    fix_mask,
-    fix_values,
-    focal,
-    principal_point,
-    loss_code,
-    loss_scale,
-    use_init,
-    init_values,
-    method,
-    max_steps,
-    rtol,
-    atol,
+def _solve(problem: _Problem, x0: Array, solver: Solver, max_steps: int):
+    if isinstance(solver, optx.AbstractLeastSquaresSolver):
+        sol = optx.least_squares(
+            lambda x, pr: pr.residuals(x), solver, x0, problem, max_steps=max_steps, throw=False
+        )
+    else:
+        sol = optx.minimise(
+            lambda x, pr: pr.objective(x), solver, x0, problem, max_steps=max_steps, throw=False
+        )
+    x = problem.effective(sol.value)
+    return x, problem.objective(sol.value), sol.result, sol.stats["num_steps"]
+
+
+def _view_agrees(yaw: Array, view_code: Array) -> Array:
+    # "left": the drawing shows the subject's left side, which is yaw > 0 (kabuki_jax.camera).
+    return jnp.select(
+        [view_code == 1, view_code == 2, view_code == 3],
+        [jnp.abs(yaw) <= _FRONT_MAX_YAW, yaw >= -_SIDE_SLACK_YAW, yaw <= _SIDE_SLACK_YAW],
+        True,
+    )
+
+
+def _choose(losses: Array, yaws: Array, facing: Array, view_code: Array, ambiguity: Array):
+    """Index of the kept candidate (see :func:`register_core`)."""
+    finite = jnp.isfinite(losses)
+    eps = 10 * jnp.finfo(losses.dtype).eps
+    # The held frontal candidate (views "auto" and "front") only settles a mirror tie.
+    usable = finite & ((jnp.arange(3) < 2) | (view_code >= 2))
+    usable = jnp.where(jnp.any(usable), usable, finite)
+    # A side view's label decides the side: the mirror pair fits both sides about equally.
+    side = usable & (view_code >= 2) & _view_agrees(yaws, view_code)
+    eligible = jnp.where(jnp.any(side), side, usable)
+    best = jnp.min(jnp.where(eligible, losses, jnp.inf))
+    # Among poses the points do not tell apart, one that faces the viewer.
+    tied = eligible & (losses <= best + ambiguity * best + eps)
+    preferred = jnp.where(jnp.any(tied & facing), tied & facing, eligible)
+    choice = jnp.argmin(jnp.where(preferred, losses, jnp.inf))
+    # The mirror pair at opposite yaws, equally good: the points cannot tell the sides apart,
+    # which is what a frontal face shows. Keep the frontal candidate (yaw held at 0).
+    pair = losses[:2]
+    mirror_tie = (
+        (view_code < 2)
+        & jnp.all(finite)
+        & (jnp.abs(pair[0] - pair[1]) <= ambiguity * jnp.min(pair) + eps)
+        & (yaws[0] * yaws[1] < 0)
+    )
+    return jnp.where(mirror_tie, 2, choice)
+
+
+def register_core(
+    model_points: Float[Array, "n 3"],
+    image_points: Float[Array, "n 2"],
+    mask: Bool[Array, " n"],
+    arrays: _RegArrays,
+    view_code: Int[Array, ""],
+    init_values: Float[Array, "6"],
+    use_init: Bool[Array, ""],
+    solver: Solver,
+    max_steps: int,
 ) -> Registration:
+    """One registration, traced: no checks, no jit of its own (the batch vmaps it).
+
+    Three candidates are refined: the closed-form mirror pair, and a third that depends on the
+    view hint — for "left"/"right" a start turned 60° to that side (the retry for a pose on
+    the wrong side), otherwise the frontal pose (yaw held at 0). All start at the closed
+    form's translation and scale; a given ``init`` fills every slot instead. The kept
+    candidate is, among those whose yaw agrees with a side view's label (when any does), the
+    one with the lowest loss — except that a pose facing the viewer is preferred to one
+    facing away when their losses are within ``ambiguity`` of each other, and that when the
+    mirror pair fits equally well at opposite yaws, the frontal candidate wins.
+    """
     p_px, q_px, mask, weights, frame = _prepare(model_points, image_points, mask)
     dtype = p_px.dtype
-    focal = jnp.asarray(focal, dtype)
-    principal_point = jnp.asarray(principal_point, dtype)
-    loss_scale = jnp.asarray(loss_scale, dtype)
+    focal = arrays.focal.astype(dtype)
+    principal_point = jnp.where(
+        jnp.isnan(arrays.principal_point), frame.centre, arrays.principal_point
+    ).astype(dtype)
+    loss_scale = jnp.where(
+        jnp.isnan(arrays.loss_scale), _AUTO_LOSS_SCALE * frame.image_radius, arrays.loss_scale
+    ).astype(dtype)
 
     p = p_px / frame.model_radius
     q = (q_px - frame.centre) / frame.image_radius
-    fix_mask = jnp.asarray(fix_mask, bool)
-    fix_params = frame.values_to_params(jnp.asarray(fix_values, dtype))
+    fix_mask = jnp.asarray(arrays.fix_mask, bool)
+    fix_params = frame.values_to_params(arrays.fix_values.astype(dtype))
     problem = _Problem(
         p,
         q,
@@ -333,24 +672,35 @@ def _register_jit(
         fix_params,
         frame.image_radius / focal,
         (principal_point - frame.centre) / frame.image_radius,
-        jnp.asarray(loss_code),
+        arrays.loss_code,
         loss_scale / frame.image_radius,
     )
 
-    # A given start fills both candidate slots, so that every call shares one compilation.
-    starts = jnp.where(
-        use_init,
-        frame.values_to_params(jnp.asarray(init_values, dtype)),
-        _closed_form(p, q, weights),
-    )
+    closed = _closed_form(p, q, weights)
+    view_yaw = jnp.asarray(_VIEW_START_YAW, dtype)[view_code]
+    toward_view = jnp.concatenate([jnp.deg2rad(view_yaw)[None], jnp.zeros(2, dtype), closed[0, 3:]])
+    starts = jnp.concatenate([closed, toward_view[None]], axis=0)
+    given = frame.values_to_params(init_values.astype(dtype))
+    starts = jnp.where(use_init, given[None, :], starts)
     # The solution does not depend on where the solve starts (only on which basin), so no
     # gradient flows through the closed form.
-    starts = jax.lax.stop_gradient(jnp.where(fix_mask, fix_params, starts))
+    # The frontal candidate holds yaw at 0 (unless the user holds it, or gave the start).
+    hold_yaw = (view_code < 2) & ~use_init & ~fix_mask[0]
+    frontal = jnp.zeros(len(FIXABLE_PARAMETERS), bool).at[0].set(hold_yaw)
+    masks = jnp.stack([fix_mask, fix_mask, fix_mask | frontal])
+    params = jnp.stack([fix_params, fix_params, jnp.where(frontal, 0.0, fix_params)])
+    starts = jax.lax.stop_gradient(jnp.where(masks, params, starts))
 
-    xs, losses, results, steps = jax.vmap(
-        lambda x0: _solve(problem, x0, method, max_steps, rtol, atol)
-    )(starts)
-    best = jnp.argmin(jnp.where(jnp.isnan(losses), jnp.inf, losses))
+    def solve(x0, held, values):
+        candidate = eqx.tree_at(lambda pr: (pr.fix_mask, pr.fix_params), problem, (held, values))
+        x, _, result, steps = _solve(candidate, x0, solver, max_steps)
+        return x, problem.objective(x), result, steps
+
+    xs, losses, results, steps = jax.vmap(solve)(starts, masks, params)
+    rotations = jax.vmap(_angles_to_matrix)(xs[:, :3])
+    yaws = jax.vmap(matrix_to_euler)(rotations)[:, 0]
+    facing = rotations[:, 2, 2] >= _FACING_MIN_COS
+    best = _choose(losses, yaws, facing, view_code, arrays.ambiguity.astype(dtype))
     x, result, num_steps = jax.tree.map(lambda a: a[best], (xs, results, steps))
 
     pose = frame.params_to_pose(x, focal, principal_point)
@@ -360,97 +710,81 @@ def _register_jit(
     n_valid = jnp.sum(mask)
     rms = jnp.sqrt(jnp.sum(sq) / jnp.maximum(n_valid, 1))
     success = (result == optx.RESULTS.successful) & (n_valid >= MIN_POINTS)
-    return Registration(pose, errors, mask, rms, num_steps, result, success)
+    return Registration(
+        pose,
+        errors,
+        mask,
+        rms,
+        num_steps,
+        result,
+        success,
+        ~facing[best],
+        _view_agrees(yaws[best], view_code),
+        best.astype(jnp.int32),
+    )
 
 
-def _choice(value: str, options: tuple[str, ...], name: str) -> str:
-    if value not in options:
-        raise ValueError(f"`{name}` should be one of {options}, not {value!r}.")
-    return value
+def _init_arrays(init: Pose | None, dtype) -> tuple[Array, Array]:
+    if init is None:
+        return jnp.zeros(len(FIXABLE_PARAMETERS), dtype), jnp.asarray(False)
+    values = jnp.concatenate([init.yaw_pitch_roll_deg(), init.t, init.scale[None]])
+    return values.astype(dtype), jnp.asarray(True)
+
+
+def _view_code(view: str) -> int:
+    if view not in VIEW_CODES:
+        raise KabukiInputError(f"`view` should be one of {VIEW_CODES}, not {_short(view)}")
+    return VIEW_CODES.index(view)
+
+
+@eqx.filter_jit
+def _register_jit(
+    model_points, image_points, mask, arrays, view_code, init_values, use_init, solver, max_steps
+):
+    return register_core(
+        model_points,
+        image_points,
+        mask,
+        arrays,
+        view_code,
+        init_values,
+        use_init,
+        solver,
+        max_steps,
+    )
 
 
 def register_arrays(
     model_points: Float[ArrayLike, "n 3"],
     image_points: Float[ArrayLike, "n 2"],
     mask: Bool[ArrayLike, " n"],
+    settings: RegistrationSettings | None = None,
     *,
-    focal: Float[ArrayLike, ""] = math.inf,
-    principal_point: Float[ArrayLike, "2"] | None = None,
-    loss: str = "l2",
-    loss_scale: Float[ArrayLike, ""] | None = None,
-    fix_mask: Bool[ArrayLike, "6"] | None = None,
-    fix_values: Float[ArrayLike, "6"] | None = None,
     init: Pose | None = None,
-    method: str = "lm",
-    max_steps: int | None = None,
-    rtol: float | None = None,
-    atol: float | None = None,
+    view: str = "auto",
 ) -> Registration:
     """The jit- and vmap-able core of :func:`register`, on arrays only.
 
     Performs no value checks (the front end :func:`register` does); a batch item with fewer
-    than ``MIN_POINTS`` valid points comes back with ``success = False``. Every array argument
-    may be batched by ``jax.vmap``; the strings, ``max_steps``, ``rtol`` and ``atol`` are
-    static. The loss kind is passed to the compiled solve as an integer, so all three losses
-    share one compilation.
-
-    Parameters
-    ----------
-    model_points, image_points, mask
-        (n, 3) model points, (n, 2) pixels, (n,) which points take part. Entries where
-        ``mask`` is False are ignored and may be NaN.
-    focal
-        Focal length in pixels; ``inf`` (the default) is the scaled orthographic camera.
-    principal_point
-        (2,) pixels; ``None`` uses the centroid of the valid image points.
-    loss, loss_scale
-        ``"l2"``, ``"huber"`` or ``"cauchy"``; the scale ``c`` in pixels where the robust
-        losses start to discount (``None``: 2% of the RMS radius of the valid image points).
-    fix_mask, fix_values
-        (6,) which of ``FIXABLE_PARAMETERS`` are held, and at which values (degrees, pixels,
-        pixels per model unit). Held parameters never move.
-    init
-        A starting pose, used instead of the two closed-form candidates.
-    method, max_steps, rtol, atol
-        ``"lm"`` (Levenberg–Marquardt, default 256 steps) or ``"cg"`` (nonlinear conjugate
-        gradient, default 2048 steps); tolerances on the normalised parameters and residuals,
-        ``sqrt(eps)`` of the dtype by default.
+    than ``MIN_POINTS`` valid points comes back with ``success = False``. The arrays and the
+    numeric fields of ``settings`` may be batched by ``eqx.filter_vmap``. Every camera, loss,
+    held parameter and view shares one compilation; only the solver and ``max_steps`` are
+    compiled in.
     """
-    _choice(method, _METHODS, "method")
-    loss_code = jnp.asarray(_LOSSES.index(_choice(loss, _LOSSES, "loss")))
-    if max_steps is None:
-        max_steps = 256 if method == "lm" else 2048
-    # Defaults become arrays here, outside the compiled solve, so that one compilation serves
-    # every combination of given and default arguments.
+    settings = RegistrationSettings() if settings is None else settings
     dtype = _float_dtype(model_points, image_points)
-    if principal_point is None or loss_scale is None:
-        frame = _prepare(model_points, image_points, mask)[-1]
-        principal_point = frame.centre if principal_point is None else principal_point
-        loss_scale = _AUTO_LOSS_SCALE * frame.image_radius if loss_scale is None else loss_scale
-    n_fix = len(FIXABLE_PARAMETERS)
-    fix_mask = jnp.zeros(n_fix, bool) if fix_mask is None else jnp.asarray(fix_mask, bool)
-    fix_values = jnp.zeros(n_fix, dtype) if fix_values is None else jnp.asarray(fix_values, dtype)
-    if init is None:
-        use_init, init_values = jnp.asarray(False), jnp.zeros(n_fix, dtype)
-    else:
-        use_init = jnp.asarray(True)
-        init_values = jnp.concatenate([init.yaw_pitch_roll_deg(), init.t, init.scale[None]])
+    solver, max_steps = _solver_for(settings, dtype)
+    init_values, use_init = _init_arrays(init, dtype)
     return _register_jit(
-        model_points,
-        image_points,
-        mask,
-        fix_mask,
-        fix_values,
-        jnp.asarray(focal, dtype),
-        jnp.asarray(principal_point, dtype),
-        loss_code,
-        jnp.asarray(loss_scale, dtype),
+        jnp.asarray(model_points, dtype),
+        jnp.asarray(image_points, dtype),
+        jnp.asarray(mask, bool),
+        _reg_arrays(settings, dtype),
+        jnp.asarray(_view_code(view), jnp.int32),
+        init_values,
         use_init,
-        init_values.astype(dtype),
-        method,
+        solver,
         max_steps,
-        rtol,
-        atol,
     )
 
 
@@ -486,66 +820,24 @@ def _finite_points(x: np.ndarray, mask: np.ndarray, name: str) -> None:
 
 
 def _check_spread(x: np.ndarray, name: str) -> None:
-    """Reject valid points that are all coincident or on one line."""
+    """Reject valid points that are all coincident or on one line (``COLLINEAR_RTOL``)."""
     centred = x - x.mean(axis=0)
     sv = np.linalg.svd(centred, compute_uv=False)
-    if not sv[0] > 0 or sv[1] <= 1e-6 * sv[0]:
+    if not sv[0] > 0 or sv[-1] <= COLLINEAR_RTOL * sv[0]:
         raise ValueError(
             f"`{name}` are collinear or coincident (singular values {sv.tolist()}); the pose "
             "needs points that span a plane."
         )
 
 
-def _positive_scalar(value, name: str) -> float:
-    try:
-        value = float(value)
-    except (TypeError, ValueError):
-        raise ValueError(f"`{name}` should be a number, not {value!r}.") from None
-    if not (math.isfinite(value) and value > 0):
-        raise ValueError(f"`{name}` must be finite and > 0, not {value}.")
-    return value
-
-
-def _fix_arrays(fix: Mapping[str, float] | None, dtype) -> tuple[np.ndarray, np.ndarray]:
-    fix_mask = np.zeros(len(FIXABLE_PARAMETERS), bool)
-    fix_values = np.zeros(len(FIXABLE_PARAMETERS), dtype)
-    if fix is None:
-        return fix_mask, fix_values
-    if not isinstance(fix, Mapping):
-        raise ValueError(f"`fix` should be a mapping of parameter names to values, not {fix!r}.")
-    for key, value in fix.items():
-        if key not in FIXABLE_PARAMETERS:
-            raise ValueError(f"`fix` has unknown key {key!r}; known keys: {FIXABLE_PARAMETERS}.")
-        try:
-            value = float(value)
-        except (TypeError, ValueError):
-            raise ValueError(f"`fix[{key!r}]` should be a number, not {value!r}.") from None
-        if key == "scale":
-            _positive_scalar(value, "fix['scale']")
-        elif not math.isfinite(value):
-            raise ValueError(f"`fix[{key!r}]` must be finite, not {value}.")
-        index = FIXABLE_PARAMETERS.index(key)
-        fix_mask[index] = True
-        fix_values[index] = value
-    return fix_mask, fix_values
-
-
 def register(
     model_points: Float[ArrayLike, "n 3"],
     image_points: Float[ArrayLike, "n 2"],
+    settings: RegistrationSettings | None = None,
     *,
     mask: Bool[ArrayLike, " n"] | None = None,
-    camera: str = "ortho",
-    focal: float | None = None,
-    principal_point: Float[ArrayLike, "2"] | None = None,
-    method: str = "lm",
-    loss: str = "l2",
-    loss_scale: float | None = None,
-    fix: Mapping[str, float] | None = None,
     init: Pose | None = None,
-    max_steps: int | None = None,
-    rtol: float | None = None,
-    atol: float | None = None,
+    view: str = "auto",
 ) -> Registration:
     """Pose of the generic head in a drawing from corresponding feature points.
 
@@ -559,47 +851,30 @@ def register(
         :mod:`kabuki_jax.camera`), e.g. ``head.fdp_positions(names)``.
     image_points
         (n, 2) the same points clicked on the drawing, pixels (origin top-left, y down).
+    settings
+        :class:`RegistrationSettings` (camera, loss, solver, held parameters); default
+        ``RegistrationSettings()``: orthographic camera, Huber loss, Levenberg–Marquardt.
     mask
         (n,) bool, which points take part (default: all). Hidden points may be NaN.
         At least ``MIN_POINTS`` = 4 must be valid, not collinear in the image or the model.
-    camera
-        ``"ortho"`` (scaled orthographic, the paper's camera) or ``"perspective"``.
-    focal
-        Focal length in pixels; required for, and only accepted with, ``"perspective"``.
-    principal_point
-        (2,) pixels, perspective only; default the centroid of the valid image points (pass
-        the image centre when the drawing's framing is known).
-    method
-        ``"lm"`` (Levenberg–Marquardt, the default) or ``"cg"`` (nonlinear conjugate gradient,
-        as in the paper; needs a few hundred steps).
-    loss, loss_scale
-        ``"l2"``, ``"huber"`` or ``"cauchy"``, and the error in pixels beyond which a point's
-        pull is reduced (default 2% of the RMS radius of the valid image points).
-    fix
-        Manual overrides held constant, keys from ``FIXABLE_PARAMETERS``: ``"yaw_deg"``,
-        ``"pitch_deg"``, ``"roll_deg"`` (degrees), ``"tx"``, ``"ty"`` (pixels: where the
-        model origin lands) and ``"scale"`` (pixels per model unit; ``focal / depth`` of the
-        model origin for the perspective camera), e.g. ``{"yaw_deg": 30}``.
     init
         A starting pose instead of the closed-form candidates (only its rotation, ``t`` and
         ``scale`` are used).
-    max_steps, rtol, atol
-        Solver limits; see :func:`register_arrays`.
+    view
+        The drawing's view hint (``VIEW_CODES``): a side view keeps the pose on its side.
 
     Returns
     -------
     Registration
         Pose, per-point errors (pixels, NaN for masked points), RMS error, steps, solver
-        result and a success flag. A solve that does not converge is reported there
-        (``success = False``), not raised.
+        result, a success flag and whether the pose faces away or contradicts ``view``. A
+        solve that does not converge is reported there (``success = False``), not raised.
 
     Raises
     ------
     ValueError
         Naming the argument: wrong shapes or lengths, NaN/inf at valid points, too few or
-        collinear points, an unknown ``camera``/``method``/``loss`` or ``fix`` key, a
-        non-positive ``focal``/``loss_scale``/``fix["scale"]``, or ``focal`` without
-        ``camera="perspective"``.
+        collinear points, settings that are not a ``RegistrationSettings``.
 
     Examples
     --------
@@ -642,50 +917,13 @@ def register(
         )
     _check_spread(image[valid].astype(np.float64), "image_points")
     _check_spread(model[valid].astype(np.float64), "model_points")
-
-    _choice(camera, _CAMERAS, "camera")
-    _choice(method, _METHODS, "method")
-    _choice(loss, _LOSSES, "loss")
-    dtype = np.dtype(_float_dtype(model, image))
-    if camera == "ortho":
-        for name, value in (("focal", focal), ("principal_point", principal_point)):
-            if value is not None:
-                raise ValueError(f"`{name}` is only used with camera='perspective'.")
-        focal_value = math.inf
-    else:
-        if focal is None:
-            raise ValueError("`focal` (pixels) is required with camera='perspective'.")
-        focal_value = _positive_scalar(focal, "focal")
-        if principal_point is not None:
-            principal_point = np.asarray(principal_point, dtype)
-            if principal_point.shape != (2,) or not np.all(np.isfinite(principal_point)):
-                raise ValueError(
-                    f"`principal_point` should be 2 finite pixels, not {principal_point}."
-                )
-    if loss_scale is not None:
-        loss_scale = np.asarray(_positive_scalar(loss_scale, "loss_scale"), dtype)
-    fix_mask, fix_values = _fix_arrays(fix, dtype)
+    if settings is not None and not isinstance(settings, RegistrationSettings):
+        raise ValueError(
+            f"`settings` should be a RegistrationSettings, not {type(settings).__name__}."
+        )
     if init is not None and not isinstance(init, Pose):
         raise ValueError(f"`init` should be a Pose, not {type(init).__name__}.")
-    if max_steps is not None and not (isinstance(max_steps, int) and max_steps >= 1):
-        raise ValueError(f"`max_steps` should be a positive integer, not {max_steps!r}.")
-    for name, value in (("rtol", rtol), ("atol", atol)):
-        if value is not None:
-            _positive_scalar(value, name)
-
+    dtype = np.dtype(_float_dtype(model, image))
     return register_arrays(
-        model.astype(dtype),
-        image.astype(dtype),
-        valid,
-        focal=np.asarray(focal_value, dtype),
-        principal_point=principal_point,
-        loss=loss,
-        loss_scale=loss_scale,
-        fix_mask=fix_mask,
-        fix_values=fix_values,
-        init=init,
-        method=method,
-        max_steps=max_steps,
-        rtol=None if rtol is None else float(rtol),
-        atol=None if atol is None else float(atol),
+        model.astype(dtype), image.astype(dtype), valid, settings, init=init, view=view
     )

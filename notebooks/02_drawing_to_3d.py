@@ -153,7 +153,9 @@ save(fig, "demo_input")
 
 # %%
 t0 = time.perf_counter()
-fit = kabuki_jax.fit_drawing(drawing.image, drawing.points, texture_size=TEXTURE_SIZE)
+fit = kabuki_jax.fit_drawing(
+    drawing.image, drawing.points, texture=kabuki_jax.TextureSettings(size=TEXTURE_SIZE)
+)
 print(
     f"fit in {time.perf_counter() - t0:.1f} s; stages:",
     {k: round(v, 2) for k, v in fit.timings.items()},
@@ -184,7 +186,12 @@ n_levels = int(rbf.n_levels)
 residuals = np.asarray(rbf.residual_sum)[:n_levels]
 fit_errors = np.array([fit.point_errors_px()[n] for n in fit.names])
 
-single = kabuki_jax.fit_drawing(drawing.image, drawing.points, max_levels=1, texture_size=0)
+single = kabuki_jax.fit_drawing(
+    drawing.image,
+    drawing.points,
+    deformation=kabuki_jax.DeformationSettings(max_levels=1),
+    texture=None,
+)
 single_errors = np.array([single.point_errors_px()[n] for n in single.names])
 
 fig, (a, b) = plt.subplots(1, 2, figsize=(12, 4.2))
@@ -258,7 +265,11 @@ ROOT = pathlib.Path.cwd() if (pathlib.Path.cwd() / "kabuki_jax").is_dir() else p
 PRINT = ROOT.parent / "shared" / "data" / "prints" / "sharaku_oniji_met37358.jpg"
 POINTS = ROOT / "tests" / "data" / "sharaku_oniji_met37358.points.json"
 if PRINT.is_file() and POINTS.is_file():
-    sh = kabuki_jax.fit_drawing(read_image(PRINT), read_points(POINTS), texture_size=TEXTURE_SIZE)
+    sh = kabuki_jax.fit_drawing(
+        read_image(PRINT),
+        read_points(POINTS),
+        texture=kabuki_jax.TextureSettings(size=TEXTURE_SIZE),
+    )
     sh_ypr = np.asarray(sh.pose.yaw_pitch_roll_deg())
     fig, ax = plt.subplots(figsize=(5, 7))
     show_points(ax, sh.image, sh)

@@ -23,8 +23,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+import kabuki_jax.batch
 import kabuki_jax.demo
-import kabuki_jax.pipeline
 from kabuki_jax import export
 from kabuki_jax.cli import MAX_TEXTURE_SIZE, main
 from kabuki_jax.demo import draw_kabuki
@@ -80,8 +80,8 @@ def no_fitting(monkeypatch):
     def fitting_started(*args, **kwargs):
         raise AssertionError("the run started fitting before it rejected its input")
 
-    monkeypatch.setattr(kabuki_jax.pipeline, "register", fitting_started)
-    monkeypatch.setattr(kabuki_jax.pipeline, "deform_arrays", fitting_started)
+    # The compiled registration + deformation of a chunk is the first heavy stage of a fit.
+    monkeypatch.setattr(kabuki_jax.batch, "_geometry_chunk", fitting_started)
     monkeypatch.setattr(kabuki_jax.demo, "draw_kabuki", fitting_started)
 
 
@@ -292,8 +292,9 @@ ERROR_CASES = {
     "texture-size-negative": (lambda i: i.fit("--texture-size", "-1"), r"--texture-size"),
     "texture-size-huge": (
         lambda i: i.fit("--texture-size", str(MAX_TEXTURE_SIZE + 1)),
-        rf"--texture-size should lie in \[0, {MAX_TEXTURE_SIZE}\]",
+        rf"--texture-size should lie in \[16, {MAX_TEXTURE_SIZE}\] texels \(or be 0",
     ),
+    "texture-size-1": (lambda i: i.fit("--texture-size", "1"), r"--texture-size should lie in"),
     "missing-points-option": (
         lambda i: ["fit", str(i.image), "--out", str(i.out)],
         r"required: --points",
@@ -437,7 +438,7 @@ def test_fit_report(cli_run):
     (time_line,) = [ln for ln in lines if ln.strip().startswith("time:")]
     seconds = float(re.search(r"time: (\S+) s", time_line).group(1))
     assert seconds >= math.floor(10 * sum(summary["timings_s"].values())) / 10
-    assert summary["options"]["texture_size"] == 256
+    assert summary["settings"]["texture"] == {"size": 256, "fill": "mirror"}
 
 
 def test_fit_progress_on_stderr(cli_run):

@@ -19,7 +19,7 @@ from kabuki_jax import export
 from kabuki_jax.demo import draw_kabuki
 from kabuki_jax.export import MIN_PREVIEW_SIZE, OUTPUT_FILES, PREVIEW_VIEWS, export_fit
 from kabuki_jax.io import OutputExistsError
-from kabuki_jax.pipeline import fit_drawing
+from kabuki_jax.pipeline import TextureSettings, fit_drawing
 
 # float32 round-off on coordinates of at most ~0.3 m, with margin.
 F32_ATOL = 1e-7
@@ -34,7 +34,7 @@ def front():
 
 @pytest.fixture(scope="module")
 def fit(front):
-    return fit_drawing(front.image, front.points, texture_size=256)
+    return fit_drawing(front.image, front.points, texture=TextureSettings(size=256))
 
 
 @pytest.fixture(scope="module")
@@ -196,7 +196,8 @@ def test_fit_json_pose(summary, fit, front):
 def test_fit_json_levels(summary, fit):
     levels = summary["levels"]
     n = int(fit.deformation.rbf.n_levels)
-    assert 1 <= n <= fit.options["max_levels"]
+    assert 1 <= n <= fit.deformation_settings.max_levels
+    assert all("gcv" in lv and "loocv" not in lv for lv in levels)  # the default criterion
     assert [lv["level"] for lv in levels] == list(range(n))
     lam = np.array([lv["lambda"] for lv in levels])
     res = np.array([[lv["residual_sum"], lv["residual_max"]] for lv in levels])
@@ -234,6 +235,21 @@ def test_fit_json_projected_fdps(summary, fit, front):
     q = np.asarray(pose["translation_px"]) + pose["scale_px_per_unit"] * p[:, :2] * [1.0, -1.0]
     np.testing.assert_allclose(np.array([proj[n] for n in names]), q, atol=1e-6)
     assert set(front.points.names) < set(names)  # some were not given and are still there
+
+
+def test_fit_json_records_the_settings(summary, fit):
+    settings = summary["settings"]
+    assert settings == {
+        "registration": fit.registration_settings.to_json(),
+        "deformation": fit.deformation_settings.to_json(),
+        "texture": {"size": 256, "fill": "mirror"},
+        "kumadori": None,
+    }
+    assert settings["registration"]["loss"] == {"type": "Huber", "scale_px": None}
+    assert settings["registration"]["camera"] == {"type": "Orthographic"}
+    assert settings["deformation"]["kernel"] == {"type": "Gaussian"}
+    assert settings["deformation"]["shrink"] == pytest.approx(0.6)
+    assert summary["status"] == "successful" and summary["warnings"] == []
 
 
 def test_fit_json_errors_and_points(summary, front):

@@ -69,11 +69,22 @@ def _check_03(v):
     assert v["oshiguma_texel_error_cylindrical"] < 0.5 * v["oshiguma_texel_error_frontal"]
 
 
+def _check_04(v):
+    assert v["batch_n"] >= 100
+    assert v["batch_success_fraction"] > 0.95
+    assert v["pose_error_median_deg"] < 2.0
+    assert v["fdp_error_max_px"] < 1e-2  # float32: the points are met to rounding
+    assert v["face_3d_error_median_mm"] < v["generic_3d_error_median_mm"]
+    assert v["better_than_generic_fraction"] > 0.8
+    assert v["throughput_drawings_per_s"] > 0
+
+
 CHECKS = {
     "00_generic_head.py": _check_00,
     "01_multilevel_rbf.py": _check_01,
     "02_drawing_to_3d.py": _check_02,
     "03_kumadori.py": _check_03,
+    "04_batch.py": _check_04,
 }
 
 

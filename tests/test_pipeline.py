@@ -7,7 +7,8 @@ with a known pose; the pipeline sees only the projected feature points.
 import numpy as np
 import pytest
 
-from kabuki_jax import fit_drawing, render
+import kabuki_jax as kj
+from kabuki_jax import DeformationSettings, RegistrationSettings, fit_drawing, render
 from kabuki_jax.camera import Pose, project
 from kabuki_jax.face import load_head
 from kabuki_jax.io import ExtraPoint, FeaturePoints, KabukiInputError
@@ -55,8 +56,8 @@ VIEWS = [(0.0, 0.75), (35.0, 0.75), (-60.0, 0.8), (90.0, 0.75)]
 @pytest.mark.parametrize(("yaw", "ratio"), VIEWS)
 def test_known_face_and_pose_are_recovered(head, truth, yaw, ratio):
     pose, seen, points = drawing(head, truth, yaw)
-    fit = fit_drawing(BLANK, points, texture_size=0)
-    rigid = fit_drawing(BLANK, points, texture_size=0, rigid=True)
+    fit = fit_drawing(BLANK, points, texture=None)
+    rigid = fit_drawing(BLANK, points, texture=None, deformation=None)
     # pose within 1°
     got = np.asarray(fit.pose.yaw_pitch_roll_deg())
     np.testing.assert_allclose(got, [yaw, 5.0, -3.0], atol=1.0)
@@ -83,27 +84,30 @@ def test_known_face_and_pose_are_recovered(head, truth, yaw, ratio):
 
 def test_profile_stays_mirror_symmetric(head, truth):
     _, _, points = drawing(head, truth, 90.0)
-    fit = fit_drawing(BLANK, points, texture_size=0)
+    fit = fit_drawing(BLANK, points, texture=None)
     flipped = fit.vertices[head.mirror] * np.array([-1.0, 1.0, 1.0])
     assert np.abs(flipped - fit.vertices).max() < 1e-6
-    asym = fit_drawing(BLANK, points, texture_size=0, symmetric=False)
+    asym = fit_drawing(
+        BLANK, points, texture=None, deformation=DeformationSettings(symmetric=False)
+    )
     flipped = asym.vertices[head.mirror] * np.array([-1.0, 1.0, 1.0])
     assert np.abs(flipped - asym.vertices).max() > 1e-4
 
 
 def test_single_level_misses_the_points_that_multilevel_meets(head, truth):
     _, _, points = drawing(head, truth, 35.0)
-    single = fit_drawing(BLANK, points, texture_size=0, max_levels=1)
+    single = fit_drawing(BLANK, points, texture=None, deformation=DeformationSettings(max_levels=1))
     assert max(single.point_errors_px().values()) > 1e-2
 
 
 def test_fixed_pose_parameters_are_held(head, truth):
     _, _, points = drawing(head, truth, 35.0)
-    fit = fit_drawing(BLANK, points, texture_size=0, fix={"yaw_deg": 20.0, "roll_deg": 0.0})
+    held = RegistrationSettings(fix={"yaw_deg": 20.0, "roll_deg": 0.0})
+    fit = fit_drawing(BLANK, points, texture=None, registration=held)
     yaw, _, roll = np.asarray(fit.pose.yaw_pitch_roll_deg())
     np.testing.assert_allclose([yaw, roll], [20.0, 0.0], atol=1e-6)
     assert max(fit.point_errors_px().values()) < 1e-3  # the deformation still meets the points
-    assert fit.summary()["options"]["fix"] == {"yaw_deg": 20.0, "roll_deg": 0.0}
+    assert fit.summary()["settings"]["registration"]["fix"] == {"yaw_deg": 20.0, "roll_deg": 0.0}
 
 
 def test_extra_points_are_constraints(head, truth):
@@ -113,7 +117,7 @@ def test_extra_points_are_constraints(head, truth):
     with_extra = FeaturePoints(
         points.names, points.xy, extra=(ExtraPoint("cheek", v, tuple(target)),)
     )
-    fit = fit_drawing(BLANK, with_extra, texture_size=0)
+    fit = fit_drawing(BLANK, with_extra, texture=None)
     assert fit.point_errors_px()["cheek"] < 1e-3
 
 
@@ -150,14 +154,67 @@ GOOD = {
 )
 def test_input_errors(points, match):
     with pytest.raises(KabukiInputError, match=match):
-        fit_drawing(BLANK, points, texture_size=0)
+        fit_drawing(BLANK, points, texture=None)
 
 
 def test_bad_image_and_arguments():
     points = _pts(list(GOOD), list(GOOD.values()))
     with pytest.raises(KabukiInputError, match="uint8"):
         fit_drawing(BLANK.astype(np.float32), points)
-    with pytest.raises(KabukiInputError, match="texture_size"):
-        fit_drawing(BLANK, points, texture_size=-1)
+    with pytest.raises(
+        KabukiInputError, match=r"`texture` should be a kabuki_jax\.TextureSettings"
+    ):
+        fit_drawing(BLANK, points, texture=256)
     with pytest.raises(KabukiInputError, match="FeaturePoints"):
         fit_drawing(BLANK, {"3.12": (1, 2)})
+    with pytest.raises(KabukiInputError, match="`registration` should be"):
+        fit_drawing(BLANK, points, registration={"loss": "l2"})
+    with pytest.raises(KabukiInputError, match="`deformation` should be"):
+        fit_drawing(BLANK, points, deformation="rigid")
+
+
+# Every setting is checked when it is made, with the bounds of the command-line flags; a bool
+# is not a number (issue 12, item 6).
+SETTINGS_ERRORS = [
+    (lambda: kj.TextureSettings(size=1), r"`size` should be an int in \[16, 8192\]"),
+    (lambda: kj.TextureSettings(size=True), r"`size` should be an int"),
+    (lambda: kj.TextureSettings(size=8193), r"`size` should be an int"),
+    (lambda: kj.TextureSettings(size=64.0), r"`size` should be an int"),
+    (lambda: kj.TextureSettings(fill="blur"), r"`fill` should be 'mirror' or 'skin'"),
+    (lambda: DeformationSettings(shrink=1.0), r"`shrink` should lie in \(0, 1\)"),
+    (lambda: DeformationSettings(shrink=True), r"`shrink` should be a number"),
+    (lambda: DeformationSettings(shrink=float("nan")), r"`shrink` should lie in"),
+    (lambda: DeformationSettings(tol=-1.0), r"`tol` should be finite and ≥ 0"),
+    (lambda: DeformationSettings(max_levels=0), r"`max_levels` should be an int in \[1, 64\]"),
+    (lambda: DeformationSettings(max_levels=True), r"`max_levels` should be an int"),
+    (lambda: DeformationSettings(max_levels=2.0), r"`max_levels` should be an int"),
+    (lambda: DeformationSettings(kernel="sinc"), r"unknown `kernel` 'sinc'"),
+    (lambda: DeformationSettings(ridge="aic"), r"`ridge` should be one of"),
+    (lambda: DeformationSettings(ridge=-1.0), r"`ridge` as a fixed λ"),
+    (lambda: DeformationSettings(lambda_floor=2.0), r"`lambda_floor` should lie in"),
+    (lambda: DeformationSettings(symmetric=1), r"`symmetric` should be True or False"),
+    (lambda: RegistrationSettings(loss="huber"), r"`loss` should be L2\(\), Huber"),
+    (lambda: RegistrationSettings(camera="ortho"), r"`camera` should be"),
+    (lambda: RegistrationSettings(solver="lm"), r"`solver` should be an optimistix"),
+    (lambda: RegistrationSettings(max_steps=0), r"`max_steps` should be an int"),
+    (lambda: RegistrationSettings(max_steps=True), r"`max_steps` should be an int"),
+    (lambda: RegistrationSettings(fix={"yaw": 3.0}), r"`fix` has unknown key 'yaw'"),
+    (lambda: RegistrationSettings(fix=[("yaw_deg", 3.0)]), r"`fix` should be a mapping"),
+    (lambda: RegistrationSettings(fix={"scale": -1.0}), r"`fix\['scale'\]` must be finite"),
+    (lambda: RegistrationSettings(fix={"tx": float("nan")}), r"`fix\['tx'\]` must be finite"),
+    (lambda: RegistrationSettings(fix={"tx": "left"}), r"`fix\['tx'\]` should be a"),
+    (lambda: RegistrationSettings(fix={"tx": True}), r"`fix\['tx'\]` should be a number"),
+    (lambda: RegistrationSettings(ambiguity=1.5), r"`ambiguity` should lie in"),
+    (lambda: kj.Huber(delta=0.0), r"`delta` should be finite and > 0"),
+    (lambda: kj.Cauchy(scale=float("inf")), r"`scale` should be finite and > 0"),
+    (lambda: kj.Huber(delta="wide"), r"`delta` should be a real number"),
+    (lambda: kj.Perspective(0.0), r"`focal` should be a finite number of pixels > 0"),
+    (lambda: kj.Perspective(True), r"`focal` should be a number"),
+    (lambda: kj.Perspective(800.0, (1.0,)), r"`principal_point` should be 2 finite"),
+]
+
+
+@pytest.mark.parametrize(("make", "match"), SETTINGS_ERRORS)
+def test_settings_are_checked_when_made(make, match):
+    with pytest.raises(KabukiInputError, match=match):
+        make()

@@ -7,6 +7,7 @@ library's projection is not used to produce its own targets.
 import functools
 import pathlib
 
+import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -14,14 +15,29 @@ import optimistix as optx
 import pytest
 from scipy.spatial.transform import Rotation
 
-from kabuki_jax.camera import Pose, project
+from kabuki_jax.camera import Perspective, Pose, project
 from kabuki_jax.register import (
     FIXABLE_PARAMETERS,
+    L2,
     MIN_POINTS,
+    Cauchy,
+    Huber,
+    RegistrationSettings,
+    default_solver,
     initial_poses,
     register,
     register_arrays,
 )
+
+LOSSES = {"l2": L2, "huber": Huber, "cauchy": Cauchy}
+
+
+def settings(method="lm", loss="l2", **kwargs):
+    solver = None if method == "lm" else default_solver("cg", jnp.float64)
+    return RegistrationSettings(loss=LOSSES[loss](), solver=solver, **kwargs)
+
+
+L2_SETTINGS = settings()
 
 VIEWS = [(0.0, 0.0, 0.0), (35.0, 10.0, -5.0), (-60.0, -8.0, 12.0), (90.0, 5.0, 3.0)]
 T_TRUE = np.array([256.0, 300.0])
@@ -81,13 +97,14 @@ def problems():
 
 @functools.cache
 def batched(method: str, loss: str):
-    """One compiled, vmapped solve per method; the loss kind is traced, not compiled in."""
-    return jax.vmap(
-        lambda p, q, m, fix_mask, fix_values: register_arrays(
-            p, q, m, method=method, loss=loss, fix_mask=fix_mask, fix_values=fix_values
-        ),
-        in_axes=(None, 0, 0, 0, 0),
-    )
+    """One vmapped solve per method; the held parameters are batched settings arrays."""
+    base = settings(method, loss)
+
+    def one(p, q, m, fix_mask, fix_values):
+        held = eqx.tree_at(lambda s: (s.fix_mask, s.fix_values), base, (fix_mask, fix_values))
+        return register_arrays(p, q, m, held)
+
+    return jax.vmap(one, in_axes=(None, 0, 0, 0, 0))
 
 
 def run_views(problems, key, method="lm", loss="l2", fix_mask=None, fix_values=None):
@@ -157,8 +174,8 @@ def test_vmap_with_masks_and_overrides_equals_loop(problems):
             single = register(
                 problems["points"],
                 problems["noisy"][i],
+                settings(fix=loop_fixes[i]),
                 mask=problems["masks"][i],
-                fix=loop_fixes[i],
             )
             batch_i = item(fits, i)
             # Batched and single solves round differently; both stop within the solver's
@@ -196,7 +213,7 @@ def test_solve_matches_scipy_least_squares(problems):
         return (reference_ortho(R, x[3:5], x[5], p) - q).ravel()
 
     ref = least_squares(residual, [-55.0, 0.0, 10.0, 250.0, 300.0, 1900.0], method="lm", xtol=1e-14)
-    fit = register(p, q)
+    fit = register(p, q, L2_SETTINGS)
     np.testing.assert_allclose(fit.pose.yaw_pitch_roll_deg(), ref.x[:3], atol=1e-6)
     np.testing.assert_allclose(fit.pose.t, ref.x[3:5], atol=1e-6)
     np.testing.assert_allclose(fit.pose.scale, ref.x[5], rtol=1e-9)
@@ -215,7 +232,7 @@ def test_float32(problems):
 
 def test_gradient_of_rms_wrt_image_points(problems):
     p, q, m = problems["points"], problems["noisy"][2], problems["masks"][2]
-    rms = lambda q: register_arrays(p, q, m).rms
+    rms = lambda q: register_arrays(p, q, m, L2_SETTINGS).rms
     grad = np.asarray(jax.grad(rms)(jnp.asarray(q)))
     assert np.all(np.isfinite(grad)) and np.any(grad != 0)
     # Against a central difference along a fixed direction.
@@ -232,24 +249,24 @@ def test_perspective_recovers_pose_and_translation(problems):
     for i in (1, 3):
         q = reference_pinhole(problems["R"][i], T_true, f, c, points)
         fit = register(
-            points, q, mask=problems["masks"][i], camera="perspective", focal=f, principal_point=c
+            points, q, settings(camera=Perspective(f, principal_point=c)), mask=problems["masks"][i]
         )
         assert fit.success
         assert angle_error_deg(fit.pose, problems["R"][i]) < 0.05
         np.testing.assert_allclose(fit.pose.translation_3d(), T_true, atol=1e-6)
         np.testing.assert_allclose(fit.pose.focal, f)
         # The orthographic camera cannot explain the same points as well.
-        ortho = register(points, q, mask=problems["masks"][i])
+        ortho = register(points, q, L2_SETTINGS, mask=problems["masks"][i])
         assert ortho.rms > 100 * fit.rms
 
 
 def test_fixed_parameters_are_held(problems):
     p, q = problems["points"], problems["noisy"][1]
-    free = register(p, q)
-    held = register(p, q, fix={"yaw_deg": 30.0})
+    free = register(p, q, L2_SETTINGS)
+    held = register(p, q, settings(fix={"yaw_deg": 30.0}))
     np.testing.assert_allclose(held.pose.yaw_pitch_roll_deg()[0], 30.0, atol=1e-9)
     assert held.rms > 2 * free.rms  # a wrong yaw costs residual
-    scaled = register(p, q, fix={"scale": 2100.0, "tx": 250.0, "roll_deg": -5.0})
+    scaled = register(p, q, settings(fix={"scale": 2100.0, "tx": 250.0, "roll_deg": -5.0}))
     np.testing.assert_allclose(scaled.pose.scale, 2100.0, rtol=1e-12)
     np.testing.assert_allclose(scaled.pose.t[0], 250.0, atol=1e-9)
     np.testing.assert_allclose(scaled.pose.yaw_pitch_roll_deg()[2], -5.0, atol=1e-9)
@@ -261,16 +278,16 @@ def test_fixed_parameters_are_held(problems):
             strict=True,
         )
     )
-    at_optimum = register(p, q, fix={k: float(v) for k, v in names.items()})
+    at_optimum = register(p, q, settings(fix={k: float(v) for k, v in names.items()}))
     np.testing.assert_allclose(at_optimum.rms, free.rms, rtol=1e-8)
 
 
 def test_init_pose(problems):
     p, q = problems["points"], problems["noisy"][2]
     start = Pose.from_yaw_pitch_roll(-50.0, 0.0, 0.0, t=(240.0, 310.0), scale=1800.0)
-    fit = register(p, q, init=start)
+    fit = register(p, q, L2_SETTINGS, init=start)
     assert fit.success and angle_error_deg(fit.pose, problems["R"][2]) < 1.0
-    np.testing.assert_allclose(fit.pose.rotvec, register(p, q).pose.rotvec, atol=1e-7)
+    np.testing.assert_allclose(fit.pose.rotvec, register(p, q, L2_SETTINGS).pose.rotvec, atol=1e-7)
 
 
 def test_initial_poses_are_exact_and_mirrored(problems):
@@ -363,35 +380,11 @@ def test_errors(problems):
             dict(model_points=np.outer(np.arange(len(p)), [1.0, 2.0, 3.0])),
             "`model_points` are collinear",
         ),
-        (dict(camera="weak"), "`camera` should be one of"),
-        (dict(method="bfgs"), "`method` should be one of"),
-        (dict(loss="tukey"), "`loss` should be one of"),
-        (dict(focal=1000.0), "`focal` is only used with camera='perspective'"),
-        (dict(principal_point=(1.0, 2.0)), "`principal_point` is only used"),
-        (dict(camera="perspective"), "`focal` .* is required"),
-        (dict(camera="perspective", focal=0.0), "`focal` must be finite and > 0"),
-        (dict(camera="perspective", focal=-5.0), "`focal` must be finite and > 0"),
-        (dict(camera="perspective", focal="wide"), "`focal` should be a number"),
-        (
-            dict(camera="perspective", focal=1e3, principal_point=(1.0,)),
-            "`principal_point` should be 2 finite",
-        ),
-        (dict(loss_scale=0.0), "`loss_scale` must be finite and > 0"),
-        (dict(fix={"yaw": 3.0}), "`fix` has unknown key 'yaw'"),
-        (dict(fix=[("yaw_deg", 3.0)]), "`fix` should be a mapping"),
-        (dict(fix={"scale": -1.0}), r"`fix\['scale'\]` must be finite and > 0"),
-        (dict(fix={"tx": np.nan}), r"`fix\['tx'\]` must be finite"),
-        (dict(fix={"tx": "left"}), r"`fix\['tx'\]` should be a number"),
+        (dict(settings={"loss": "l2"}), "`settings` should be a RegistrationSettings"),
+        (dict(view="back"), "`view` should be one of"),
         (dict(init=np.zeros(6)), "`init` should be a Pose"),
-        (dict(max_steps=0), "`max_steps` should be a positive integer"),
-        (dict(rtol=-1e-3), "`rtol` must be finite and > 0"),
-        (dict(atol=0.0), "`atol` must be finite and > 0"),
     ]
     for overrides, message in cases:
         kwargs = {"model_points": p, "image_points": q} | overrides
         with pytest.raises(ValueError, match=message):
             register(kwargs.pop("model_points"), kwargs.pop("image_points"), **kwargs)
-    with pytest.raises(ValueError, match="`method` should be one of"):
-        register_arrays(p, q, np.ones(len(p), bool), method="newton")
-    with pytest.raises(ValueError, match="`loss` should be one of"):
-        register_arrays(p, q, np.ones(len(p), bool), loss="l1")

@@ -118,7 +118,9 @@ def main() -> None:
 
     if PRINT.exists():
         fit = kabuki_jax.fit_drawing(
-            read_image(PRINT), read_points(POINTS), texture_size=args.texture_size
+            read_image(PRINT),
+            read_points(POINTS),
+            texture=kabuki_jax.TextureSettings(size=args.texture_size),
         )
         report("sharaku", fit)
         for view in ("front", "three_quarter", "side"):
@@ -129,7 +131,9 @@ def main() -> None:
 
     for view in ("front", "profile"):
         d = demo.draw_kabuki(view)
-        fit = kabuki_jax.fit_drawing(d.image, d.points, texture_size=args.texture_size)
+        fit = kabuki_jax.fit_drawing(
+            d.image, d.points, texture=kabuki_jax.TextureSettings(size=args.texture_size)
+        )
         true = np.asarray(d.pose.yaw_pitch_roll_deg())
         print(f"demo {view}: true yaw {true[0]:.1f}°, pitch {true[1]:.1f}°, roll {true[2]:.1f}°")
         report(f"demo {view}", fit)

@@ -1,11 +1,14 @@
 """Cameras for the renderer: orthographic and pinhole projections of model points to pixels.
 
-Conventions (shared by the whole project):
+Model space, image pixels and pose angles are those of :mod:`kabuki_jax.camera`, where the
+project states them once. The renderer differs in one respect, its camera axes, which are
+OpenCV's for rasterisation:
 
-* model space: y up, the face looks along +z, the subject's left is +x;
-* camera space: x right, y down, z forward (the viewing direction), as in OpenCV;
-* image pixels: origin top-left, x right, y down, and pixel ``(col, row)`` has its centre at the
-  continuous coordinate ``(col, row)``, so an image of width ``w`` spans ``[-0.5, w - 0.5]``.
+* camera space: x right, y down, z forward (the viewing direction) — the pose camera frame of
+  :mod:`kabuki_jax.camera` with y and z flipped (``kabuki_jax.camera.RENDER_AXES``, the one
+  conversion between the two);
+* pixel ``(col, row)`` has its centre at the continuous coordinate ``(col, row)``, so an image
+  of width ``w`` spans ``[-0.5, w - 0.5]``.
 
 A camera maps a model point ``p`` to camera space ``c = R p + t`` and then to pixels:
 
@@ -28,6 +31,7 @@ import equinox as eqx
 import numpy as np
 from jaxtyping import Float
 
+from ..camera import RENDER_AXES, _angles_to_matrix
 from ._checks import as_float_array
 
 __all__ = ["VIEWS", "Camera", "orbit_camera", "view_camera"]
@@ -189,15 +193,11 @@ class Camera(eqx.Module):
 def _pose_rotation(yaw_deg: float, pitch_deg: float, roll_deg: float) -> np.ndarray:
     """Model-to-camera rotation (rows: right, down, forward) of a head posed by the angles.
 
-    The angles follow :mod:`kabuki_jax.camera`: the head is turned by ``R_y(-yaw) R_x(-pitch)
-    R_z(roll)`` in a frame with x right, y up, z towards the viewer; flipping y and z turns that
-    frame into this module's camera axes (y down, z forward).
+    The pose rotation of :mod:`kabuki_jax.camera` (its one Euler-to-matrix function, in NumPy
+    float64) in this module's camera axes.
     """
-    ay, ax, az = (math.radians(-yaw_deg), math.radians(-pitch_deg), math.radians(roll_deg))
-    ry = np.array([[math.cos(ay), 0, math.sin(ay)], [0, 1, 0], [-math.sin(ay), 0, math.cos(ay)]])
-    rx = np.array([[1, 0, 0], [0, math.cos(ax), -math.sin(ax)], [0, math.sin(ax), math.cos(ax)]])
-    rz = np.array([[math.cos(az), -math.sin(az), 0], [math.sin(az), math.cos(az), 0], [0, 0, 1]])
-    return np.diag([1.0, -1.0, -1.0]) @ ry @ rx @ rz
+    angles = np.radians(np.array([yaw_deg, pitch_deg, roll_deg], dtype=np.float64))
+    return np.asarray(RENDER_AXES) @ _angles_to_matrix(angles, xp=np)
 
 
 def orbit_camera(

@@ -1,0 +1,460 @@
+"""Many drawings at once: registration and deformation as one jitted, vmapped program.
+
+Every drawing's points are padded to a common bucket with a mask, the drawings are stacked
+into chunks of a fixed size, and each chunk runs as one compiled program: ``vmap`` over the
+drawings of the registration (three starting candidates each, among them the view's retry)
+and of the multilevel RBF deformation (paper §3). The chunk is split over all local JAX devices
+with ``jax.sharding`` (the drawings' axis is sharded over a device mesh). Files,
+images and textures stay outside, in NumPy.
+
+One bad drawing never stops the others: input errors are caught per drawing, and inside the
+compiled program each drawing gets a :class:`~kabuki_jax.pipeline.FitResult` instead of an
+error. :func:`~kabuki_jax.pipeline.fit_drawing` is the batch of one, with ``throw=True``.
+"""
+
+from __future__ import annotations
+
+import time
+import warnings
+from collections.abc import Iterator, Sequence
+from typing import NamedTuple
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+from jax.sharding import Mesh, NamedSharding, PartitionSpec
+
+from .deform import Deformation, DeformationSettings, deform_arrays
+from .face import FaceModel, load_head
+from .io import FeaturePoints, KabukiInputError
+from .pipeline import (
+    DEFAULT,
+    FaceFit,
+    FitError,
+    FitResult,
+    KumadoriInput,
+    Progress,
+    TextureSettings,
+    bake_texture,
+    check_image,
+    check_settings,
+    resolve_points,
+    result_message,
+    result_name,
+)
+from .register import (
+    VIEW_CODES,
+    Registration,
+    RegistrationSettings,
+    _reg_arrays,
+    _solver_for,
+    register_core,
+)
+
+__all__ = ["DEFAULT_CHUNK", "BatchItem", "KabukiViewWarning", "fit_drawings", "iter_fit_drawings"]
+
+#: Drawings per compiled chunk by default: large enough to amortise the per-call overhead,
+#: small enough that a chunk's vertices (V × 3 per drawing) stay a few tens of MB.
+DEFAULT_CHUNK = 64
+# Padded number of feature points (all FDPs of the head plus room for extras): every drawing
+# of up to _BUCKET points shares one compilation.
+_BUCKET = 96
+
+# How often the batched program has been traced (a test proves that new settings values
+# reuse the compilation).
+TRACE_COUNT = 0
+
+
+class KabukiViewWarning(UserWarning):
+    """The fitted pose contradicts the drawing's ``view`` hint."""
+
+
+class BatchItem(NamedTuple):
+    """One drawing of a batch: its index, outcome, one-line message and fit (``None`` when the
+    input was rejected before fitting)."""
+
+    index: int
+    status: str
+    message: str
+    fit: FaceFit | None
+
+    @property
+    def ok(self) -> bool:
+        return self.status == "successful"
+
+
+class _Geometry(eqx.Module):
+    registration: Registration
+    deformation: Deformation | None
+    result: FitResult
+
+
+def _finite_tree(tree) -> jax.Array:
+    leaves = [jnp.all(jnp.isfinite(a)) for a in jax.tree.leaves(tree) if eqx.is_inexact_array(a)]
+    return jnp.all(jnp.stack(leaves)) if leaves else jnp.asarray(True)
+
+
+def _one_drawing(vertices, mirror, vidx, xy, mask, view, reg_arrays, deformation, solver, steps):
+    """Registration and deformation of one drawing, traced (the chunk vmaps it)."""
+    dtype = vertices.dtype
+    n_fix = reg_arrays.fix_values.shape[0]
+    reg = register_core(
+        vertices[vidx],
+        xy,
+        mask,
+        reg_arrays,
+        view,
+        jnp.zeros(n_fix, dtype),
+        jnp.asarray(False),
+        solver,
+        steps,
+    )
+    result = FitResult.where(reg.success, FitResult.successful, FitResult.registration_failed)
+    result = FitResult.where(
+        reg.faces_away & (result == FitResult.successful), FitResult.faces_away, result
+    )
+    defm = None
+    if deformation is not None:
+        # A failed pose must not reach the RBF fit: its error checks would stop the whole
+        # batch. It deforms a harmless frontal pose instead, and its result says it failed.
+        # (The focal length is not checked: an orthographic one is inf.)
+        pose_ok = _finite_tree((reg.pose.rotvec, reg.pose.t, reg.pose.scale))
+        safe = jax.tree.map(
+            lambda a, b: jnp.where(pose_ok, a, b),
+            reg.pose,
+            _frontal_pose(reg.pose, xy, mask),
+        )
+        defm = deform_arrays(vertices, vidx, xy, mask, mirror, safe, deformation)
+        result = FitResult.where(
+            (result == FitResult.successful) & ~_finite_tree(defm.vertices),
+            FitResult.deformation_failed,
+            result,
+        )
+    return _Geometry(reg, defm, result)
+
+
+def _frontal_pose(pose, xy, mask):
+    """A frontal pose centred on the valid points (a stand-in for a failed one)."""
+    w = (mask / jnp.maximum(jnp.sum(mask), 1)).astype(xy.dtype)
+    centre = w @ jnp.where(mask[:, None], xy, 0.0)
+    return eqx.tree_at(
+        lambda p: (p.rotvec, p.t, p.scale),
+        pose,
+        (jnp.zeros_like(pose.rotvec), centre.astype(pose.t.dtype), jnp.ones_like(pose.scale)),
+    )
+
+
+@eqx.filter_jit
+def _geometry_chunk(head_arrays, batched, reg_arrays, deformation, solver, steps, n_devices):
+    """One chunk: ``vmap`` of :func:`_one_drawing`, split over ``n_devices`` devices.
+
+    The drawings' axis is sharded over a one-axis device mesh (``jax.sharding``); XLA's
+    partitioner then runs each device's rows there, and the head and settings are replicated.
+    """
+    global TRACE_COUNT
+    TRACE_COUNT += 1
+    vertices, mirror = head_arrays
+    if n_devices > 1:
+        mesh = Mesh(np.asarray(jax.local_devices()[:n_devices]), ("batch",))
+        rows = NamedSharding(mesh, PartitionSpec("batch"))
+        batched = jax.lax.with_sharding_constraint(batched, rows)
+    out = jax.vmap(
+        lambda vidx, xy, mask, view: _one_drawing(
+            vertices, mirror, vidx, xy, mask, view, reg_arrays, deformation, solver, steps
+        )
+    )(*batched)
+    if n_devices > 1:
+        out = jax.lax.with_sharding_constraint(out, rows)
+    return out
+
+
+class _Prepared(NamedTuple):
+    index: int
+    image: np.ndarray | None
+    points: FeaturePoints
+    names: tuple[str, ...]
+    vertex_index: np.ndarray
+    xy: np.ndarray
+    kumadori: KumadoriInput | None
+
+
+def _prepare(index, image, points, head, kumadori) -> _Prepared:
+    """Host-side checks of one drawing (raise ``KabukiInputError``)."""
+    if not isinstance(points, FeaturePoints):
+        raise KabukiInputError(f"`points` should be FeaturePoints, not {type(points).__name__}")
+    size = None
+    if image is not None:
+        image = check_image(image)
+        size = (image.shape[1], image.shape[0])
+    if kumadori is not None and not isinstance(kumadori, KumadoriInput):
+        raise KabukiInputError(
+            f"`kumadori` should be a KumadoriInput, not {type(kumadori).__name__}"
+        )
+    names, vidx, xy = resolve_points(head, points, size)
+    return _Prepared(index, image, points, names, vidx, xy, kumadori)
+
+
+def _n_devices(chunk: int, devices: int | None) -> int:
+    available = jax.local_device_count()
+    if devices is None:
+        devices = available
+    if isinstance(devices, bool) or not isinstance(devices, int) or not 1 <= devices <= available:
+        raise KabukiInputError(f"`devices` should be an int in [1, {available}], not {devices!r}")
+    return max(1, min(devices, chunk))
+
+
+def _stack(items: Sequence[_Prepared], rows: int, dtype) -> tuple[np.ndarray, ...]:
+    """Padded, masked arrays for a chunk of ``rows`` drawings (the last ones repeat item 0)."""
+    n_max = max(len(it.names) for it in items)
+    n_pad = max(_BUCKET, -(-n_max // 32) * 32)
+    vidx = np.zeros((rows, n_pad), np.int32)
+    xy = np.zeros((rows, n_pad, 2), dtype)
+    mask = np.zeros((rows, n_pad), bool)
+    view = np.zeros(rows, np.int32)
+    for r in range(rows):
+        it = items[r] if r < len(items) else items[0]
+        n = len(it.names)
+        vidx[r, :n] = it.vertex_index
+        xy[r, :n] = it.xy
+        mask[r, :n] = True
+        view[r] = VIEW_CODES.index(it.points.view)
+    return vidx, xy, mask, view
+
+
+def _warnings(fit_pose_yaw: float, view: str, agrees: bool) -> tuple[str, ...]:
+    if agrees:
+        return ()
+    return (
+        f"the fitted pose (yaw {fit_pose_yaw:.0f}°) contradicts the view {view!r} of the "
+        "points file; check the view and the left/right labels",
+    )
+
+
+def _item_fit(
+    it: _Prepared,
+    geometry: _Geometry,
+    row: int,
+    head: FaceModel,
+    registration: RegistrationSettings,
+    deformation: DeformationSettings | None,
+    seconds: float,
+) -> FaceFit:
+    one = jax.tree.map(lambda a: a[row], geometry)
+    reg = one.registration
+    if one.deformation is not None:
+        vertices = np.asarray(one.deformation.vertices, np.float64)
+    else:
+        vertices = np.asarray(head.vertices, np.float64)
+    yaw = float(np.asarray(reg.pose.yaw_pitch_roll_deg())[0])
+    status = result_name(one.result)
+    message = result_message(one.result)
+    if status == "registration_failed":
+        message = f"{message} ({int(reg.num_steps)} steps)"
+    n = len(it.names)
+    reg = eqx.tree_at(lambda r: (r.errors, r.mask), reg, (reg.errors[:n], reg.mask[:n]))
+    defm = one.deformation
+    if defm is not None:
+        defm = eqx.tree_at(
+            lambda d: (d.projected, d.error_px), defm, (defm.projected[:n], defm.error_px[:n])
+        )
+    return FaceFit(
+        head=head,
+        image=it.image,
+        points=it.points,
+        names=it.names,
+        vertex_index=it.vertex_index,
+        image_points=it.xy,
+        registration=reg,
+        deformation=defm,
+        vertices=vertices,
+        texture=None,
+        drawing_texture=None,
+        kumadori=None,
+        result=one.result,
+        message=message,
+        warnings=_warnings(yaw, it.points.view, bool(reg.view_agrees)),
+        registration_settings=registration,
+        deformation_settings=deformation,
+        texture_settings=None,
+        kumadori_input=None,
+        timings={"geometry": seconds},
+    )
+
+
+def iter_fit_drawings(
+    images: Sequence[np.ndarray | None] | None,
+    points: Sequence[FeaturePoints],
+    *,
+    head: FaceModel | None = None,
+    registration: RegistrationSettings = DEFAULT,
+    deformation: DeformationSettings | None = DEFAULT,
+    texture: TextureSettings | None = DEFAULT,
+    kumadori: Sequence[KumadoriInput | None] | None = None,
+    chunk: int = DEFAULT_CHUNK,
+    devices: int | None = None,
+    progress: Progress | None = None,
+    throw: bool = False,
+    dtype=None,
+    warn: bool = False,
+) -> Iterator[BatchItem]:
+    """:func:`fit_drawings` as a stream: yields each drawing's :class:`BatchItem` in order,
+    one chunk at a time, so memory stays that of one chunk however many drawings there are.
+
+    ``images`` and ``points`` may be any sequences (or ``images=None``: geometry only); the
+    points are checked one chunk ahead of the fit.
+    """
+    say = progress or (lambda _msg: None)
+    head = load_head() if head is None else head
+    registration, deformation, texture = check_settings(registration, deformation, texture)
+    if isinstance(chunk, bool) or not isinstance(chunk, int) or chunk < 1:
+        raise KabukiInputError(f"`chunk` should be an int ≥ 1, not {chunk!r}")
+    total = len(points)
+    if images is not None and len(images) != total:
+        raise KabukiInputError(
+            f"`images` has {len(images)} entries but `points` has {total}; pass one image (or "
+            "None) per points set"
+        )
+    if kumadori is not None and len(kumadori) != total:
+        raise KabukiInputError(f"`kumadori` has {len(kumadori)} entries; expected {total}")
+    dtype = jnp.dtype(jnp.result_type(float) if dtype is None else dtype)
+    if not jnp.issubdtype(dtype, jnp.floating):
+        raise KabukiInputError(f"`dtype` should be a floating dtype, not {dtype}")
+    n_dev = _n_devices(chunk, devices)
+    rows = -(-chunk // n_dev) * n_dev
+    reg_arrays = _reg_arrays(registration, dtype)
+    solver, steps = _solver_for(registration, dtype)
+    head_arrays = (
+        jnp.asarray(np.asarray(head.vertices, np.float64), dtype),
+        jnp.asarray(head.mirror),
+    )
+    def_settings = deformation
+
+    for start in range(0, total, chunk):
+        stop = min(start + chunk, total)
+        ready: list[_Prepared] = []
+        failed: dict[int, str] = {}
+        for i in range(start, stop):
+            try:
+                ready.append(
+                    _prepare(
+                        i,
+                        None if images is None else images[i],
+                        points[i],
+                        head,
+                        None if kumadori is None else kumadori[i],
+                    )
+                )
+            except KabukiInputError as err:
+                if throw:
+                    raise
+                failed[i] = str(err).splitlines()[0] if str(err) else type(err).__name__
+        geometry = None
+        seconds = 0.0
+        if ready:
+            what = "registering and deforming" if deformation is not None else "registering"
+            if len(ready) == 1:
+                n_pts = len(ready[0].names)
+                say(
+                    f"registering the head to {n_pts} points"
+                    + (
+                        ""
+                        if deformation is None
+                        else " and deforming it with a multilevel RBF "
+                        f"(up to {deformation.max_levels} levels)"
+                    )
+                )
+            else:
+                say(f"{what} {len(ready)} drawings")
+            t0 = time.perf_counter()
+            vidx, xy, mask, view = _stack(ready, rows, dtype)
+            geometry = _geometry_chunk(
+                head_arrays,
+                (jnp.asarray(vidx), jnp.asarray(xy), jnp.asarray(mask), jnp.asarray(view)),
+                reg_arrays,
+                def_settings,
+                solver,
+                steps,
+                n_dev,
+            )
+            geometry = jax.device_get(geometry)
+            seconds = (time.perf_counter() - t0) / len(ready)
+        row_of = {it.index: r for r, it in enumerate(ready)}
+        for i in range(start, stop):
+            if i in failed:
+                yield BatchItem(i, "invalid_input", failed[i], None)
+                continue
+            it = ready[row_of[i]]
+            fit = _item_fit(it, geometry, row_of[i], head, registration, deformation, seconds)
+            if fit.status != "successful" and throw:
+                raise FitError(f"{it.points.source}: {fit.message}", fit.result)
+            if warn:
+                for text in fit.warnings:
+                    warnings.warn(f"{it.points.source}: {text}", KabukiViewWarning, stacklevel=3)
+            if fit.status == "successful":
+                fit = bake_texture(fit, texture, it.kumadori, say)
+            yield BatchItem(i, fit.status, fit.message, fit)
+
+
+def fit_drawings(
+    images: Sequence[np.ndarray | None] | None,
+    points: Sequence[FeaturePoints],
+    *,
+    head: FaceModel | None = None,
+    registration: RegistrationSettings = DEFAULT,
+    deformation: DeformationSettings | None = DEFAULT,
+    texture: TextureSettings | None = DEFAULT,
+    kumadori: Sequence[KumadoriInput | None] | None = None,
+    chunk: int = DEFAULT_CHUNK,
+    devices: int | None = None,
+    progress: Progress | None = None,
+    throw: bool = False,
+    dtype=None,
+    warn: bool = False,
+) -> list[BatchItem]:
+    """Fit the generic head to many drawings: one compiled program per chunk (paper §3–4).
+
+    Registration and deformation of ``chunk`` drawings run as one jitted ``vmap`` over padded,
+    masked point sets, split over ``devices`` local JAX devices (default all); the texture
+    stage then runs per drawing. Numeric settings are arrays, so a new value never recompiles.
+
+    Parameters
+    ----------
+    images : one (H, W, 3) uint8 drawing or ``None`` per points set, or ``None`` for all:
+        geometry only (no textures, points not checked against an image size).
+    points : one :class:`~kabuki_jax.io.FeaturePoints` per drawing.
+    head, registration, deformation, texture : as for :func:`~kabuki_jax.fit_drawing`.
+    kumadori : optionally one :class:`~kabuki_jax.KumadoriInput` (or ``None``) per drawing.
+    chunk : drawings per compiled call (the last chunk is padded, so one compilation serves
+        every chunk).
+    devices : how many local devices share a chunk (default: all of them).
+    throw : raise on the first failure (``fit_drawing`` does) instead of recording it.
+    dtype : the floating dtype (default JAX's default float).
+    warn : also emit a ``KabukiViewWarning`` for each pose that contradicts its ``view``.
+
+    Returns
+    -------
+    list of BatchItem
+        One per drawing, in order: ``status`` (a :class:`~kabuki_jax.pipeline.FitResult`
+        name: ``"successful"``, ``"invalid_input"``, ``"registration_failed"``,
+        ``"faces_away"``, ``"deformation_failed"``), a one-line ``message``, and the
+        :class:`~kabuki_jax.FaceFit` (``None`` for rejected input). One bad drawing never
+        stops the others.
+    """
+    return list(
+        iter_fit_drawings(
+            images,
+            points,
+            head=head,
+            registration=registration,
+            deformation=deformation,
+            texture=texture,
+            kumadori=kumadori,
+            chunk=chunk,
+            devices=devices,
+            progress=progress,
+            throw=throw,
+            dtype=dtype,
+            warn=warn,
+        )
+    )

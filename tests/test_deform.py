@@ -1,0 +1,131 @@
+"""kabuki_jax.deform on its own: the inverse projection, exactness at the points, masks,
+vmap against a loop, symmetry, and the settings."""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from kabuki_jax.camera import Pose, project, view_depth
+from kabuki_jax.deform import DeformationSettings, deform_arrays, unproject_at_depth
+from kabuki_jax.face import load_head
+
+NAMES = ("2.1", "3.12", "3.7", "3.11", "3.8", "8.4", "8.3", "9.3", "4.1", "4.2", "10.9", "10.10")
+
+
+@pytest.fixture(scope="module")
+def head():
+    return load_head()
+
+
+@pytest.fixture(scope="module")
+def problem(head):
+    """The head's FDPs in a 20° view, each moved by a few pixels in the drawing."""
+    pose = Pose.from_yaw_pitch_roll(20.0, 5.0, -3.0, t=(300.0, 400.0), scale=2500.0)
+    vidx = np.asarray([head.fdp[n] for n in NAMES], np.int32)
+    vertices = np.asarray(head.vertices, np.float64)
+    xy = np.asarray(project(pose, vertices[vidx]))
+    xy = xy + np.random.default_rng(0).normal(0.0, 3.0, xy.shape)
+    return dict(pose=pose, vidx=vidx, vertices=vertices, xy=xy, mirror=np.asarray(head.mirror))
+
+
+def _run(problem, vidx, xy, mask, settings=None, pose=None):
+    return deform_arrays(
+        jnp.asarray(problem["vertices"]),
+        jnp.asarray(vidx),
+        jnp.asarray(xy),
+        jnp.asarray(mask),
+        jnp.asarray(problem["mirror"]),
+        problem["pose"] if pose is None else pose,
+        settings,
+    )
+
+
+@pytest.mark.parametrize("focal", [np.inf, 3000.0])
+def test_unproject_at_depth_inverts_the_projection(problem, focal):
+    pose = Pose.from_yaw_pitch_roll(
+        25.0, -4.0, 6.0, t=(300.0, 400.0), scale=2500.0, focal=focal, principal_point=(310.0, 390.0)
+    )
+    p = problem["vertices"][problem["vidx"]]
+    target = problem["xy"]
+    moved = np.asarray(unproject_at_depth(pose, p, target))
+    np.testing.assert_allclose(np.asarray(project(pose, moved)), target, atol=1e-8)
+    np.testing.assert_allclose(view_depth(pose, moved), view_depth(pose, p), atol=1e-12)
+
+
+def test_the_points_are_met_exactly(problem):
+    n = len(NAMES)
+    out = _run(problem, problem["vidx"], problem["xy"], np.ones(n, bool))
+    assert float(jnp.max(out.error_px)) < 1e-6
+    np.testing.assert_allclose(out.projected, problem["xy"], atol=1e-6)
+    np.testing.assert_allclose(out.vertices - problem["vertices"], out.displacement, atol=1e-15)
+    # The displacement is smooth and local to the face: the back of the head barely moves.
+    back = problem["vertices"][:, 2] < problem["vertices"][:, 2].min() + 0.02
+    assert np.abs(np.asarray(out.displacement)[back]).max() < 0.2 * np.abs(out.displacement).max()
+
+
+def test_masked_rows_change_nothing(problem):
+    n = len(NAMES)
+    compact = _run(problem, problem["vidx"], problem["xy"], np.ones(n, bool))
+    # The same problem padded to 32 rows holding garbage (NaN pixels, repeated vertices).
+    pad = 32 - n
+    vidx = np.concatenate([problem["vidx"], np.full(pad, problem["vidx"][0])])
+    xy = np.concatenate([problem["xy"], np.full((pad, 2), np.nan)])
+    mask = np.arange(32) < n
+    padded = _run(problem, vidx, xy, mask)
+    np.testing.assert_allclose(padded.vertices, compact.vertices, atol=1e-12)
+    np.testing.assert_allclose(padded.error_px[:n], compact.error_px, atol=1e-12)
+    assert np.all(np.asarray(padded.error_px[n:]) == 0)
+
+
+def test_vmap_equals_a_loop(problem):
+    n = len(NAMES)
+    rng = np.random.default_rng(1)
+    xys = problem["xy"] + rng.normal(0.0, 1.0, (3, n, 2))
+    masks = np.ones((3, n), bool)
+    masks[1, [2, 5]] = False
+    masks[2, [0, 7, 9]] = False
+    settings = DeformationSettings(shrink=0.55)
+    batched = jax.vmap(lambda xy, m: _run(problem, problem["vidx"], xy, m, settings))(
+        jnp.asarray(xys), jnp.asarray(masks)
+    )
+    for i in range(3):
+        single = _run(problem, problem["vidx"], xys[i], masks[i], settings)
+        np.testing.assert_allclose(batched.vertices[i], single.vertices, atol=1e-9)
+        assert float(jnp.max(single.error_px)) < 1e-6
+
+
+def test_symmetry_mirrors_hidden_partners(head, problem):
+    # A profile shows one eye: with symmetry its hidden partner gets the mirrored move.
+    right = [i for i, n in enumerate(NAMES) if n in ("3.12", "3.11", "8.4", "4.1", "10.9")]
+    mask = np.zeros(len(NAMES), bool)
+    mask[right] = True
+    mask[[NAMES.index("2.1"), NAMES.index("9.3")]] = True
+    on = _run(problem, problem["vidx"], problem["xy"], mask, DeformationSettings())
+    off = _run(problem, problem["vidx"], problem["xy"], mask, DeformationSettings(symmetric=False))
+    n = len(NAMES)
+    assert int(np.asarray(on.constraint_mask[n:]).sum()) == len(right)
+    assert not np.asarray(off.constraint_mask[n:]).any()
+    flip = np.array([-1.0, 1.0, 1.0])
+    d = np.asarray(on.displacement)
+    for i in right:
+        v = problem["vidx"][i]
+        np.testing.assert_allclose(d[head.mirror[v]], d[v] * flip, atol=1e-9)
+
+
+def test_settings_record_and_label(problem):
+    s = DeformationSettings(kernel="cauchy", shrink=0.5, tol=1e-7, max_levels=8, ridge="loocv")
+    assert s.score_label == "loocv" and DeformationSettings().score_label == "gcv"
+    assert s.to_json() == {
+        "kernel": {"type": "Cauchy"},
+        "shrink": 0.5,
+        "tol": pytest.approx(1e-7),
+        "max_levels": 8,
+        "ridge": "loocv",
+        "lambda_floor": pytest.approx(1e-4),
+        "symmetric": True,
+    }
+    fixed = DeformationSettings(ridge=1e-6, max_levels=1)
+    out = _run(problem, problem["vidx"], problem["xy"], np.ones(len(NAMES), bool), fixed)
+    assert int(out.rbf.n_levels) == 1
+    assert float(jnp.max(out.error_px)) > 1e-3  # one smooth level does not interpolate
