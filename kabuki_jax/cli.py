@@ -357,6 +357,7 @@ def _run_fit(args: argparse.Namespace, say: _Progress) -> None:
 
 
 def _run_demo(args: argparse.Namespace, say: _Progress) -> None:
+    from .animate import animation_files, write_animation
     from .export import OUTPUT_FILES, export_fit
     from .io import staged_outputs, write_image, write_points
     from .pipeline import KumadoriInput, fit_drawing
@@ -371,7 +372,7 @@ def _run_demo(args: argparse.Namespace, say: _Progress) -> None:
         "input_kumadori.png",
         "input_kumadori.points.json",
     )
-    _check_output(out, (*OUTPUT_FILES, *inputs), args.overwrite)
+    _check_output(out, (*OUTPUT_FILES, *inputs, *animation_files()), args.overwrite)
     _check_output(out / "profile", OUTPUT_FILES, args.overwrite)
     # Imported after the checks: the drawing code is the heaviest import of the package.
     from .demo import draw_kabuki, draw_kumadori
@@ -395,6 +396,8 @@ def _run_demo(args: argparse.Namespace, say: _Progress) -> None:
     )
     export_fit(fit, out, overwrite=args.overwrite, progress=say)
     _report(fit, out, time.perf_counter() - t0)
+    say("animating the front fit: the embedded mie")
+    write_animation(fit, out, overwrite=args.overwrite, progress=say)
     t0 = time.perf_counter()
     say("fitting the profile drawing")
     fit_p = fit_drawing(profile.image, profile.points, progress=say, **kwargs)

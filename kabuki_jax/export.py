@@ -79,6 +79,7 @@ def fit_summary(fit: FaceFit) -> dict[str, Any]:
             "solver_steps": int(reg.num_steps),
         },
         "levels": fit.levels(),
+        "head": fit.head.name or "makehuman",
         "units": "metres",
         "frame": "y up, face towards +z, subject's left at +x",
         "image_size": None

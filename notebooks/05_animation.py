@@ -81,7 +81,7 @@ def strip(anim, title, name):
 
 # %%
 drawing = demo.draw_kabuki("front", size=(360, 480))
-fit = kj.fit_drawing(drawing.image, drawing.points, texture_size=TEXTURE_SIZE)
+fit = kj.fit_drawing(drawing.image, drawing.points, texture=kj.TextureSettings(size=TEXTURE_SIZE))
 t0 = time.perf_counter()
 rig = ka.build_rig(fit.head, fit.vertices, fit.texture)
 print(f"rig built in {time.perf_counter() - t0:.1f} s")
@@ -180,7 +180,9 @@ if not (ROOT / "notebooks").is_dir():
 PRINT = ROOT.parent / "shared" / "data" / "prints" / "sharaku_oniji_met37358.jpg"
 POINTS = ROOT / "tests" / "data" / "sharaku_oniji_met37358.points.json"
 if PRINT.is_file():
-    sh = kj.fit_drawing(read_image(PRINT), read_points(POINTS), texture_size=TEXTURE_SIZE)
+    sh = kj.fit_drawing(
+        read_image(PRINT), read_points(POINTS), texture=kj.TextureSettings(size=TEXTURE_SIZE)
+    )
     sh_anim = kj.animate(ka.build_rig(sh.head, sh.vertices, sh.texture), mie)
     strip(sh_anim, "the mie on Sharaku's Ōtani Oniji III", "mie_sharaku")
     fs = sh_anim.rig.fdp

@@ -33,8 +33,10 @@ def load_fit_dir(fit_dir: str | Path) -> Rig:
     """The rig of a directory written by ``kabuki-jax fit`` (or ``fit-batch``).
 
     Reads ``rig.npz`` (written by :func:`~kabuki_jax.animate.write_rig` at export) and
-    ``texture.png``. A directory exported without the rig is rebuilt from ``face.glb`` on the
-    default head, when its vertices are that head's.
+    ``texture.png``. A directory exported without the rig (``kabuki-jax fit`` writes none: the
+    rig costs seconds, and only animation needs it) is rebuilt from ``face.glb`` on the head
+    that ``fit.json`` names (the default head for older fits), when its vertices are that
+    head's.
     """
     fit_dir = Path(fit_dir)
     if not fit_dir.is_dir():
@@ -60,13 +62,26 @@ def load_fit_dir(fit_dir: str | Path) -> Rig:
         raise KabukiInputError(
             f"{glb}: cannot read the fitted face ({type(err).__name__})"
         ) from None
-    head = load_head()
+    head = load_head(_head_name(fit_dir))
     if len(mesh.vertices) != len(head.vertices):
         raise KabukiInputError(
             f"{fit_dir}: has no {RIG_FILE} and face.glb ({len(mesh.vertices)} vertices) is not "
-            "on the default head; re-export the fit with a kabuki-jax that writes the rig"
+            f"on the {head.name or 'default'} head; write the rig with kabuki_jax.animate.write_rig"
         )
     return build_rig(head, np.asarray(mesh.vertices, np.float64), texture)
+
+
+def _head_name(fit_dir: Path) -> str:
+    """The head ``fit.json`` names (``"makehuman"`` when it names none or cannot be read)."""
+    import json
+
+    from ..face import HEADS
+
+    try:
+        name = json.loads((fit_dir / "fit.json").read_text(encoding="utf-8")).get("head")
+    except (OSError, ValueError, AttributeError):
+        return "makehuman"
+    return name if isinstance(name, str) and name in HEADS else "makehuman"
 
 
 def write_animation(

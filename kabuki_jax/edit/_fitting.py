@@ -12,8 +12,8 @@ import numpy as np
 
 from ..face import FaceModel
 from ..io import FeaturePoints
-from ..pipeline import FaceFit, KumadoriInput, fit_drawing
-from ..register import FIXABLE_PARAMETERS
+from ..pipeline import FaceFit, KumadoriInput, TextureSettings, fit_drawing
+from ..register import FIXABLE_PARAMETERS, RegistrationSettings
 
 __all__ = ["FIXABLE_PARAMETERS", "fit_full", "fit_live"]
 
@@ -26,7 +26,8 @@ def fit_live(
     fix: Mapping[str, float] | None,
 ) -> FaceFit:
     """Registration and deformation only (no texture): what a drag needs (paper fig. 6)."""
-    return fit_drawing(image, points, head=head, fix=dict(fix or {}) or None, texture_size=0)
+    registration = RegistrationSettings(fix=dict(fix or {}) or None)
+    return fit_drawing(image, points, head=head, registration=registration, texture=None)
 
 
 def fit_full(
@@ -43,7 +44,7 @@ def fit_full(
         image,
         points,
         head=head,
-        fix=dict(fix or {}) or None,
+        registration=RegistrationSettings(fix=dict(fix or {}) or None),
+        texture=TextureSettings(size=texture_size),
         kumadori=kumadori,
-        texture_size=texture_size,
     )
