@@ -456,6 +456,11 @@ def section_batched(n_problems, n_query, chunk_size, batch_size, repeats, plan, 
                 rows.append(batched_row(kernel, dtype, max_levels, mode, bs, t, lev,
                                         conv, n_problems, n_query, n, scipy_t))  # fmt: skip
                 results[f"batch_{kernel}_{mode}_{dtype.__name__}"] = scipy_best / t
+                if kernel.startswith("wendland"):
+                    results[f"why_batch_{kernel}_{mode}_{dtype.__name__}"] = (
+                        "evaluated densely: sparse evaluation of compact kernels from a "
+                        "neighbour structure is not implemented, so every pair is computed"
+                    )
                 if kernel == "gaussian" and mode == "vmap":
                     results[f"batched_{dtype.__name__}"] = scipy_best / t
                     evals = float(np.sum(computed_levels(lev, mode, None))) * n_query * n
