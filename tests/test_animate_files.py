@@ -340,7 +340,22 @@ def test_a_fit_dir_on_another_mesh_is_refused(tmp_path):
     d = tmp_path / "fit"
     d.mkdir()
     trimesh.creation.icosphere().export(str(d / "face.glb"), file_type="glb")
-    with pytest.raises(KabukiInputError, match="not on the default head"):
+    with pytest.raises(KabukiInputError, match="not on the makehuman head"):
+        load_fit_dir(d)
+
+
+def test_a_fit_dir_is_rebuilt_on_the_head_its_fit_json_names(tmp_path):
+    import json
+
+    import trimesh
+
+    from kabuki_jax.animate import load_fit_dir
+
+    d = tmp_path / "fit"
+    d.mkdir()
+    trimesh.creation.icosphere().export(str(d / "face.glb"), file_type="glb")
+    (d / "fit.json").write_text(json.dumps({"head": "ict"}), encoding="utf-8")
+    with pytest.raises(KabukiInputError, match="not on the ict head"):
         load_fit_dir(d)
 
 

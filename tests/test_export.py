@@ -191,6 +191,7 @@ def test_fit_json_pose(summary, fit, front):
     np.testing.assert_allclose(fitted, true_angles, atol=3.0)
     assert summary["image_size"] == [front.image.shape[1], front.image.shape[0]]
     assert summary["units"] == "metres"
+    assert summary["head"] == "makehuman"  # animate rebuilds its rig on this head
 
 
 def test_fit_json_levels(summary, fit):
