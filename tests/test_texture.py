@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import functools
 import io
 import os
 import pathlib
@@ -25,6 +26,7 @@ from kabuki_jax.texture import (
     OSHIROI,
     SKIN_COLOR,
     DrawingTexture,
+    FaceRegion,
     KumadoriMap,
     bake_drawing_texture,
     bake_kumadori,
@@ -991,3 +993,142 @@ def test_texel_layouts_are_kept_and_read_only(head):
     # A different layout is a different entry, not a stale one.
     shifted = texel_surface(head.faces, np.clip(head.uvs * 0.5, 0, 1), 96)
     assert shifted.flat.size < first.flat.size
+
+
+# --- face region (issue 9 §3) ---------------------------------------------------------------
+
+MAGENTA = np.array([230.0, 20.0, 200.0])
+TONE = np.array([205.0, 172.0, 140.0])
+PRINT = pathlib.Path(__file__).resolve().parents[2] / "shared" / "data" / "prints"
+SHARAKU_POINTS = (
+    pathlib.Path(__file__).resolve().parent / "data" / "sharaku_oniji_met37358.points.json"
+)
+
+
+def _near(colours: np.ndarray, colour: np.ndarray, tol: float = 40.0) -> float:
+    """The fraction of ``colours`` (n, 3) within ``tol`` of ``colour``."""
+    return float(np.mean(np.linalg.norm(colours.astype(np.float64) - colour, axis=1) < tol))
+
+
+@pytest.fixture(scope="module")
+def framed_face(verts, head):
+    """A three-quarter drawing whose face is a skin-toned polygon smaller than the head's
+    silhouette, on a magenta ground: everything the polygon leaves out is background."""
+    pose = Pose.from_yaw_pitch_roll(30.0, 0.0, 0.0, t=(200.0, 220.0), scale=1500.0)
+    image = np.empty(DRAWING + (3,), np.uint8)
+    image[...] = MAGENTA.astype(np.uint8)
+    fdp = head.fdp
+    names = ("2.1", "2.13", "2.14", "10.8", "10.7", "11.2", "11.1", "11.3", "10.1", "10.2")
+    xy = np.asarray(project(pose, verts[[fdp[n] for n in names if n in fdp]]))
+    centre = xy.mean(axis=0)
+    angle = np.arctan2(*(xy - centre).T[::-1])
+    polygon = xy[np.argsort(angle)]
+    polygon = centre + 0.85 * (polygon - centre)
+    cv2.fillPoly(image, [np.rint(polygon).astype(np.int32)], TONE.tolist())
+    # Ink lines inside, so that the skin tone has to be a robust estimate.
+    for k in range(5):
+        cv2.line(image, (150, 180 + 12 * k), (250, 180 + 12 * k), (20, 20, 20), 2)
+    return pose, image, polygon
+
+
+def _face_texels(head, size: int = SIZE) -> np.ndarray:
+    texels = texel_surface(head.faces, head.uvs, size)
+    on = head.regions["face_part"][head.faces[texels.face]].any(axis=1)
+    return texels.flat[on]
+
+
+@pytest.mark.parametrize("with_outline", [True, False])
+def test_face_region_keeps_the_background_off_the_face(verts, head, framed_face, with_outline):
+    pose, image, polygon = framed_face
+    flat = _face_texels(head)
+    plain = bake_drawing_texture(verts, head.faces, head.uvs, pose, image, size=SIZE)
+    region = FaceRegion(outline=polygon if with_outline else None)
+    masked = bake_drawing_texture(
+        verts, head.faces, head.uvs, pose, image, size=SIZE, face_region=region
+    )
+    _save(f"face_region_{with_outline}", np.concatenate([plain.texture, masked.texture], 1))
+    before = _near(plain.texture.reshape(-1, 3)[flat], MAGENTA)
+    after = _near(masked.texture.reshape(-1, 3)[flat], MAGENTA)
+    assert before > 0.05  # the plain bake does show the ground on the face
+    assert after < 0.002
+    # What is not the drawing is the face's own tone (robust to the ink), not SKIN_COLOR.
+    filled = masked.filled.ravel()[flat] & (masked.weight.ravel()[flat] == 0)
+    filled &= masked.mirror_weight.ravel()[flat] == 0
+    assert filled.sum() > 100
+    colours = masked.texture.reshape(-1, 3)[flat][filled].astype(np.float64)
+    assert np.abs(np.median(colours, axis=0) - TONE).max() <= 2.0
+    # Directly seen face texels inside the polygon keep the drawing.
+    assert masked.coverage.sum() > 0.5 * plain.coverage.sum()
+
+
+def test_face_region_without_a_background_changes_nothing(verts, head, front_bake):
+    """A drawing whose surroundings are no one colour (here the textured head, rendered on
+    black, lit everywhere) keeps every covered texel when no outline is given."""
+    pose, image, baked = front_bake
+    again = bake_drawing_texture(
+        verts,
+        head.faces,
+        head.uvs,
+        pose,
+        image,
+        size=SIZE,
+        face_region=FaceRegion(),
+        skin_color=SKIN_COLOR,
+    )
+    seen = baked.coverage
+    assert np.array_equal(again.coverage, seen) or (again.coverage ^ seen).mean() < 1e-3
+
+
+def test_face_region_errors(verts, head, front_bake):
+    pose, image, _ = front_bake
+    bake = functools.partial(
+        bake_drawing_texture, verts, head.faces, head.uvs, pose, image, size=32
+    )
+    with pytest.raises(ValueError, match="`face_region` should be"):
+        bake(face_region="outline")
+    with pytest.raises(ValueError, match="outline` should be"):
+        bake(face_region=FaceRegion(outline=np.zeros((2, 2))))
+    with pytest.raises(ValueError, match="outline` should be finite"):
+        bake(face_region=FaceRegion(outline=np.full((4, 2), np.nan)))
+    with pytest.raises(ValueError, match="margin` should be"):
+        bake(face_region=FaceRegion(margin=-1.0))
+    with pytest.raises(ValueError, match="background_tol` should be"):
+        bake(face_region=FaceRegion(background_tol=0.0))
+    with pytest.raises(ValueError, match="faces` should be"):
+        bake(face_region=FaceRegion(faces=np.ones(3, bool)))
+
+
+def _fit_sharaku(image, points):
+    """The one call of the fitting API in these tests (the lead updates it at merge time)."""
+    import kabuki_jax
+
+    return kabuki_jax.fit_drawing(image, points, texture_size=0)
+
+
+@pytest.mark.skipif(not (PRINT / "sharaku_oniji_met37358.jpg").exists(), reason="../shared absent")
+def test_no_background_grey_on_the_sharaku_face(head):
+    from kabuki_jax.io import read_image, read_points
+
+    image = read_image(PRINT / "sharaku_oniji_met37358.jpg")
+    points = read_points(SHARAKU_POINTS)
+    assert len(points.outline) >= 20
+    fit = _fit_sharaku(image, points)
+    bake = functools.partial(
+        bake_drawing_texture, np.asarray(fit.vertices, np.float64), head.faces, head.uvs,
+        fit.pose, image, size=SIZE, mirror=head.mirror,
+    )  # fmt: skip
+    # The print's ground, measured independently: the right-hand strip beside the face.
+    ground = np.median(image[150:300, 372:400].reshape(-1, 3), axis=0).astype(np.float64)
+    flat = _face_texels(head)
+    results = {}
+    for name, region in [
+        ("plain", None),
+        ("silhouette", FaceRegion()),
+        ("outline", FaceRegion(outline=points.outline)),
+    ]:
+        tex = bake(face_region=region).texture
+        results[name] = _near(tex.reshape(-1, 3)[flat], ground, 30.0)
+        _save(f"sharaku_{name}", tex)
+    assert results["plain"] > 0.01, results
+    assert results["silhouette"] < 0.5 * results["plain"], results
+    assert results["outline"] < 0.002, results

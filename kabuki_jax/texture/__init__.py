@@ -12,7 +12,9 @@ viewers expect; texel ``(i, j)`` has its centre at ``((j + ½)/size, 1 − (i + 
 
 from ._drawing import SKIN_COLOR as SKIN_COLOR
 from ._drawing import DrawingTexture as DrawingTexture
+from ._drawing import FaceRegion as FaceRegion
 from ._drawing import bake_drawing_texture as bake_drawing_texture
+from ._drawing import face_skin_tone as face_skin_tone
 from ._kumadori import OSHIROI as OSHIROI
 from ._kumadori import KumadoriMap as KumadoriMap
 from ._kumadori import SurfaceParameterisation as SurfaceParameterisation

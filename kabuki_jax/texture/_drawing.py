@@ -39,7 +39,7 @@ from ._texels import (
     texel_layout,
 )
 
-__all__ = ["DrawingTexture", "bake_drawing_texture"]
+__all__ = ["DrawingTexture", "FaceRegion", "bake_drawing_texture", "face_skin_tone"]
 
 #: The default colour of skin no drawing shows (a pale, warm tone).
 SKIN_COLOR: tuple[int, int, int] = (238, 226, 214)
@@ -86,6 +86,145 @@ class DrawingTexture(eqx.Module):
     filled: Bool[np.ndarray, "size size"]
     mirrored: Bool[np.ndarray, "size size"]
     image_factor: int = 1
+
+
+class FaceRegion(eqx.Module):
+    """Where in the drawing the face is, so that nothing else is baked into its skin (issue 9 §3).
+
+    Texels of the face triangles (``faces``) whose drawing pixel falls outside the face region
+    count as not seen: they take their mirror image's colour when that falls inside, else a skin
+    tone sampled inside the face (:func:`face_skin_tone`), never the paper around the head.
+
+    The region is the drawn ``outline`` polygon (filled, then eroded by ``margin`` drawing
+    pixels so that a bilinear sample on its edge does not reach the outline's ink or the
+    paper) when one is given, else the fitted head's own silhouette in the drawing (its
+    z-buffer coverage). Either way it loses the pixels close to the background colour: the
+    median of a ring of pixels just around the head's silhouette, when a quarter of that ring
+    or more is one colour (a paper or a printed ground), and that colour is not close to the face's own tone. (Hair and
+    the other triangles outside ``faces`` sample every pixel the z-buffer gives them: a print's
+    grey hair strands are too close to a grey ground to tell apart.)
+
+    Attributes
+    ----------
+    outline
+        (k, 2) drawing pixels of the face contour (jaw, cheeks, forehead, in order), e.g.
+        ``FeaturePoints.outline``; empty or None: the head's silhouette.
+    margin
+        Erosion of the outline polygon, in drawing pixels.
+    background_tol
+        RGB distance (0–255) within which a pixel is the background colour; None: no
+        background test.
+    faces
+        (F,) bool: the triangles the outline applies to; default: those with a corner in the
+        bundled head's ``face_part`` region (hairline to jaw), all triangles for another mesh.
+    """
+
+    outline: Float[np.ndarray, "k 2"] | None = None
+    margin: float = 2.0
+    background_tol: float | None = 28.0
+    faces: Bool[np.ndarray, " F"] | None = None
+
+
+def _check_region(region: FaceRegion, tris: np.ndarray, n_vertices: int):
+    """The region's outline as a (k, 2) float array (or None) and its (F,) triangle mask."""
+    if not isinstance(region, FaceRegion):
+        raise ValueError(f"`face_region` should be a FaceRegion or None, got {type(region)}")
+    outline = None
+    if region.outline is not None:
+        outline = np.asarray(region.outline, dtype=np.float64)
+        if outline.size == 0:
+            outline = None
+        elif outline.ndim != 2 or outline.shape[1] != 2 or len(outline) < 3:
+            raise ValueError(
+                f"`face_region.outline` should be (k, 2) pixels with k >= 3, got shape "
+                f"{outline.shape}"
+            )
+        elif not np.all(np.isfinite(outline)):
+            raise ValueError("`face_region.outline` should be finite")
+    if not (_is_number(region.margin) and region.margin >= 0):
+        raise ValueError(f"`face_region.margin` should be a number >= 0, got {region.margin!r}")
+    tol = region.background_tol
+    if tol is not None and not (_is_number(tol) and tol > 0):
+        raise ValueError(f"`face_region.background_tol` should be a number > 0, got {tol!r}")
+    if region.faces is not None:
+        on = np.asarray(region.faces)
+        if on.shape != (len(tris),) or on.dtype != bool:
+            raise ValueError(
+                f"`face_region.faces` should be ({len(tris)},) bool, got shape {on.shape} and "
+                f"dtype {on.dtype}"
+            )
+    else:
+        part = _head_arrays()[1]
+        on = part[tris].any(axis=1) if len(part) == n_vertices else np.ones(len(tris), bool)
+    return outline, on
+
+
+def _background_colour(img: np.ndarray, covered: np.ndarray, tol: float) -> np.ndarray | None:
+    """The colour around the head: the median of a ring of pixels just outside its silhouette
+    in the drawing (as wide as 1/16 of the silhouette's larger side), its most common colour
+    (refined by a median), or None when under a quarter of the ring is within ``tol`` of it
+    (no one background colour there)."""
+    ys, xs = np.nonzero(covered)
+    if ys.size == 0:
+        return None
+    r = max(2, round(max(np.ptp(ys), np.ptp(xs)) / 16))
+    grown = cv2.dilate(
+        covered.astype(np.uint8),
+        cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * r + 1, 2 * r + 1)),
+    )
+    ring = img[grown.astype(bool) & ~covered].astype(np.float32)
+    if len(ring) < 50:
+        return None
+    # The most common colour (16-level bins), refined by the median of the pixels near it.
+    bins = (ring // 16).astype(np.int64) @ np.array([256, 16, 1])
+    top = np.bincount(bins).argmax()
+    colour = np.median(ring[bins == top], axis=0)
+    close = np.linalg.norm(ring - colour, axis=1) < tol
+    if close.mean() < 0.25:
+        return None
+    return np.median(ring[close], axis=0).astype(np.float64)
+
+
+def face_skin_tone(
+    image: UInt8[np.ndarray, "H W 3"], mask: Bool[np.ndarray, "H W"], *, min_pixels: int = 50
+) -> np.ndarray | None:
+    """A robust skin tone of a drawing: the per-channel median of its pixels in ``mask``
+    (lines, brows and lips are a minority of a face, so the median is the skin), or None when
+    the mask has fewer than ``min_pixels`` pixels."""
+    if int(mask.sum()) < min_pixels:
+        return None
+    return np.median(image[mask].astype(np.float32), axis=0).astype(np.float64)
+
+
+def _region_masks(region, outline, img, face_ids, face_on, to_pixels, factor):
+    """Per pixel of the (downscaled) drawing: where face triangles may sample, where the others
+    may, and the skin tone (or None), from a :class:`FaceRegion`."""
+    h, w = img.shape[:2]
+    covered = face_ids >= 0
+    on_face = covered.copy()
+    on_face[covered] = face_on[face_ids[covered]]
+    inside = np.ones((h, w), dtype=bool)
+    if outline is not None:
+        poly = np.zeros((h, w), dtype=np.uint8)
+        pts = np.rint(to_pixels(outline) * 16).astype(np.int32)
+        cv2.fillPoly(poly, [pts], 1, lineType=cv2.LINE_8, shift=4)
+        r = int(np.ceil(float(region.margin) / factor))
+        if r > 0:
+            poly = cv2.erode(poly, cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * r + 1,) * 2))
+        inside = poly.astype(bool)
+    not_bg = np.ones((h, w), dtype=bool)
+    # The tone from the face pixels inside the region, a little in from its edges.
+    core = cv2.erode((on_face & inside).astype(np.uint8), np.ones((5, 5), np.uint8)).astype(bool)
+    tone = face_skin_tone(img, core)
+    tol = region.background_tol
+    bg = _background_colour(img, covered, tol) if tol is not None else None
+    if bg is not None and (tone is None or np.linalg.norm(tone - bg) > 2 * region.background_tol):
+        near = np.linalg.norm(img.astype(np.float32) - bg.astype(np.float32), axis=2)
+        background = (near < region.background_tol).astype(np.uint8)
+        # One pixel more, for the bilinear samples on its edge.
+        not_bg = ~cv2.dilate(background, np.ones((3, 3), np.uint8)).astype(bool)
+        tone = face_skin_tone(img, core & not_bg) if tone is not None else None
+    return (inside & not_bg).ravel(), np.ones(h * w, dtype=bool), tone
 
 
 @functools.cache
@@ -177,11 +316,12 @@ def bake_drawing_texture(
     size: int = 1024,
     mirror: Int[np.ndarray, " V"] | None = None,
     fill: Fill = "mirror",
-    skin_color=SKIN_COLOR,
+    skin_color=None,
     occlusion_tol: float | None = None,
     min_cos: float = 0.3,
     cos_ramp: float = 0.2,
     dilate: int = 4,
+    face_region: FaceRegion | None = None,
 ) -> DrawingTexture:
     """Bake a drawing onto the mesh's UV layout by projective texture mapping (paper §4).
 
@@ -228,6 +368,8 @@ def bake_drawing_texture(
         else ``skin_color``; ``"skin"`` — ``skin_color``.
     skin_color
         RGB (0–255) of skin the drawing does not show; also the background outside UV islands.
+        None: with a ``face_region``, the face's own tone sampled inside it
+        (:func:`face_skin_tone`, falling back to :data:`SKIN_COLOR`); else :data:`SKIN_COLOR`.
     occlusion_tol
         Depth tolerance of the occlusion test in model units; default 1% of the mesh's
         bounding-box diagonal (that of :func:`kabuki_jax.render.visible_vertices`).
@@ -239,6 +381,10 @@ def bake_drawing_texture(
         the cut hard. ``min_cos + cos_ramp`` must not exceed 1.
     dilate
         Texels the result bleeds past each UV island's edge (seam bleeding).
+    face_region
+        A :class:`FaceRegion`: the face's drawn outline and background test, which keep the
+        paper around the head out of its skin (issue 9 §3). None: every pixel the z-buffer
+        covers counts.
 
     Returns
     -------
@@ -250,7 +396,7 @@ def bake_drawing_texture(
     ValueError
         For arrays of the wrong shape or dtype, non-finite values, a ``pose`` that is not a
         single concrete Pose, an unknown ``fill``, a bad ``mirror``, ``skin_color``, ``size``,
-        ``occlusion_tol``, ``min_cos``, ``cos_ramp`` or ``dilate``.
+        ``occlusion_tol``, ``min_cos``, ``cos_ramp``, ``dilate`` or ``face_region``.
     """
     verts = check_vertices(vertices)
     n = len(verts)
@@ -260,7 +406,7 @@ def bake_drawing_texture(
     size = check_size(size)
     if fill not in ("mirror", "skin"):
         raise ValueError(f"`fill` should be 'mirror' or 'skin', got {fill!r}")
-    skin = _as_rgb(skin_color, "skin_color")
+    skin = None if skin_color is None else _as_rgb(skin_color, "skin_color")
     if not (isinstance(dilate, int | np.integer) and not isinstance(dilate, bool) and dilate >= 0):
         raise ValueError(f"`dilate` should be a non-negative integer, got {dilate!r}")
     if occlusion_tol is None:
@@ -276,6 +422,9 @@ def bake_drawing_texture(
         )
     min_cos, cos_ramp = float(min_cos), float(cos_ramp)
     mirror_map = _check_mirror(mirror, n) if fill == "mirror" else None
+    region = None
+    if face_region is not None:
+        outline, face_on = _check_region(face_region, tris, n)
 
     layout = texel_layout(tris, uv, size)
     camera = camera_from_pose(pose, (img.shape[1], img.shape[0]))
@@ -286,8 +435,23 @@ def bake_drawing_texture(
         camera = _shrunk(camera, factor, img.shape)
         pixels, corner_depth = camera.project(verts)
     screen = screen_triangles(verts, tris, camera)
-    depth = _depth_buffer(screen, camera)
-    view = _DrawingView(verts, tris, camera, img, depth, occlusion_tol, min_cos, cos_ramp)
+    depth, face_ids = _depth_buffer(screen, camera)
+    if face_region is not None:
+        keep_face, keep_all, tone = _region_masks(
+            face_region,
+            outline,
+            img,
+            face_ids,
+            face_on,
+            lambda p: (p + 0.5) / factor - 0.5,
+            factor,
+        )
+        region = (face_on, keep_face, keep_all)
+        if skin is None and tone is not None:
+            skin = tone
+    if skin is None:
+        skin = np.asarray(SKIN_COLOR, dtype=np.float64)
+    view = _DrawingView(verts, tris, camera, img, depth, occlusion_tol, min_cos, cos_ramp, region)
     front = _front_faces(pixels, corner_depth, tris, camera.kind)
     # The mirror image of a triangle is wound the other way round; swapping two corners makes
     # its front-facing test read as the original's.
@@ -357,8 +521,11 @@ class _Pass(eqx.Module):
     facing: Bool[np.ndarray, " F"]
 
 
-def _depth_buffer(screen, camera: Camera) -> Float[np.ndarray, "h w"]:
-    """The z-buffer of the front faces (``inf`` where the mesh is not drawn).
+def _depth_buffer(
+    screen, camera: Camera
+) -> tuple[Float[np.ndarray, "h w"], Int[np.ndarray, "h w"]]:
+    """The z-buffer of the front faces (``inf`` where the mesh is not drawn), and the triangle
+    drawn at each pixel (-1: none).
 
     The renderer's scanline pass alone (:func:`kabuki_jax.render.rasterize` without the
     per-pixel barycentrics, which the baker does not need, and which cost as much again): its
@@ -373,7 +540,7 @@ def _depth_buffer(screen, camera: Camera) -> Float[np.ndarray, "h w"]:
     if camera.kind == "perspective":
         with np.errstate(divide="ignore"):
             key = np.where(face >= 0, -1.0 / key, np.inf)
-    return key.reshape(height, width)
+    return key.reshape(height, width), face.reshape(height, width)
 
 
 def _visible_vertices(verts, tris, screen, depth, camera, tol) -> Bool[np.ndarray, " V"]:
@@ -407,8 +574,10 @@ class _DrawingView:
     image, so that one bilinear lookup gives both, and the z-buffer.
     """
 
-    def __init__(self, verts, tris, camera, img, depth, tol, min_cos, cos_ramp):
+    def __init__(self, verts, tris, camera, img, depth, tol, min_cos, cos_ramp, region=None):
         self.camera = camera
+        # (face triangles, pixels they may sample, pixels the others may) or None
+        self.region = region
         h, w = img.shape[:2]
         self.source = np.empty((h, w, 4), dtype=np.float32)
         self.source[..., :3] = img
@@ -459,6 +628,10 @@ class _DrawingView:
         row *= width
         row += col
         seen &= self.depth[row] >= z - self.tol
+        if self.region is not None:
+            face_on, keep_face, keep_all = self.region
+            on = face_on[layout.face[lo:][pos]]
+            seen &= np.where(on, keep_face[row], keep_all[row])
         seen = np.flatnonzero(seen)
         # The view angle, only where the drawing shows the point at all.
         normal = layout.evaluate(look.coefficients[:, 3:], lo, pos[seen])
