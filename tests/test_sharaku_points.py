@@ -28,7 +28,7 @@ def pts() -> dict[str, np.ndarray]:
 
 def test_file_holds_only_the_format_fields():
     raw = json.loads(POINTS.read_text())
-    assert set(raw) == {"points", "view"}
+    assert set(raw) == {"points", "outline", "view"}
     assert raw["view"] == "right"
 
 

@@ -1015,7 +1015,7 @@ def framed_face(verts, head):
     """A three-quarter drawing whose face is a skin-toned polygon smaller than the head's
     silhouette, on a magenta ground: everything the polygon leaves out is background."""
     pose = Pose.from_yaw_pitch_roll(30.0, 0.0, 0.0, t=(200.0, 220.0), scale=1500.0)
-    image = np.empty(DRAWING + (3,), np.uint8)
+    image = np.empty((*DRAWING, 3), np.uint8)
     image[...] = MAGENTA.astype(np.uint8)
     fdp = head.fdp
     names = ("2.1", "2.13", "2.14", "10.8", "10.7", "11.2", "11.1", "11.3", "10.1", "10.2")
@@ -1094,6 +1094,8 @@ def test_face_region_errors(verts, head, front_bake):
         bake(face_region=FaceRegion(margin=-1.0))
     with pytest.raises(ValueError, match="background_tol` should be"):
         bake(face_region=FaceRegion(background_tol=0.0))
+    with pytest.raises(ValueError, match="hair_ratio` should be"):
+        bake(face_region=FaceRegion(hair_ratio=1.5))
     with pytest.raises(ValueError, match="faces` should be"):
         bake(face_region=FaceRegion(faces=np.ones(3, bool)))
 
@@ -1129,6 +1131,13 @@ def test_no_background_grey_on_the_sharaku_face(head):
         tex = bake(face_region=region).texture
         results[name] = _near(tex.reshape(-1, 3)[flat], ground, 30.0)
         _save(f"sharaku_{name}", tex)
-    assert results["plain"] > 0.01, results
-    assert results["silhouette"] < 0.5 * results["plain"], results
-    assert results["outline"] < 0.002, results
+    # The print's own face has some ground-like pixels too (the grey edges of its ink lines):
+    # their share inside the drawn outline is what a bake without background would show.
+    inside = np.zeros(image.shape[:2], np.uint8)
+    cv2.fillPoly(inside, [np.rint(points.outline).astype(np.int32)], 1)
+    inside = cv2.erode(inside, np.ones((5, 5), np.uint8)).astype(bool)
+    ink = _near(image[inside], ground, 30.0)
+    assert 0.001 < ink < 0.03
+    assert results["plain"] > 4 * ink, (ink, results)  # the plain bake shows the ground
+    assert results["silhouette"] < 1.5 * ink, (ink, results)
+    assert results["outline"] < 1.25 * ink, (ink, results)

@@ -10,12 +10,14 @@ side strip of the face fitted to it.
 
 The pose, the registration error and the per-point errors are printed for every fit.
 
-Run by hand: ``python tools/render_sharaku.py [--preview-size 512] [--texture-size 1024]``.
+Run by hand: ``python tools/render_sharaku.py [--preview-size 512] [--texture-size 1024]
+[--skip-demo]``.
 """
 
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import pathlib
 
 import cv2
@@ -27,6 +29,7 @@ from kabuki_jax.camera import project
 from kabuki_jax.export import preview
 from kabuki_jax.io import read_image, read_points
 from kabuki_jax.render import camera_from_pose, rasterize, render, save_png
+from kabuki_jax.texture import FaceRegion, bake_drawing_texture
 
 ROOT = pathlib.Path(__file__).resolve().parent.parent
 DOCS = ROOT / "docs"
@@ -110,16 +113,30 @@ def strip(fit, size: int) -> np.ndarray:
     return np.concatenate([drawing, *views], axis=1)
 
 
+def with_face_region(fit, points, size: int):
+    """``fit`` with its drawing texture baked again inside the drawn face outline (issue 9 §3).
+
+    Until the pipeline passes ``face_region`` itself, the tool re-bakes here (same settings as
+    the pipeline's bake, plus the :class:`kabuki_jax.texture.FaceRegion`).
+    """
+    baked = bake_drawing_texture(
+        np.asarray(fit.vertices, np.float64), fit.head.faces, fit.head.uvs, fit.pose, fit.image,
+        size=size, mirror=fit.head.mirror, face_region=FaceRegion(outline=points.outline),
+    )  # fmt: skip
+    return dataclasses.replace(fit, texture=baked.texture, drawing_texture=baked)
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--preview-size", type=int, default=512)
     ap.add_argument("--texture-size", type=int, default=1024)
+    ap.add_argument("--skip-demo", action="store_true", help="only the Sharaku figures")
     args = ap.parse_args()
 
     if PRINT.exists():
-        fit = kabuki_jax.fit_drawing(
-            read_image(PRINT), read_points(POINTS), texture_size=args.texture_size
-        )
+        points = read_points(POINTS)
+        fit = kabuki_jax.fit_drawing(read_image(PRINT), points, texture_size=args.texture_size)
+        fit = with_face_region(fit, points, args.texture_size)
         report("sharaku", fit)
         for view in ("front", "three_quarter", "side"):
             save_png(DOCS / f"sharaku_preview_{view}.png", preview(fit, view, args.preview_size))
@@ -127,7 +144,7 @@ def main() -> None:
     else:
         print(f"sharaku: skipped ({PRINT} is absent)")
 
-    for view in ("front", "profile"):
+    for view in () if args.skip_demo else ("front", "profile"):
         d = demo.draw_kabuki(view)
         fit = kabuki_jax.fit_drawing(d.image, d.points, texture_size=args.texture_size)
         true = np.asarray(d.pose.yaw_pitch_roll_deg())

@@ -100,9 +100,10 @@ class FaceRegion(eqx.Module):
     paper) when one is given, else the fitted head's own silhouette in the drawing (its
     z-buffer coverage). Either way it loses the pixels close to the background colour: the
     median of a ring of pixels just around the head's silhouette, when a quarter of that ring
-    or more is one colour (a paper or a printed ground), and that colour is not close to the face's own tone. (Hair and
-    the other triangles outside ``faces`` sample every pixel the z-buffer gives them: a print's
-    grey hair strands are too close to a grey ground to tell apart.)
+    or more is one colour (a paper or a printed ground), and that colour is not close to the
+    face's own tone. (Hair and the other triangles outside ``faces`` sample every pixel the
+    z-buffer gives them: a print's grey hair strands are too close to a grey ground to tell
+    apart.)
 
     Attributes
     ----------
@@ -114,6 +115,11 @@ class FaceRegion(eqx.Module):
     background_tol
         RGB distance (0–255) within which a pixel is the background colour; None: no
         background test.
+    hair_ratio
+        Outside the outline, pixels darker than this share of the face tone's luminance (the
+        hair where the head's face part reaches above the drawn hairline, and ink) still
+        count as seen, so that the hairline follows the drawing rather than the mesh's
+        triangles; None: nothing outside the outline counts.
     faces
         (F,) bool: the triangles the outline applies to; default: those with a corner in the
         bundled head's ``face_part`` region (hairline to jaw), all triangles for another mesh.
@@ -122,6 +128,7 @@ class FaceRegion(eqx.Module):
     outline: Float[np.ndarray, "k 2"] | None = None
     margin: float = 2.0
     background_tol: float | None = 28.0
+    hair_ratio: float | None = 0.45
     faces: Bool[np.ndarray, " F"] | None = None
 
 
@@ -146,6 +153,9 @@ def _check_region(region: FaceRegion, tris: np.ndarray, n_vertices: int):
     tol = region.background_tol
     if tol is not None and not (_is_number(tol) and tol > 0):
         raise ValueError(f"`face_region.background_tol` should be a number > 0, got {tol!r}")
+    ratio = region.hair_ratio
+    if ratio is not None and not (_is_number(ratio) and 0 <= ratio <= 1):
+        raise ValueError(f"`face_region.hair_ratio` should be a number in [0, 1], got {ratio!r}")
     if region.faces is not None:
         on = np.asarray(region.faces)
         if on.shape != (len(tris),) or on.dtype != bool:
@@ -212,6 +222,9 @@ def _region_masks(region, outline, img, face_ids, face_on, to_pixels, factor):
         if r > 0:
             poly = cv2.erode(poly, cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * r + 1,) * 2))
         inside = poly.astype(bool)
+    dark = None
+    if outline is not None and region.hair_ratio is not None:
+        dark = img.astype(np.float32) @ np.array([0.299, 0.587, 0.114], np.float32)
     not_bg = np.ones((h, w), dtype=bool)
     # The tone from the face pixels inside the region, a little in from its edges.
     core = cv2.erode((on_face & inside).astype(np.uint8), np.ones((5, 5), np.uint8)).astype(bool)
@@ -224,6 +237,11 @@ def _region_masks(region, outline, img, face_ids, face_on, to_pixels, factor):
         # One pixel more, for the bilinear samples on its edge.
         not_bg = ~cv2.dilate(background, np.ones((3, 3), np.uint8)).astype(bool)
         tone = face_skin_tone(img, core & not_bg) if tone is not None else None
+    if dark is not None and tone is not None:
+        luminance = float(tone @ np.array([0.299, 0.587, 0.114]))
+        hair = (dark < region.hair_ratio * luminance).astype(np.uint8)
+        # Only the core of a dark area: not the paper its bilinear samples blend in at the edge.
+        inside |= cv2.erode(hair, np.ones((3, 3), np.uint8)).astype(bool)
     return (inside & not_bg).ravel(), np.ones(h * w, dtype=bool), tone
 
 
