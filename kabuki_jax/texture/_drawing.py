@@ -170,19 +170,19 @@ def _check_region(region: FaceRegion, tris: np.ndarray, n_vertices: int):
 
 
 def _background_colour(img: np.ndarray, covered: np.ndarray, tol: float) -> np.ndarray | None:
-    """The colour around the head: the median of a ring of pixels just outside its silhouette
-    in the drawing (as wide as 1/16 of the silhouette's larger side), its most common colour
+    """The colour around the head: in a ring of pixels just outside its silhouette in the
+    drawing (as wide as 1/16 of the silhouette's larger side), its most common colour
     (refined by a median), or None when under a quarter of the ring is within ``tol`` of it
     (no one background colour there)."""
     ys, xs = np.nonzero(covered)
     if ys.size == 0:
         return None
     r = max(2, round(max(np.ptp(ys), np.ptp(xs)) / 16))
-    grown = cv2.dilate(
-        covered.astype(np.uint8),
-        cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * r + 1, 2 * r + 1)),
-    )
-    ring = img[grown.astype(bool) & ~covered].astype(np.float32)
+    # The pixels within r of the silhouette: a distance transform costs less than dilating
+    # by a large disc.
+    near = cv2.distanceTransform((~covered).astype(np.uint8), cv2.DIST_L2, 3) <= r
+    ring = np.flatnonzero(near & ~covered)
+    ring = img.reshape(-1, 3)[ring[:: max(1, ring.size // 20000)]].astype(np.float32)
     if len(ring) < 50:
         return None
     # The most common colour (16-level bins), refined by the median of the pixels near it.
@@ -201,48 +201,60 @@ def face_skin_tone(
     """A robust skin tone of a drawing: the per-channel median of its pixels in ``mask``
     (lines, brows and lips are a minority of a face, so the median is the skin), or None when
     the mask has fewer than ``min_pixels`` pixels."""
-    if int(mask.sum()) < min_pixels:
+    index = np.flatnonzero(mask)
+    if index.size < min_pixels:
         return None
-    return np.median(image[mask].astype(np.float32), axis=0).astype(np.float64)
+    # A median of 20,000 evenly spread pixels is as good, and a large face costs no more.
+    index = index[:: max(1, index.size // 20000)]
+    pixels = image.reshape(-1, 3)[index].astype(np.float32)
+    return np.median(pixels, axis=0).astype(np.float64)
 
 
 def _region_masks(region, outline, img, face_ids, face_on, to_pixels, factor):
-    """Per pixel of the (downscaled) drawing: where face triangles may sample, where the others
-    may, and the skin tone (or None), from a :class:`FaceRegion`."""
+    """Per pixel (flat) of the (downscaled) drawing: where face triangles may sample; and the
+    skin tone (or None), from a :class:`FaceRegion`. Worked out in the head's bounding box
+    (with room for the background ring): nothing outside it is on the mesh anyway."""
     h, w = img.shape[:2]
+    keep = np.zeros((h, w), dtype=bool)
+    ys, xs = np.nonzero(face_ids >= 0)
+    if ys.size == 0:
+        return keep.ravel(), None
+    pad = max(2, round(max(np.ptp(ys), np.ptp(xs)) / 16)) + 4
+    y0, y1 = max(0, ys.min() - pad), min(h, ys.max() + pad + 1)
+    x0, x1 = max(0, xs.min() - pad), min(w, xs.max() + pad + 1)
+    img, face_ids = img[y0:y1, x0:x1], face_ids[y0:y1, x0:x1]
     covered = face_ids >= 0
     on_face = covered.copy()
     on_face[covered] = face_on[face_ids[covered]]
-    inside = np.ones((h, w), dtype=bool)
+    inside = np.ones(covered.shape, dtype=bool)
     if outline is not None:
-        poly = np.zeros((h, w), dtype=np.uint8)
-        pts = np.rint(to_pixels(outline) * 16).astype(np.int32)
+        poly = np.zeros(covered.shape, dtype=np.uint8)
+        pts = np.rint((to_pixels(outline) - [x0, y0]) * 16).astype(np.int32)
         cv2.fillPoly(poly, [pts], 1, lineType=cv2.LINE_8, shift=4)
         r = int(np.ceil(float(region.margin) / factor))
         if r > 0:
             poly = cv2.erode(poly, cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * r + 1,) * 2))
         inside = poly.astype(bool)
-    dark = None
-    if outline is not None and region.hair_ratio is not None:
-        dark = img.astype(np.float32) @ np.array([0.299, 0.587, 0.114], np.float32)
-    not_bg = np.ones((h, w), dtype=bool)
+    not_bg = np.ones(covered.shape, dtype=bool)
     # The tone from the face pixels inside the region, a little in from its edges.
     core = cv2.erode((on_face & inside).astype(np.uint8), np.ones((5, 5), np.uint8)).astype(bool)
     tone = face_skin_tone(img, core)
     tol = region.background_tol
     bg = _background_colour(img, covered, tol) if tol is not None else None
-    if bg is not None and (tone is None or np.linalg.norm(tone - bg) > 2 * region.background_tol):
-        near = np.linalg.norm(img.astype(np.float32) - bg.astype(np.float32), axis=2)
-        background = (near < region.background_tol).astype(np.uint8)
+    if bg is not None and (tone is None or np.linalg.norm(tone - bg) > 2 * tol):
+        diff = img.astype(np.float32) - bg.astype(np.float32)
+        background = (np.einsum("ijc,ijc->ij", diff, diff) < tol * tol).astype(np.uint8)
         # One pixel more, for the bilinear samples on its edge.
         not_bg = ~cv2.dilate(background, np.ones((3, 3), np.uint8)).astype(bool)
         tone = face_skin_tone(img, core & not_bg) if tone is not None else None
-    if dark is not None and tone is not None:
-        luminance = float(tone @ np.array([0.299, 0.587, 0.114]))
-        hair = (dark < region.hair_ratio * luminance).astype(np.uint8)
+    if outline is not None and region.hair_ratio is not None and tone is not None:
+        luma = np.array([0.299, 0.587, 0.114])
+        dark = img.astype(np.float32) @ luma.astype(np.float32)
+        hair = (dark < region.hair_ratio * float(tone @ luma)).astype(np.uint8)
         # Only the core of a dark area: not the paper its bilinear samples blend in at the edge.
         inside |= cv2.erode(hair, np.ones((3, 3), np.uint8)).astype(bool)
-    return (inside & not_bg).ravel(), np.ones(h * w, dtype=bool), tone
+    keep[y0:y1, x0:x1] = inside & not_bg
+    return keep.ravel(), tone
 
 
 @functools.cache
@@ -455,7 +467,7 @@ def bake_drawing_texture(
     screen = screen_triangles(verts, tris, camera)
     depth, face_ids = _depth_buffer(screen, camera)
     if face_region is not None:
-        keep_face, keep_all, tone = _region_masks(
+        keep_face, tone = _region_masks(
             face_region,
             outline,
             img,
@@ -464,7 +476,7 @@ def bake_drawing_texture(
             lambda p: (p + 0.5) / factor - 0.5,
             factor,
         )
-        region = (face_on, keep_face, keep_all)
+        region = (face_on, keep_face)
         if skin is None and tone is not None:
             skin = tone
     if skin is None:
@@ -594,7 +606,7 @@ class _DrawingView:
 
     def __init__(self, verts, tris, camera, img, depth, tol, min_cos, cos_ramp, region=None):
         self.camera = camera
-        # (face triangles, pixels they may sample, pixels the others may) or None
+        # (face triangles, the pixels they may sample) or None
         self.region = region
         h, w = img.shape[:2]
         self.source = np.empty((h, w, 4), dtype=np.float32)
@@ -647,9 +659,8 @@ class _DrawingView:
         row += col
         seen &= self.depth[row] >= z - self.tol
         if self.region is not None:
-            face_on, keep_face, keep_all = self.region
-            on = face_on[layout.face[lo:][pos]]
-            seen &= np.where(on, keep_face[row], keep_all[row])
+            face_on, keep_face = self.region
+            seen &= keep_face[row] | ~face_on[layout.face[lo:][pos]]
         seen = np.flatnonzero(seen)
         # The view angle, only where the drawing shows the point at all.
         normal = layout.evaluate(look.coefficients[:, 3:], lo, pos[seen])
