@@ -1141,3 +1141,36 @@ def test_no_background_grey_on_the_sharaku_face(head):
     assert results["plain"] > 4 * ink, (ink, results)  # the plain bake shows the ground
     assert results["silhouette"] < 1.5 * ink, (ink, results)
     assert results["outline"] < 1.25 * ink, (ink, results)
+
+
+def test_painted_eyes_have_a_pupil_and_no_streaks(verts, head, front_bake):
+    from kabuki_jax.texture._drawing import IRIS, IRIS_ANGLE, PUPIL, PUPIL_ANGLE, SCLERA
+
+    pose, image, _ = front_bake
+    baked = bake_drawing_texture(
+        verts, head.faces, head.uvs, pose, image, size=1024, eyes="painted", dilate=0
+    )
+    texels = texel_surface(head.faces, head.uvs, 1024)
+    eye = np.asarray(head.parts["eyes"])
+    on = eye[head.faces[texels.face]].all(axis=1)
+    point = texels.interpolate(verts, head.faces)[on]
+    colour = baked.texture.reshape(-1, 3)[texels.flat[on]].astype(np.float64)
+    # The pupil's direction, independently: from each ball's centroid towards +z.
+    for sign in (1.0, -1.0):
+        ball = verts[eye & (np.sign(verts[:, 0]) == sign)]
+        centre = ball.mean(axis=0)
+        mine = np.sign(point[:, 0]) == sign
+        d = point[mine] - centre
+        angle = np.arccos(np.clip(d[:, 2] / np.linalg.norm(d, axis=1), -1, 1))
+        c = colour[mine]
+        pupil, sclera = angle < PUPIL_ANGLE - 0.04, angle > IRIS_ANGLE + 0.15
+        ring = (angle > PUPIL_ANGLE + 0.08) & (angle < IRIS_ANGLE - 0.08)
+        assert pupil.sum() >= 1 and ring.sum() >= 5 and sclera.sum() >= 20
+        assert np.abs(c[pupil] - PUPIL).max() < 12
+        assert np.abs(c[sclera] - SCLERA).max() < 12
+        # Along the iris ring the colour is one colour, not streaks of lid ink.
+        assert np.abs(c[ring] - IRIS).max() < 12
+        assert c[ring].std(axis=0).max() < 4
+    assert not baked.coverage.ravel()[texels.flat[on]].any()
+    with pytest.raises(ValueError, match="`eyes` should be"):
+        bake_drawing_texture(verts, head.faces, head.uvs, pose, image, size=32, eyes="glass")

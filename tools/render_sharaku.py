@@ -117,11 +117,12 @@ def with_face_region(fit, points, size: int):
     """``fit`` with its drawing texture baked again inside the drawn face outline (issue 9 §3).
 
     Until the pipeline passes ``face_region`` itself, the tool re-bakes here (same settings as
-    the pipeline's bake, plus the :class:`kabuki_jax.texture.FaceRegion`).
+    the pipeline's bake, plus the :class:`kabuki_jax.texture.FaceRegion` and painted eyes).
     """
     baked = bake_drawing_texture(
         np.asarray(fit.vertices, np.float64), fit.head.faces, fit.head.uvs, fit.pose, fit.image,
         size=size, mirror=fit.head.mirror, face_region=FaceRegion(outline=points.outline),
+        eyes="painted",
     )  # fmt: skip
     return dataclasses.replace(fit, texture=baked.texture, drawing_texture=baked)
 

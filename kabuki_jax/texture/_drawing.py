@@ -45,6 +45,12 @@ __all__ = ["DrawingTexture", "FaceRegion", "bake_drawing_texture", "face_skin_to
 SKIN_COLOR: tuple[int, int, int] = (238, 226, 214)
 
 Fill = Literal["mirror", "skin"]
+Eyes = Literal["drawing", "painted"]
+
+#: Painted eyes: sclera, iris and pupil colours (RGB) and the iris and pupil half-angles
+#: (radians, seen from the eyeball's centre: a 12 mm iris and a 4 mm pupil on a 24 mm ball).
+SCLERA, IRIS, PUPIL = (236, 232, 222), (74, 52, 38), (16, 12, 10)
+IRIS_ANGLE, PUPIL_ANGLE = 0.52, 0.17
 
 
 class DrawingTexture(eqx.Module):
@@ -258,11 +264,11 @@ def _region_masks(region, outline, img, face_ids, face_on, to_pixels, factor):
 
 
 @functools.cache
-def _head_arrays() -> tuple[np.ndarray, np.ndarray]:
+def _head_arrays() -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     from ..face import load_head
 
     head = load_head()
-    return head.mirror, head.regions["face_part"]
+    return head.mirror, head.regions["face_part"], np.asarray(head.parts["eyes"])
 
 
 def head_default(value, name: str, which: int, n_vertices: int, what: str) -> np.ndarray:
@@ -352,6 +358,7 @@ def bake_drawing_texture(
     cos_ramp: float = 0.2,
     dilate: int = 4,
     face_region: FaceRegion | None = None,
+    eyes: Eyes = "drawing",
 ) -> DrawingTexture:
     """Bake a drawing onto the mesh's UV layout by projective texture mapping (paper §4).
 
@@ -411,6 +418,13 @@ def bake_drawing_texture(
         the cut hard. ``min_cos + cos_ramp`` must not exceed 1.
     dilate
         Texels the result bleeds past each UV island's edge (seam bleeding).
+    eyes
+        ``"drawing"``: the eyeballs are baked like the rest; ``"painted"``: they get a white
+        sclera with a dark iris and pupil disc around each eyeball's forward axis (the head's
+        +z through the ball's centre), as a drawing
+        seen through the lids shows an eyeball only as streaks of lid ink. The eyeballs are
+        the bundled head's ``eyes`` part (for a mesh with its vertices; nothing is painted on
+        another mesh).
     face_region
         A :class:`FaceRegion`: the face's drawn outline and background test, which keep the
         paper around the head out of its skin (issue 9 §3). None: every pixel the z-buffer
@@ -434,6 +448,8 @@ def bake_drawing_texture(
     uv = check_uvs(uvs, n)
     img = check_image(image, "image")
     size = check_size(size)
+    if eyes not in ("drawing", "painted"):
+        raise ValueError(f"`eyes` should be 'drawing' or 'painted', got {eyes!r}")
     if fill not in ("mirror", "skin"):
         raise ValueError(f"`fill` should be 'mirror' or 'skin', got {fill!r}")
     skin = None if skin_color is None else _as_rgb(skin_color, "skin_color")
@@ -525,6 +541,8 @@ def bake_drawing_texture(
             plane[flat] = value
         weight[flat] = w
         seen[flat] = w >= 0.5
+    if eyes == "painted":
+        _paint_eyes(tex, weight, seen, layout.surface, verts, tris)
     layout.bleed(dilate).apply(tex)
     # Rounded to the nearest level (ties to even, as np.rint) and saturated, in one pass; the
     # colours are never negative, so the absolute value changes nothing.
@@ -541,6 +559,44 @@ def bake_drawing_texture(
         mirrored=filled & mostly_mirror.reshape(size, size),
         image_factor=factor,
     )
+
+
+def _paint_eyes(tex, weight, seen, surface, verts, tris) -> None:
+    """Sclera, iris and pupil on the eyeball texels (see ``eyes`` of bake_drawing_texture), in
+    place; the painted texels count as not sampled from the drawing."""
+    part = _head_arrays()[2]
+    if len(part) != len(verts) or not part.any():
+        return
+    on = part[tris].all(axis=1)[surface.face]
+    if not on.any():
+        return
+    flat, corners = surface.flat[on], tris[surface.face[on]]
+    point = np.einsum("nk,nkc->nc", surface.bary[on], verts[corners])
+    colour = np.empty((len(flat), 3))
+    # One eyeball per side of the mirror plane.
+    ids = np.flatnonzero(part)
+    for side in (verts[ids, 0] >= 0, verts[ids, 0] < 0):
+        ball = verts[ids[side]]
+        if len(ball) < 4:
+            continue
+        centre = 0.5 * (ball.min(axis=0) + ball.max(axis=0))
+        # Looking ahead: the head's forward axis (+z of its model frame) through the ball's
+        # centre. (The ball's mesh is too coarse for its cornea's apex to give a better one.)
+        axis = np.array([0.0, 0.0, 1.0])
+        mine = (point[:, 0] >= 0) == (centre[0] >= 0)
+        d = point[mine] - centre
+        cosine = d @ axis / np.maximum(np.linalg.norm(d, axis=1), 1e-12)
+        angle = np.arccos(np.clip(cosine, -1.0, 1.0))
+        iris = _angle_weight(-angle, -IRIS_ANGLE - 0.04, 0.08)[:, None]
+        pupil = _angle_weight(-angle, -PUPIL_ANGLE - 0.03, 0.06)[:, None]
+        eye = (1 - iris) * np.array(SCLERA) + iris * (
+            (1 - pupil) * np.array(IRIS) + pupil * np.array(PUPIL)
+        )
+        colour[mine] = eye
+    for plane, value in zip(tex, colour.T, strict=True):
+        plane[flat] = value
+    weight[flat] = 0.0
+    seen[flat] = False
 
 
 class _Pass(eqx.Module):
