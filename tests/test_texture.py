@@ -1094,6 +1094,8 @@ def test_face_region_errors(verts, head, front_bake):
         bake(face_region=FaceRegion(margin=-1.0))
     with pytest.raises(ValueError, match="background_tol` should be"):
         bake(face_region=FaceRegion(background_tol=0.0))
+    with pytest.raises(ValueError, match="feather` should be"):
+        bake(face_region=FaceRegion(feather=-2.0))
     with pytest.raises(ValueError, match="hair_ratio` should be"):
         bake(face_region=FaceRegion(hair_ratio=1.5))
     with pytest.raises(ValueError, match="faces` should be"):
@@ -1174,3 +1176,25 @@ def test_painted_eyes_have_a_pupil_and_no_streaks(verts, head, front_bake):
     assert not baked.coverage.ravel()[texels.flat[on]].any()
     with pytest.raises(ValueError, match="`eyes` should be"):
         bake_drawing_texture(verts, head.faces, head.uvs, pose, image, size=32, eyes="glass")
+
+
+def test_face_region_edge_is_feathered(verts, head, framed_face):
+    """At the outline's edge the drawing hands over to the fill smoothly: no seam (jumps of
+    the drawing's weight between neighbouring face texels) where the face leaves the polygon."""
+    pose, image, polygon = framed_face
+    size = 512
+    on = np.zeros(size * size, bool)
+    on[_face_texels(head, size)] = True
+    on = on.reshape(size, size)
+    pair = on[:, 1:] & on[:, :-1]
+
+    def jumps(feather):
+        region = FaceRegion(outline=polygon, feather=feather)
+        w = bake_drawing_texture(
+            verts, head.faces, head.uvs, pose, image, size=size, face_region=region
+        ).weight
+        return int((np.abs(np.diff(w, axis=1))[pair] > 0.5).sum())
+
+    cut, feathered = jumps(0.0), jumps(8.0)
+    assert cut > 50
+    assert feathered < 0.3 * cut, (cut, feathered)

@@ -103,8 +103,10 @@ class FaceRegion(eqx.Module):
 
     The region is the drawn ``outline`` polygon (filled, then eroded by ``margin`` drawing
     pixels so that a bilinear sample on its edge does not reach the outline's ink or the
-    paper) when one is given, else the fitted head's own silhouette in the drawing (its
-    z-buffer coverage). Either way it loses the pixels close to the background colour: the
+    paper) when one is given, with a feathered edge; outside it only dark pixels (see
+    ``hair_ratio``) that are not the background colour count. Without one it is the fitted
+    head's own silhouette in the drawing (its z-buffer coverage) less the pixels close to the
+    background colour: the
     median of a ring of pixels just around the head's silhouette, when a quarter of that ring
     or more is one colour (a paper or a printed ground), and that colour is not close to the
     face's own tone. (Hair and the other triangles outside ``faces`` sample every pixel the
@@ -126,15 +128,23 @@ class FaceRegion(eqx.Module):
         hair where the head's face part reaches above the drawn hairline, and ink) still
         count as seen, so that the hairline follows the drawing rather than the mesh's
         triangles; None: nothing outside the outline counts.
+    feather
+        Width, in drawing pixels, of the hand-over from the drawing to the fill at the
+        region's edge: the drawing's weight on face triangles is multiplied by the smoothstep
+        of the distance to the edge over ``feather``, so that the drawn side and its mirrored
+        fill meet without a seam (the line down the far side of the nose of a three-quarter
+        print, where the far cheek leaves the drawn profile); 0: a cut. Only with an
+        ``outline`` (a background test's edge runs round every ink line too).
     faces
         (F,) bool: the triangles the outline applies to; default: those with a corner in the
         bundled head's ``face_part`` region (hairline to jaw), all triangles for another mesh.
     """
 
     outline: Float[np.ndarray, "k 2"] | None = None
-    margin: float = 2.0
+    margin: float = 4.0
     background_tol: float | None = 28.0
     hair_ratio: float | None = 0.45
+    feather: float = 6.0
     faces: Bool[np.ndarray, " F"] | None = None
 
 
@@ -154,6 +164,8 @@ def _check_region(region: FaceRegion, tris: np.ndarray, n_vertices: int):
             )
         elif not np.all(np.isfinite(outline)):
             raise ValueError("`face_region.outline` should be finite")
+    if not (_is_number(region.feather) and region.feather >= 0):
+        raise ValueError(f"`face_region.feather` should be a number >= 0, got {region.feather!r}")
     if not (_is_number(region.margin) and region.margin >= 0):
         raise ValueError(f"`face_region.margin` should be a number >= 0, got {region.margin!r}")
     tol = region.background_tol
@@ -224,7 +236,7 @@ def _region_masks(region, outline, img, face_ids, face_on, to_pixels, factor):
     keep = np.zeros((h, w), dtype=bool)
     ys, xs = np.nonzero(face_ids >= 0)
     if ys.size == 0:
-        return keep.ravel(), None
+        return keep.ravel(), None, None
     pad = max(2, round(max(np.ptp(ys), np.ptp(xs)) / 16)) + 4
     y0, y1 = max(0, ys.min() - pad), min(h, ys.max() + pad + 1)
     x0, x1 = max(0, xs.min() - pad), min(w, xs.max() + pad + 1)
@@ -253,14 +265,30 @@ def _region_masks(region, outline, img, face_ids, face_on, to_pixels, factor):
         # One pixel more, for the bilinear samples on its edge.
         not_bg = ~cv2.dilate(background, np.ones((3, 3), np.uint8)).astype(bool)
         tone = face_skin_tone(img, core & not_bg) if tone is not None else None
+    width = float(region.feather) / factor
+    fade = None
+    if width > 0 and outline is not None:
+        dist = cv2.distanceTransform(inside.astype(np.uint8), cv2.DIST_L2, 3)
+        t = np.clip(dist / width, 0.0, 1.0)
+        fade = t * t * (3.0 - 2.0 * t)
     if outline is not None and region.hair_ratio is not None and tone is not None:
         luma = np.array([0.299, 0.587, 0.114])
         dark = img.astype(np.float32) @ luma.astype(np.float32)
         hair = (dark < region.hair_ratio * float(tone @ luma)).astype(np.uint8)
         # Only the core of a dark area: not the paper its bilinear samples blend in at the edge.
-        inside |= cv2.erode(hair, np.ones((3, 3), np.uint8)).astype(bool)
-    keep[y0:y1, x0:x1] = inside & not_bg
-    return keep.ravel(), tone
+        hair = cv2.erode(hair, np.ones((3, 3), np.uint8)).astype(bool) & not_bg
+        if fade is not None:
+            fade[hair] = 1.0
+        inside |= hair
+    # Inside a drawn outline everything is face (its ink lines' grey edges too); without one,
+    # the silhouette less the background.
+    keep[y0:y1, x0:x1] = inside if outline is not None else inside & not_bg
+    weight = None
+    if fade is not None:
+        weight = np.zeros((h, w), dtype=np.float32)
+        weight[y0:y1, x0:x1] = fade
+        weight = weight.ravel()
+    return keep.ravel(), tone, weight
 
 
 @functools.cache
@@ -483,7 +511,7 @@ def bake_drawing_texture(
     screen = screen_triangles(verts, tris, camera)
     depth, face_ids = _depth_buffer(screen, camera)
     if face_region is not None:
-        keep_face, tone = _region_masks(
+        keep_face, tone, fade = _region_masks(
             face_region,
             outline,
             img,
@@ -492,7 +520,7 @@ def bake_drawing_texture(
             lambda p: (p + 0.5) / factor - 0.5,
             factor,
         )
-        region = (face_on, keep_face)
+        region = (face_on, keep_face, fade)
         if skin is None and tone is not None:
             skin = tone
     if skin is None:
@@ -662,7 +690,7 @@ class _DrawingView:
 
     def __init__(self, verts, tris, camera, img, depth, tol, min_cos, cos_ramp, region=None):
         self.camera = camera
-        # (face triangles, the pixels they may sample) or None
+        # (face triangles, the pixels they may sample, their weight there or None) or None
         self.region = region
         h, w = img.shape[:2]
         self.source = np.empty((h, w, 4), dtype=np.float32)
@@ -715,8 +743,9 @@ class _DrawingView:
         row += col
         seen &= self.depth[row] >= z - self.tol
         if self.region is not None:
-            face_on, keep_face = self.region
-            seen &= keep_face[row] | ~face_on[layout.face[lo:][pos]]
+            face_on, keep_face, fade = self.region
+            on = face_on[layout.face[lo:][pos]]
+            seen &= keep_face[row] | ~on
         seen = np.flatnonzero(seen)
         # The view angle, only where the drawing shows the point at all.
         normal = layout.evaluate(look.coefficients[:, 3:], lo, pos[seen])
@@ -731,6 +760,8 @@ class _DrawingView:
             dot /= np.maximum(distance, 1e-300)
         cosine = np.divide(dot, length, out=np.zeros_like(dot), where=length > 0)
         angle = _angle_weight(cosine, self.min_cos, self.cos_ramp)
+        if self.region is not None and self.region[2] is not None:
+            angle *= np.where(on[seen], fade[row[seen]], 1.0)
         weighted = np.flatnonzero(angle > 0)
         shown = seen[weighted]
         sampled = remap(self.source, x[shown], y[shown])
