@@ -103,12 +103,28 @@ class TextureSettings(eqx.Module):
     fill
         Texels the drawing does not see: ``"mirror"`` (from the other side of the face) or
         ``"skin"`` (a flat skin colour).
+    face_region
+        Keep the print's paper off the skin (issue 9 §3): face texels whose drawing sample lies
+        outside the drawn ``outline`` of the points (or, without one, outside the head's
+        silhouette or on the background colour) count as unseen and come from the mirror or a
+        skin tone sampled inside the face (:class:`kabuki_jax.texture.FaceRegion`).
+    eyes
+        ``"painted"`` (sclera, iris and pupil around each eyeball's forward axis: a drawing's
+        eyes cover a few texels of the eyeball at most) or ``"drawing"`` (sampled like the skin).
     """
 
     size: int = eqx.field(static=True)
     fill: str = eqx.field(static=True)
+    face_region: bool = eqx.field(static=True)
+    eyes: str = eqx.field(static=True)
 
-    def __init__(self, size: int = 1024, fill: str = "mirror"):
+    def __init__(
+        self,
+        size: int = 1024,
+        fill: str = "mirror",
+        face_region: bool = True,
+        eyes: str = "painted",
+    ):
         if (
             isinstance(size, bool)
             or not isinstance(size, int | np.integer)
@@ -120,11 +136,26 @@ class TextureSettings(eqx.Module):
             )
         if fill not in _FILLS:
             raise KabukiInputError(f"`fill` should be 'mirror' or 'skin', not {str(fill)[:80]!r}")
+        if not isinstance(face_region, bool):
+            raise KabukiInputError(
+                f"`face_region` should be True or False, not {str(face_region)[:80]!r}"
+            )
+        if eyes not in ("painted", "drawing"):
+            raise KabukiInputError(
+                f"`eyes` should be 'painted' or 'drawing', not {str(eyes)[:80]!r}"
+            )
         self.size = int(size)
         self.fill = fill
+        self.face_region = face_region
+        self.eyes = eyes
 
     def to_json(self) -> dict[str, Any]:
-        return {"size": self.size, "fill": self.fill}
+        return {
+            "size": self.size,
+            "fill": self.fill,
+            "face_region": self.face_region,
+            "eyes": self.eyes,
+        }
 
 
 @dataclasses.dataclass(frozen=True)
@@ -379,6 +410,8 @@ def bake_texture(
         size=texture.size,
         mirror=head.mirror if texture.fill == "mirror" else None,
         fill=texture.fill,
+        face_region=tex.FaceRegion(outline=fit.points.outline) if texture.face_region else None,
+        eyes=texture.eyes,
     )
     image = drawing_tex.texture
     timings["texture"] = time.perf_counter() - t0

@@ -438,7 +438,12 @@ def test_fit_report(cli_run):
     (time_line,) = [ln for ln in lines if ln.strip().startswith("time:")]
     seconds = float(re.search(r"time: (\S+) s", time_line).group(1))
     assert seconds >= math.floor(10 * sum(summary["timings_s"].values())) / 10
-    assert summary["settings"]["texture"] == {"size": 256, "fill": "mirror"}
+    assert summary["settings"]["texture"] == {
+        "size": 256,
+        "fill": "mirror",
+        "face_region": True,
+        "eyes": "painted",
+    }
 
 
 def test_fit_progress_on_stderr(cli_run):

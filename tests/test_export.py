@@ -243,7 +243,7 @@ def test_fit_json_records_the_settings(summary, fit):
     assert settings == {
         "registration": fit.registration_settings.to_json(),
         "deformation": fit.deformation_settings.to_json(),
-        "texture": {"size": 256, "fill": "mirror"},
+        "texture": {"size": 256, "fill": "mirror", "face_region": True, "eyes": "painted"},
         "kumadori": None,
     }
     assert settings["registration"]["loss"] == {"type": "Huber", "scale_px": None}

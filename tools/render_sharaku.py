@@ -10,7 +10,8 @@ side strip of the face fitted to it.
 
 The pose, the registration error and the per-point errors are printed for every fit.
 
-Run by hand: ``python tools/render_sharaku.py [--preview-size 512] [--texture-size 1024]``.
+Run by hand: ``python tools/render_sharaku.py [--preview-size 512] [--texture-size 1024]
+[--skip-demo]``.
 """
 
 from __future__ import annotations
@@ -114,6 +115,7 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--preview-size", type=int, default=512)
     ap.add_argument("--texture-size", type=int, default=1024)
+    ap.add_argument("--skip-demo", action="store_true", help="only the Sharaku figures")
     args = ap.parse_args()
 
     if PRINT.exists():
@@ -129,7 +131,7 @@ def main() -> None:
     else:
         print(f"sharaku: skipped ({PRINT} is absent)")
 
-    for view in ("front", "profile"):
+    for view in () if args.skip_demo else ("front", "profile"):
         d = demo.draw_kabuki(view)
         fit = kabuki_jax.fit_drawing(
             d.image, d.points, texture=kabuki_jax.TextureSettings(size=args.texture_size)
