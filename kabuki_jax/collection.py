@@ -469,8 +469,18 @@ def synthetic_collection(
     rng = np.random.default_rng(seed)
     names = np.asarray(head.fdp_names)
     fdp_vidx = np.asarray([head.fdp[k] for k in names])
-    face = np.flatnonzero(np.asarray(head.regions["face_part"]))
-    face = np.setdiff1d(face, fdp_vidx)
+    # Extra points on face vertices of their own position (a UV seam splits one point into
+    # copies, and two names on one position must agree), none at an FDP.
+    positions = np.asarray(head.vertices, np.float64)
+    _, first = np.unique(positions, axis=0, return_index=True)
+    taken = {tuple(p) for p in positions[fdp_vidx]}
+    face = np.asarray(
+        [
+            v
+            for v in np.intersect1d(np.flatnonzero(np.asarray(head.regions["face_part"])), first)
+            if tuple(positions[v]) not in taken
+        ]
+    )
     normals = np.asarray(vertex_normals(np.asarray(head.vertices, np.float64), head.faces))
     targets = sorted(head.shape_targets)
     out = []
@@ -490,7 +500,8 @@ def synthetic_collection(
         keep = facing & (rng.uniform(size=len(vidx)) >= drop)
         cam = vertices[vidx] @ rotation.T
         xy = t + scale * np.stack([cam[:, 0], -cam[:, 1]], axis=1)
-        xy = xy + rng.normal(0.0, noise_px, xy.shape)
+        # Noise per vertex: names on one vertex (11.4 and 11.5 on a bald head) stay together.
+        xy = xy + rng.normal(0.0, noise_px, (len(positions), 2))[vidx]
         n_fdp = len(names)
         fdp_keep = keep[:n_fdp]
         extras = tuple(
