@@ -13,6 +13,7 @@ from . import io as io
 from . import rbf as rbf
 from . import register as register
 from . import render as render
+from . import shape as shape
 from .batch import BatchItem as BatchItem
 from .batch import KabukiViewWarning as KabukiViewWarning
 from .batch import fit_drawings as fit_drawings
@@ -34,6 +35,7 @@ from .register import L2 as L2
 from .register import Cauchy as Cauchy
 from .register import Huber as Huber
 from .register import RegistrationSettings as RegistrationSettings
+from .shape import IdentitySettings as IdentitySettings
 
 __version__ = "0.1.0"
 from .export import export_fit as export_fit

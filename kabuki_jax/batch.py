@@ -23,6 +23,7 @@ import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
+import optimistix as optx
 from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
 from .deform import Deformation, DeformationSettings, deform_arrays
@@ -51,6 +52,7 @@ from .register import (
     _solver_for,
     register_core,
 )
+from .shape import IdentityFit, IdentitySettings, fit_identity, shape_head
 
 __all__ = ["DEFAULT_CHUNK", "BatchItem", "KabukiViewWarning", "fit_drawings", "iter_fit_drawings"]
 
@@ -88,6 +90,7 @@ class _Geometry(eqx.Module):
     registration: Registration
     deformation: Deformation | None
     result: FitResult
+    identity: IdentityFit | None = None
 
 
 def _finite_tree(tree) -> jax.Array:
@@ -95,8 +98,11 @@ def _finite_tree(tree) -> jax.Array:
     return jnp.all(jnp.stack(leaves)) if leaves else jnp.asarray(True)
 
 
-def _one_drawing(vertices, mirror, vidx, xy, mask, view, reg_arrays, deformation, solver, steps):
-    """Registration and deformation of one drawing, traced (the chunk vmaps it)."""
+def _one_drawing(
+    vertices, mirror, vidx, xy, mask, view, reg_arrays, deformation, solver, steps, prior=None
+):
+    """Registration, identity prior and deformation of one drawing, traced (the chunk vmaps
+    it). ``prior`` is ``None`` or ``(shape_head, IdentitySettings, outline, outline_mask)``."""
     dtype = vertices.dtype
     n_fix = reg_arrays.fix_values.shape[0]
     reg = register_core(
@@ -114,24 +120,75 @@ def _one_drawing(vertices, mirror, vidx, xy, mask, view, reg_arrays, deformation
     result = FitResult.where(
         reg.faces_away & (result == FitResult.successful), FitResult.faces_away, result
     )
-    defm = None
-    if deformation is not None:
-        # A failed pose must not reach the RBF fit: its error checks would stop the whole
-        # batch. It deforms a harmless frontal pose instead, and its result says it failed.
-        # (The focal length is not checked: an orthographic one is inf.)
-        pose_ok = _finite_tree((reg.pose.rotvec, reg.pose.t, reg.pose.scale))
-        safe = jax.tree.map(
-            lambda a, b: jnp.where(pose_ok, a, b),
-            reg.pose,
-            _frontal_pose(reg.pose, xy, mask),
+    defm = idfit = noise = None
+    # A failed pose must not reach the prior or the RBF fit: their error checks would stop the
+    # whole batch. They get a harmless frontal pose instead, and the result says it failed.
+    # (The focal length is not checked: an orthographic one is inf.)
+    pose_ok = _finite_tree((reg.pose.rotvec, reg.pose.t, reg.pose.scale))
+    safe = jax.tree.map(
+        lambda a, b: jnp.where(pose_ok, a, b),
+        reg.pose,
+        _frontal_pose(reg.pose, xy, mask),
+    )
+    if prior is not None:
+        reg, safe, vertices, idfit, result = _identity_stage(
+            reg, safe, vertices, vidx, xy, mask, result, prior
         )
-        defm = deform_arrays(vertices, vidx, xy, mask, mirror, safe, deformation)
+        noise = idfit.noise_px
+    if deformation is not None:
+        defm = deform_arrays(vertices, vidx, xy, mask, mirror, safe, deformation, noise_px=noise)
         result = FitResult.where(
             (result == FitResult.successful) & ~_finite_tree(defm.vertices),
             FitResult.deformation_failed,
             result,
         )
-    return _Geometry(reg, defm, result)
+    return _Geometry(reg, defm, result, idfit)
+
+
+def _identity_stage(reg, safe, vertices, vidx, xy, mask, result, prior):
+    """The identity prior (issue 9 §1) after the rigid registration, inside the vmap.
+
+    Pose and identity are fitted together from the rigid pose (:func:`~kabuki_jax.shape.
+    fit_identity`, λ from the point noise by the evidence or GCV). Where the solve fails or
+    gives non-finite numbers the rigid head and pose are kept, so the rest of the batch is
+    unharmed, and the drawing's result says ``identity_failed``.
+    """
+    sh, settings, outline, outline_mask = prior
+    fit = fit_identity(
+        sh,
+        vidx,
+        xy,
+        mask,
+        safe,
+        settings,
+        outline=outline,
+        outline_mask=outline_mask,
+        throw=False,
+    )
+    pose = fit.pose
+    ok = (fit.result == optx.RESULTS.successful) & _finite_tree(
+        (pose.rotvec, pose.t, pose.scale, fit.vertices)
+    )
+    shaped = jnp.where(ok, fit.vertices.astype(vertices.dtype), vertices)
+    pose = jax.tree.map(lambda a, b: jnp.where(ok, a.astype(b.dtype), b), pose, safe)
+    err = jnp.where(mask, fit.errors_px.astype(reg.errors.dtype), jnp.nan)
+    n_ok = jnp.maximum(jnp.sum(mask), 1)
+    rms = jnp.sqrt(jnp.sum(jnp.where(mask, err, 0.0) ** 2) / n_ok).astype(reg.rms.dtype)
+    reg = eqx.tree_at(
+        lambda r: (r.pose, r.errors, r.rms),
+        reg,
+        (
+            jax.tree.map(lambda a, b: jnp.where(ok, a, b), pose, reg.pose),
+            jnp.where(ok, err, reg.errors),
+            jnp.where(ok, rms, reg.rms),
+        ),
+    )
+    result = FitResult.where(
+        (result == FitResult.successful) & ~ok, FitResult.identity_failed, result
+    )
+    # The fitted vertices travel as the deformation's input (or the result, for a rigid fit).
+    fit = eqx.tree_at(lambda f: f.vertices, fit, shaped)
+    return reg, pose, shaped, fit, result
 
 
 def _frontal_pose(pose, xy, mask):
@@ -146,7 +203,9 @@ def _frontal_pose(pose, xy, mask):
 
 
 @eqx.filter_jit
-def _geometry_chunk(head_arrays, batched, reg_arrays, deformation, solver, steps, n_devices):
+def _geometry_chunk(
+    head_arrays, batched, reg_arrays, deformation, solver, steps, n_devices, prior=None
+):
     """One chunk: ``vmap`` of :func:`_one_drawing`, split over ``n_devices`` devices.
 
     The drawings' axis is sharded over a one-axis device mesh (``jax.sharding``); XLA's
@@ -159,11 +218,29 @@ def _geometry_chunk(head_arrays, batched, reg_arrays, deformation, solver, steps
         mesh = Mesh(np.asarray(jax.local_devices()[:n_devices]), ("batch",))
         rows = NamedSharding(mesh, PartitionSpec("batch"))
         batched = jax.lax.with_sharding_constraint(batched, rows)
-    out = jax.vmap(
-        lambda vidx, xy, mask, view: _one_drawing(
-            vertices, mirror, vidx, xy, mask, view, reg_arrays, deformation, solver, steps
-        )
-    )(*batched)
+    if prior is None:
+        out = jax.vmap(
+            lambda vidx, xy, mask, view: _one_drawing(
+                vertices, mirror, vidx, xy, mask, view, reg_arrays, deformation, solver, steps
+            )
+        )(*batched)
+    else:  # (shape head, identity settings) shared; (outline, outline mask) per drawing
+        sh, identity, outlines, outline_masks = prior
+        out = jax.vmap(
+            lambda vidx, xy, mask, view, ol, om: _one_drawing(
+                vertices,
+                mirror,
+                vidx,
+                xy,
+                mask,
+                view,
+                reg_arrays,
+                deformation,
+                solver,
+                steps,
+                (sh, identity, ol, om),
+            )
+        )(*batched, outlines, outline_masks)
     if n_devices > 1:
         out = jax.lax.with_sharding_constraint(out, rows)
     return out
@@ -222,6 +299,46 @@ def _stack(items: Sequence[_Prepared], rows: int, dtype) -> tuple[np.ndarray, ..
     return vidx, xy, mask, view
 
 
+def _stack_outlines(items: Sequence[_Prepared], rows: int, dtype) -> tuple[np.ndarray, ...]:
+    """Padded (rows, m, 2) outline pixels and (rows, m) masks (m = 0 when none has one)."""
+    k_max = max(len(it.points.outline) for it in items)
+    m = 0 if k_max == 0 else max(32, -(-k_max // 32) * 32)
+    outline = np.zeros((rows, m, 2), dtype)
+    mask = np.zeros((rows, m), bool)
+    for r in range(rows):
+        it = items[r] if r < len(items) else items[0]
+        k = len(it.points.outline)
+        outline[r, :k] = it.points.outline
+        mask[r, :k] = True
+    return outline, mask
+
+
+def resolve_identity(identity, head: FaceModel) -> IdentitySettings | None:
+    """The identity-prior settings to use; ``DEFAULT`` is off (``None``).
+
+    Off by default because, measured (``benchmarks/RESULTS_fidelity.md``), the prior's joint
+    pose fit tilts the pitch by 1.4° on the suite's MakeHuman-morph drawings (whose truth is
+    the MakeHuman neutral), although prior + MRBF wins on the held-out Surrey faces.
+    """
+    if identity is DEFAULT or identity is None:
+        return None
+    if not isinstance(identity, IdentitySettings):
+        raise KabukiInputError(
+            "`identity` should be a kabuki_jax.shape.IdentitySettings or None (no prior), "
+            f"not {type(identity).__name__}"
+        )
+    if head.identity is None:
+        raise KabukiInputError(
+            f"the head {head.name or 'given'!r} has no identity basis; pass identity=None"
+        )
+    k = head.identity.num_modes
+    if identity.num_modes is not None and identity.num_modes > k:
+        raise KabukiInputError(
+            f"`identity.num_modes` is {identity.num_modes}, but the head has {k} identity modes"
+        )
+    return identity
+
+
 def _warnings(fit_pose_yaw: float, view: str, agrees: bool) -> tuple[str, ...]:
     if agrees:
         return ()
@@ -239,11 +356,26 @@ def _item_fit(
     registration: RegistrationSettings,
     deformation: DeformationSettings | None,
     seconds: float,
+    identity: IdentitySettings | None = None,
 ) -> FaceFit:
     one = jax.tree.map(lambda a: a[row], geometry)
     reg = one.registration
+    idfit = one.identity
+    if idfit is not None:
+        k = len(it.points.outline)
+        idfit = eqx.tree_at(
+            lambda f: (f.errors_px, f.outline_errors_px, f.outline_index),
+            idfit,
+            (
+                idfit.errors_px[: len(it.names)],
+                idfit.outline_errors_px[:k],
+                idfit.outline_index[:k],
+            ),
+        )
     if one.deformation is not None:
         vertices = np.asarray(one.deformation.vertices, np.float64)
+    elif idfit is not None:
+        vertices = np.asarray(idfit.vertices, np.float64)
     else:
         vertices = np.asarray(head.vertices, np.float64)
     yaw = float(np.asarray(reg.pose.yaw_pitch_roll_deg())[0])
@@ -279,6 +411,8 @@ def _item_fit(
         texture_settings=None,
         kumadori_input=None,
         timings={"geometry": seconds},
+        identity=idfit,
+        identity_settings=None if idfit is None else identity,
     )
 
 
@@ -290,6 +424,7 @@ def iter_fit_drawings(
     registration: RegistrationSettings = DEFAULT,
     deformation: DeformationSettings | None = DEFAULT,
     texture: TextureSettings | None = DEFAULT,
+    identity: IdentitySettings | None = DEFAULT,
     kumadori: Sequence[KumadoriInput | None] | None = None,
     chunk: int = DEFAULT_CHUNK,
     devices: int | None = None,
@@ -307,6 +442,7 @@ def iter_fit_drawings(
     say = progress or (lambda _msg: None)
     head = load_head() if head is None else head
     registration, deformation, texture = check_settings(registration, deformation, texture)
+    identity = resolve_identity(identity, head)
     if isinstance(chunk, bool) or not isinstance(chunk, int) or chunk < 1:
         raise KabukiInputError(f"`chunk` should be an int ≥ 1, not {chunk!r}")
     total = len(points)
@@ -329,6 +465,8 @@ def iter_fit_drawings(
         jnp.asarray(head.mirror),
     )
     def_settings = deformation
+    # The head's identity modes as arrays, built once per call (outside the compiled program).
+    shape = None if identity is None else shape_head(head, identity.num_modes, dtype)
 
     for start in range(0, total, chunk):
         stop = min(start + chunk, total)
@@ -368,6 +506,10 @@ def iter_fit_drawings(
                 say(f"{what} {len(ready)} drawings")
             t0 = time.perf_counter()
             vidx, xy, mask, view = _stack(ready, rows, dtype)
+            prior = None
+            if identity is not None:
+                ol, om = _stack_outlines(ready, rows, dtype)
+                prior = (shape, identity, jnp.asarray(ol), jnp.asarray(om))
             geometry = _geometry_chunk(
                 head_arrays,
                 (jnp.asarray(vidx), jnp.asarray(xy), jnp.asarray(mask), jnp.asarray(view)),
@@ -376,6 +518,7 @@ def iter_fit_drawings(
                 solver,
                 steps,
                 n_dev,
+                prior,
             )
             geometry = jax.device_get(geometry)
             seconds = (time.perf_counter() - t0) / len(ready)
@@ -385,7 +528,9 @@ def iter_fit_drawings(
                 yield BatchItem(i, "invalid_input", failed[i], None)
                 continue
             it = ready[row_of[i]]
-            fit = _item_fit(it, geometry, row_of[i], head, registration, deformation, seconds)
+            fit = _item_fit(
+                it, geometry, row_of[i], head, registration, deformation, seconds, identity
+            )
             if fit.status != "successful" and throw:
                 raise FitError(f"{it.points.source}: {fit.message}", fit.result)
             if warn:
@@ -404,6 +549,7 @@ def fit_drawings(
     registration: RegistrationSettings = DEFAULT,
     deformation: DeformationSettings | None = DEFAULT,
     texture: TextureSettings | None = DEFAULT,
+    identity: IdentitySettings | None = DEFAULT,
     kumadori: Sequence[KumadoriInput | None] | None = None,
     chunk: int = DEFAULT_CHUNK,
     devices: int | None = None,
@@ -423,7 +569,7 @@ def fit_drawings(
     images : one (H, W, 3) uint8 drawing or ``None`` per points set, or ``None`` for all:
         geometry only (no textures, points not checked against an image size).
     points : one :class:`~kabuki_jax.io.FeaturePoints` per drawing.
-    head, registration, deformation, texture : as for :func:`~kabuki_jax.fit_drawing`.
+    head, registration, deformation, texture, identity : as for :func:`~kabuki_jax.fit_drawing`.
     kumadori : optionally one :class:`~kabuki_jax.KumadoriInput` (or ``None``) per drawing.
     chunk : drawings per compiled call (the last chunk is padded, so one compilation serves
         every chunk).
@@ -437,9 +583,9 @@ def fit_drawings(
     list of BatchItem
         One per drawing, in order: ``status`` (a :class:`~kabuki_jax.pipeline.FitResult`
         name: ``"successful"``, ``"invalid_input"``, ``"registration_failed"``,
-        ``"faces_away"``, ``"deformation_failed"``), a one-line ``message``, and the
-        :class:`~kabuki_jax.FaceFit` (``None`` for rejected input). One bad drawing never
-        stops the others.
+        ``"faces_away"``, ``"identity_failed"``, ``"deformation_failed"``), a one-line
+        ``message``, and the :class:`~kabuki_jax.FaceFit` (``None`` for rejected input).
+        One bad drawing never stops the others.
     """
     return list(
         iter_fit_drawings(
@@ -449,6 +595,7 @@ def fit_drawings(
             registration=registration,
             deformation=deformation,
             texture=texture,
+            identity=identity,
             kumadori=kumadori,
             chunk=chunk,
             devices=devices,

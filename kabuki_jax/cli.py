@@ -89,6 +89,15 @@ def _add_fit_options(p: argparse.ArgumentParser) -> None:
     g.add_argument("--shrink", type=float, default=0.6, help="radius shrink per level, (0, 1)")
     g.add_argument("--no-symmetry", action="store_true", help="do not mirror hidden points")
     g.add_argument(
+        "--head", choices=("makehuman", "ict"), default="makehuman", help="the generic head"
+    )
+    g.add_argument(
+        "--prior",
+        action=argparse.BooleanOptionalAction,
+        default=False,
+        help="fit the head's identity prior with the pose before the RBF (default: off)",
+    )
+    g.add_argument(
         "--texture-size",
         type=int,
         default=1024,
@@ -249,7 +258,16 @@ def _fit_kwargs(args: argparse.Namespace) -> dict:
     texture = None
     if args.texture_size and not args.no_texture:
         texture = TextureSettings(size=args.texture_size)
-    return dict(registration=registration, deformation=deformation, texture=texture)
+    from .face import load_head
+    from .shape import IdentitySettings
+
+    return dict(
+        registration=registration,
+        deformation=deformation,
+        texture=texture,
+        head=load_head(args.head),
+        identity=IdentitySettings() if args.prior else None,
+    )
 
 
 def _parse_fix(items: Sequence[str]) -> dict[str, float] | None:

@@ -85,6 +85,13 @@ class DeformationSettings(eqx.Module):
     symmetric
         Mirror the displacement of given points onto hidden partners and keep plane points
         on x = 0 (the paper's figure 8).
+    stereo
+        How the given points' 3D targets are found. ``False``: in the image plane at constant
+        depth (the paper's way). ``True``: symmetry stereo (:func:`kabuki_jax.shape.
+        symmetric_targets`: the displacements of all given points solved jointly, a visible
+        left/right pair mirroring each other and so carrying depth, plane points on x = 0),
+        with the point noise of the identity prior when it ran (else 2 px). ``None``
+        (default): stereo when the identity prior ran, constant depth otherwise.
 
     The numbers are arrays: a new ``shrink``, ``tol``, λ or floor reuses the compiled fit.
     """
@@ -96,6 +103,7 @@ class DeformationSettings(eqx.Module):
     lambda_floor: Float[Array, ""]
     symmetric: Bool[Array, ""]
     max_levels: int = eqx.field(static=True)
+    stereo: bool | None = eqx.field(static=True)
 
     def __init__(
         self,
@@ -106,6 +114,7 @@ class DeformationSettings(eqx.Module):
         ridge: str | float = "gcv",
         lambda_floor: float = 1e-4,
         symmetric: bool = True,
+        stereo: bool | None = None,
     ):
         from .rbf import KERNELS
 
@@ -157,6 +166,9 @@ class DeformationSettings(eqx.Module):
         if not isinstance(symmetric, bool | np.bool_):
             raise KabukiInputError(f"`symmetric` should be True or False, not {symmetric!r}")
         self.symmetric = jnp.asarray(bool(symmetric))
+        if stereo is not None and not isinstance(stereo, bool | np.bool_):
+            raise KabukiInputError(f"`stereo` should be True, False or None, not {stereo!r}")
+        self.stereo = None if stereo is None else bool(stereo)
 
     @property
     def score_label(self) -> str:
@@ -178,6 +190,7 @@ class DeformationSettings(eqx.Module):
             "ridge": self.ridge if isinstance(self.ridge, str) else float(self.ridge),
             "lambda_floor": float(self.lambda_floor),
             "symmetric": bool(self.symmetric),
+            "stereo": self.stereo,
         }
 
 
@@ -233,6 +246,8 @@ def deform_arrays(
     mirror: Int[Array, " V"],
     pose: Pose,
     settings: DeformationSettings | None = None,
+    *,
+    noise_px: Float[ArrayLike, ""] | None = None,
 ) -> Deformation:
     """Deform ``vertices`` so that the masked-in feature vertices project onto ``image_points``.
 
@@ -248,19 +263,52 @@ def deform_arrays(
     mirror : (V,) the head's left/right mirror map.
     pose : the registered pose.
     settings : the :class:`DeformationSettings` (default ``DeformationSettings()``).
+    noise_px : the identity prior's point noise (pixels), when it ran: with
+        ``settings.stereo`` ``None`` it switches the symmetry-stereo targets on.
     """
     settings = DeformationSettings() if settings is None else settings
     dtype = vertices.dtype
     p = vertices[vertex_index]
     q = jnp.where(mask[:, None], image_points, 0.0).astype(dtype)
-    target = unproject_at_depth(pose, p, q)
-    D = jnp.where(mask[:, None], target - p, 0.0)
-
     mirror_index = mirror[vertex_index]
     pm = vertices[mirror_index]
     # Compare positions, not indices: UV seams split a vertex into copies at one position.
     on_plane = jnp.all(pm == p, axis=1)
     symmetric = settings.symmetric
+    stereo = settings.stereo if settings.stereo is not None else noise_px is not None
+    if stereo:
+        D = _stereo_displacements(
+            p, q, mask, vertices, vertex_index, mirror, pose, symmetric, noise_px
+        )
+    else:
+        D = _in_plane_displacements(p, q, mask, on_plane, pose, symmetric)
+    same = jnp.all(pm[:, None, :] == p[None, :, :], axis=-1)
+    partner_given = jnp.any(same & mask[None, :], axis=1)
+    mirrored_mask = symmetric & mask & ~partner_given & ~on_plane
+    centres = jnp.concatenate([p, pm], axis=0)
+    targets = jnp.concatenate([D, D * jnp.asarray(_MIRROR, dtype)], axis=0)
+    cmask = jnp.concatenate([mask, mirrored_mask])
+    return _fit_and_apply(vertices, vertex_index, q, mask, pose, settings, centres, targets, cmask)
+
+
+def _stereo_displacements(p, q, mask, vertices, vertex_index, mirror, pose, symmetric, noise_px):
+    """Symmetry-stereo displacements of the given points (:func:`kabuki_jax.shape.
+    symmetric_targets`); without ``symmetric`` no pair and no plane constraint is used."""
+    from .shape import StereoSettings, mirror_partners, symmetric_targets
+
+    partner, on_plane = mirror_partners(vertices, vertex_index, mask, mirror)
+    partner = jnp.where(symmetric, partner, -1)
+    on_plane = on_plane & symmetric
+    st_settings = StereoSettings() if noise_px is None else StereoSettings(noise_px=noise_px)
+    st = symmetric_targets(p, q, mask, partner, on_plane, pose, st_settings)
+    return jnp.where(mask[:, None], st.displacement, 0.0).astype(p.dtype)
+
+
+def _in_plane_displacements(p, q, mask, on_plane, pose, symmetric):
+    """Constant-depth displacements (module docstring, steps 1–2)."""
+    dtype = p.dtype
+    target = unproject_at_depth(pose, p, q)
+    D = jnp.where(mask[:, None], target - p, 0.0)
     # A plane point may slide along the viewing ray (its projection stays put): use that
     # freedom to cancel its x displacement. The slide is −D_x / view_x, which grows as the
     # view turns frontal, so it is used only from 30° of yaw and never made longer than the
@@ -271,14 +319,12 @@ def deform_arrays(
     alpha = jnp.where(usable, -D[:, 0] / jnp.where(usable, view[0], 1.0), 0.0)
     reach = jnp.linalg.norm(D, axis=1)
     alpha = jnp.clip(alpha, -reach, reach)
-    D = jnp.where((symmetric & on_plane & mask)[:, None], D + alpha[:, None] * view, D)
-    same = jnp.all(pm[:, None, :] == p[None, :, :], axis=-1)
-    partner_given = jnp.any(same & mask[None, :], axis=1)
-    mirrored_mask = symmetric & mask & ~partner_given & ~on_plane
-    centres = jnp.concatenate([p, pm], axis=0)
-    targets = jnp.concatenate([D, D * jnp.asarray(_MIRROR, dtype)], axis=0)
-    cmask = jnp.concatenate([mask, mirrored_mask])
+    return jnp.where((symmetric & on_plane & mask)[:, None], D + alpha[:, None] * view, D)
 
+
+def _fit_and_apply(vertices, vertex_index, q, mask, pose, settings, centres, targets, cmask):
+    """Step 3: the multilevel RBF through the constraints, applied to every vertex."""
+    dtype = vertices.dtype
     rbf = fit_multilevel(
         centres,
         targets,

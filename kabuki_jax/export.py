@@ -98,8 +98,23 @@ def fit_summary(fit: FaceFit) -> dict[str, Any]:
             else fit.deformation_settings.to_json(),
             "texture": None if fit.texture_settings is None else fit.texture_settings.to_json(),
             "kumadori": None if fit.kumadori_input is None else fit.kumadori_input.to_json(),
+            "identity": _identity_json(fit),
         },
         "timings_s": dict(fit.timings),
+    }
+
+
+def _identity_json(fit: FaceFit) -> dict[str, Any] | None:
+    """The identity prior's settings and outcome (``None``: the prior did not run)."""
+    if fit.identity is None:
+        return None
+    s, idf = fit.identity_settings, fit.identity
+    return {
+        "rule": s.rule,
+        "modes": int(np.asarray(idf.z).shape[0]),
+        "point_noise_px": float(idf.noise_px),
+        "outline_points": len(fit.points.outline),
+        "solver_steps": int(idf.num_steps),
     }
 
 

@@ -69,6 +69,7 @@ class FitResult(eqx.Enumeration):
     registration_failed = "the pose solve did not converge"
     faces_away = "the points fit only a head facing away: are left and right swapped?"
     deformation_failed = "the RBF deformation produced non-finite vertices"
+    identity_failed = "the identity-prior fit did not converge"
 
 
 def result_name(result) -> str:
@@ -166,6 +167,10 @@ class FaceFit:
     registration_settings, deformation_settings, texture_settings : what was used (``None``
         for a stage that did not run).
     timings : seconds per stage (a batch's geometry time is shared out over its drawings).
+    identity : the identity-prior fit (:class:`~kabuki_jax.shape.IdentityFit`: coefficients,
+        chosen point noise) that shaped the head before the deformation, or ``None``. With it,
+        ``registration``'s pose, errors and rms are the prior fit's (the rigid pose was its
+        start); ``identity_settings`` is the :class:`~kabuki_jax.shape.IdentitySettings` used.
     """
 
     head: FaceModel
@@ -188,6 +193,8 @@ class FaceFit:
     texture_settings: TextureSettings | None
     kumadori_input: KumadoriInput | None
     timings: Mapping[str, float]
+    identity: Any = None
+    identity_settings: Any = None
 
     @property
     def pose(self) -> Pose:
@@ -279,12 +286,19 @@ def resolve_points(
         names.append(e.name)
         verts.append(int(e.vertex))
         xy.append(np.asarray(e.xy, np.float64))
+    n_named = len(names)
+    for name, v, p in _ibug_vertex_points(head, points):
+        names.append(name)
+        verts.append(v)
+        xy.append(p)
     # Points that share a position on the head (e.g. 11.4 and 11.5 on a bald head, or seam
     # copies) are one constraint: keep the first, and insist that they agree.
     keep: list[int] = []
     seen: dict[tuple[float, ...], int] = {}
     for i, v in enumerate(verts):
         key = tuple(np.asarray(head.vertices[v], np.float64).tolist())
+        if key in seen and i >= n_named:
+            continue  # an iBUG point on a vertex already given by name: the name wins
         if key in seen:
             j = seen[key]
             if np.linalg.norm(xy[i] - xy[j]) > 1e-6 * max(1.0, float(np.abs(xy[j]).max())):
@@ -315,6 +329,22 @@ def resolve_points(
             )
     check_degenerate(xy_k, names_k, source=src)
     return names_k, verts_k, xy_k
+
+
+def _ibug_vertex_points(head: FaceModel, points: FeaturePoints):
+    """``("ibug.k", vertex, xy)`` for the inner iBUG-68 points (18–68) of a ``.pts`` file that
+    have no MPEG-4 name, through the head's 68-landmark vertex map (issue 9 §4; crosswalk in
+    ``kabuki_jax.shape._landmarks``). The jaw (1–17) is the outline instead."""
+    if points.ibug68 is None or head.ibug68 is None:
+        return []
+    from .face import IBUG68_TO_MPEG4
+    from .shape import IBUG68_INNER
+
+    return [
+        (f"ibug.{k}", int(head.ibug68[k - 1]), np.asarray(points.ibug68[k - 1], np.float64))
+        for k in IBUG68_INNER
+        if k not in IBUG68_TO_MPEG4
+    ]
 
 
 def check_image(image: Any, name: str = "image") -> np.ndarray:
@@ -430,6 +460,7 @@ def fit_drawing(
     registration: RegistrationSettings = DEFAULT,
     deformation: DeformationSettings | None = DEFAULT,
     texture: TextureSettings | None = DEFAULT,
+    identity: Any = DEFAULT,
     kumadori: KumadoriInput | None = None,
     progress: Progress | None = None,
     throw: bool = True,
@@ -448,6 +479,11 @@ def fit_drawing(
     deformation : :class:`~kabuki_jax.deform.DeformationSettings` (kernel, shrink, tol, levels,
         λ), or ``None`` for a rigid fit (registration only).
     texture : :class:`TextureSettings` (size, fill), or ``None`` for no texture.
+    identity : :class:`~kabuki_jax.shape.IdentitySettings` of the identity prior fitted
+        with the pose after the rigid registration (issue 9 §1; the points' outline, if any,
+        is matched to the head's occluding contour); the RBF then takes the residual to
+        exactness as before. ``None`` or the default: no prior (see
+        :func:`kabuki_jax.batch.resolve_identity` for why it is off by default).
     kumadori : a make-up image with its points, mapped onto the face part and composited.
     progress : called with a short message as each stage starts.
     throw : raise :class:`FitError` when the fit fails (a pose facing away, a solve that did
@@ -469,6 +505,7 @@ def fit_drawing(
         registration=registration,
         deformation=deformation,
         texture=texture,
+        identity=identity,
         kumadori=None if kumadori is None else [kumadori],
         progress=progress,
         throw=throw,

@@ -124,6 +124,7 @@ def test_settings_record_and_label(problem):
         "ridge": "loocv",
         "lambda_floor": pytest.approx(1e-4),
         "symmetric": True,
+        "stereo": None,
     }
     fixed = DeformationSettings(ridge=1e-6, max_levels=1)
     out = _run(problem, problem["vidx"], problem["xy"], np.ones(len(NAMES), bool), fixed)

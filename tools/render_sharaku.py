@@ -79,16 +79,20 @@ def stages_figure(fit) -> np.ndarray:
     fitted_xy = np.array([projected[n] for n in fit.names])
     panel1 = dots(dots(drawing, fit.image_points, GIVEN), fitted_xy, FITTED, cross=True)
 
-    rigid, mask = in_drawing_camera(fit, np.asarray(fit.head.vertices, np.float64), textured=False)
+    # The head before the RBF: the generic head, shaped by the identity prior when it ran.
+    start = fit.head.vertices if fit.identity is None else fit.identity.vertices
+    start = np.asarray(start, np.float64)
+    rigid, mask = in_drawing_camera(fit, start, textured=False)
     panel2 = drawing.copy()
     blend = (0.45 * drawing + 0.55 * rigid).astype(np.uint8)
     panel2[mask] = blend[mask]
-    rigid_xy = np.asarray(project(fit.pose, fit.head.vertices[fit.vertex_index]))
+    rigid_xy = np.asarray(project(fit.pose, start[fit.vertex_index]))
     panel2 = dots(dots(panel2, fit.image_points, GIVEN), rigid_xy, FITTED, cross=True)
 
     panel3, _ = in_drawing_camera(fit, fit.vertices, textured=False)
     panel4, _ = in_drawing_camera(fit, fit.vertices, textured=True)
-    titles = ("points: given / fitted", "registered generic head", "deformed head", "textured")
+    second = "registered generic head" if fit.identity is None else "registered + identity prior"
+    titles = ("points: given / fitted", second, "deformed head", "textured")
     panels = []
     for p, t in zip((panel1, panel2, panel3, panel4), titles, strict=True):
         p = p.copy()

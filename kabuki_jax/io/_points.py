@@ -236,6 +236,10 @@ class FeaturePoints:
     outline
         ``(k, 2)`` float64 pixel positions of the drawn face contour, in drawing order, with
         no vertex names; ``(0, 2)`` when the file has none. Read-only.
+    ibug68
+        ``(68, 2)`` all the landmarks of an iBUG-68 ``.pts`` file (iBUG order, read-only), or
+        ``None``. The fit uses the inner 51 that have no MPEG-4 name as vertex points through
+        the head's ``ibug68`` map (see `kabuki_jax.pipeline.resolve_points`).
 
     Equality is identity (the array field has no single truth value); compare fields instead.
     The constructor checks structure and names; `from_dict` and `read_points` also check the
@@ -248,6 +252,7 @@ class FeaturePoints:
     view: str = "auto"
     source: Path = Path("<dict>")
     outline: Float[np.ndarray, "k 2"] = dataclasses.field(default_factory=lambda: np.zeros((0, 2)))
+    ibug68: Float[np.ndarray, "68 2"] | None = None
 
     def __post_init__(self) -> None:
         names = tuple(self.names)
@@ -280,6 +285,12 @@ class FeaturePoints:
         if not np.isfinite(outline).all():
             raise ValueError("outline must be finite")
         outline.flags.writeable = False
+        if self.ibug68 is not None:
+            ibug = np.array(self.ibug68, dtype=np.float64)
+            if ibug.shape != (68, 2) or not np.isfinite(ibug).all():
+                raise ValueError(f"ibug68 must be a finite (68, 2) array, not {ibug.shape}")
+            ibug.flags.writeable = False
+            object.__setattr__(self, "ibug68", ibug)
         object.__setattr__(self, "names", names)
         object.__setattr__(self, "xy", xy)
         object.__setattr__(self, "extra", extra)
@@ -698,8 +709,8 @@ def _pts_number(token: str) -> float:
     return float(token)
 
 
-def _read_pts(path: Path, text: str) -> tuple[list[str], list[tuple[float, float]], np.ndarray]:
-    """The MPEG-4 points and the jaw-line outline of an iBUG-68 ``.pts`` file."""
+def _read_pts(path: Path, text: str) -> tuple[list[str], list, np.ndarray, list]:
+    """The MPEG-4 points, the jaw-line outline and all 68 rows of an iBUG-68 ``.pts`` file."""
     header: dict[str, str] = {}
     rows: list[tuple[float, float]] = []
     state = "header"
@@ -773,7 +784,7 @@ def _read_pts(path: Path, text: str) -> tuple[list[str], list[tuple[float, float
         raise _fail(path, f"n_points says {count} but {len(rows)} points are listed")
     order = sorted(IBUG68_TO_MPEG4)
     outline = np.array([rows[k - 1] for k in _IBUG_JAW], dtype=np.float64)
-    return [IBUG68_TO_MPEG4[k] for k in order], [rows[k - 1] for k in order], outline
+    return [IBUG68_TO_MPEG4[k] for k in order], [rows[k - 1] for k in order], outline, rows
 
 
 def read_points(
@@ -836,8 +847,9 @@ def read_points(
         )
     path, data = read_input_bytes(path, "points file", max_bytes=MAX_POINTS_FILE_BYTES)
     if suffix == ".pts":
-        names, xy, outline = _read_pts(path, decode_text(path, data))
-        return _checked(names, xy, (), "auto", path, image_size, min_points, outline)
+        names, xy, outline, rows = _read_pts(path, decode_text(path, data))
+        checked = _checked(names, xy, (), "auto", path, image_size, min_points, outline)
+        return dataclasses.replace(checked, ibug68=np.asarray(rows, np.float64))
     d = parse_json(path, data)
     return FeaturePoints.from_dict(d, source=path, image_size=image_size, min_points=min_points)
 

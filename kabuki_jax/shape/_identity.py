@@ -67,6 +67,8 @@ class IdentitySettings(eqx.Module):
     rounds : outer rounds (outline re-matching and noise re-estimation).
     solver : the least-squares solver of each round.
     max_steps : its step limit.
+    num_modes : how many of the head's identity modes the fit uses (``None``: all); read by
+        the pipeline when it builds the :func:`shape_head` once per batch.
     """
 
     rule: str = eqx.field(static=True, default="evidence")
@@ -81,8 +83,15 @@ class IdentitySettings(eqx.Module):
         rtol=1e-6, atol=1e-6, linear_solver=lx.Normal(lx.Cholesky())
     )
     max_steps: int = eqx.field(static=True, default=256)
+    num_modes: int | None = eqx.field(static=True, default=None)
 
     def __check_init__(self):
+        if self.num_modes is not None and not (
+            isinstance(self.num_modes, int)
+            and not isinstance(self.num_modes, bool)
+            and self.num_modes >= 0
+        ):
+            raise ValueError(f"`num_modes` should be None or an int >= 0, not {self.num_modes!r}.")
         if self.rule not in _RULES:
             raise ValueError(f"`rule` should be one of {_RULES}, not {self.rule!r}.")
         if not (isinstance(self.rounds, int) and self.rounds >= 1):
