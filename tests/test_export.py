@@ -244,6 +244,7 @@ def test_fit_json_records_the_settings(summary, fit):
         "deformation": fit.deformation_settings.to_json(),
         "texture": {"size": 256, "fill": "mirror"},
         "kumadori": None,
+        "identity": None,
     }
     assert settings["registration"]["loss"] == {"type": "Huber", "scale_px": None}
     assert settings["registration"]["camera"] == {"type": "Orthographic"}

@@ -150,3 +150,16 @@ def test_a_failed_prior_keeps_the_rigid_head_and_says_so(head, fits):
         kj.fit_drawing(
             None, points, texture=None, deformation=None, identity=IdentitySettings(max_steps=1)
         )
+
+
+def test_cli_flags_choose_the_head_and_the_prior():
+    from kabuki_jax.cli import _fit_kwargs, build_parser
+
+    base = ["fit", "d.png", "--points", "p.json", "--out", "o"]
+    on = _fit_kwargs(build_parser().parse_args([*base, "--prior", "--head", "ict"]))
+    assert on["identity"] == IdentitySettings() and on["head"].name == "ict"
+    off = _fit_kwargs(build_parser().parse_args(base))
+    assert off["identity"] is None and off["head"].name == "makehuman"
+    assert _fit_kwargs(build_parser().parse_args([*base, "--no-prior"]))["identity"] is None
+    with pytest.raises(SystemExit):
+        build_parser().parse_args([*base, "--head", "bust"])

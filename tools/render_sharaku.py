@@ -10,7 +10,8 @@ side strip of the face fitted to it.
 
 The pose, the registration error and the per-point errors are printed for every fit.
 
-Run by hand: ``python tools/render_sharaku.py [--preview-size 512] [--texture-size 1024]``.
+Run by hand: ``python tools/render_sharaku.py [--preview-size 512] [--texture-size 1024]
+[--prior] [--out DIR]`` (``--prior``: fit with the identity prior; ``--out``: default docs/).
 """
 
 from __future__ import annotations
@@ -118,30 +119,39 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--preview-size", type=int, default=512)
     ap.add_argument("--texture-size", type=int, default=1024)
+    ap.add_argument("--prior", action="store_true", help="fit with the identity prior")
+    ap.add_argument("--out", type=pathlib.Path, default=DOCS, help="where the PNGs go")
     args = ap.parse_args()
+    out = args.out
+    out.mkdir(parents=True, exist_ok=True)
+    identity = kabuki_jax.IdentitySettings() if args.prior else None
 
     if PRINT.exists():
         fit = kabuki_jax.fit_drawing(
             read_image(PRINT),
             read_points(POINTS),
             texture=kabuki_jax.TextureSettings(size=args.texture_size),
+            identity=identity,
         )
         report("sharaku", fit)
         for view in ("front", "three_quarter", "side"):
-            save_png(DOCS / f"sharaku_preview_{view}.png", preview(fit, view, args.preview_size))
-        save_png(DOCS / "sharaku_stages.png", stages_figure(fit))
+            save_png(out / f"sharaku_preview_{view}.png", preview(fit, view, args.preview_size))
+        save_png(out / "sharaku_stages.png", stages_figure(fit))
     else:
         print(f"sharaku: skipped ({PRINT} is absent)")
 
     for view in ("front", "profile"):
         d = demo.draw_kabuki(view)
         fit = kabuki_jax.fit_drawing(
-            d.image, d.points, texture=kabuki_jax.TextureSettings(size=args.texture_size)
+            d.image,
+            d.points,
+            texture=kabuki_jax.TextureSettings(size=args.texture_size),
+            identity=identity,
         )
         true = np.asarray(d.pose.yaw_pitch_roll_deg())
         print(f"demo {view}: true yaw {true[0]:.1f}°, pitch {true[1]:.1f}°, roll {true[2]:.1f}°")
         report(f"demo {view}", fit)
-        save_png(DOCS / f"demo_fit_{view}.png", strip(fit, args.preview_size * 3 // 4))
+        save_png(out / f"demo_fit_{view}.png", strip(fit, args.preview_size * 3 // 4))
 
 
 if __name__ == "__main__":
