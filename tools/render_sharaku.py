@@ -11,7 +11,8 @@ side strip of the face fitted to it.
 The pose, the registration error and the per-point errors are printed for every fit.
 
 Run by hand: ``python tools/render_sharaku.py [--preview-size 512] [--texture-size 1024]
-[--skip-demo]``.
+[--skip-demo] [--prior] [--out DIR]`` (``--prior``: fit with the identity prior; ``--out``:
+default docs/).
 """
 
 from __future__ import annotations
@@ -80,16 +81,20 @@ def stages_figure(fit) -> np.ndarray:
     fitted_xy = np.array([projected[n] for n in fit.names])
     panel1 = dots(dots(drawing, fit.image_points, GIVEN), fitted_xy, FITTED, cross=True)
 
-    rigid, mask = in_drawing_camera(fit, np.asarray(fit.head.vertices, np.float64), textured=False)
+    # The head before the RBF: the generic head, shaped by the identity prior when it ran.
+    start = fit.head.vertices if fit.identity is None else fit.identity.vertices
+    start = np.asarray(start, np.float64)
+    rigid, mask = in_drawing_camera(fit, start, textured=False)
     panel2 = drawing.copy()
     blend = (0.45 * drawing + 0.55 * rigid).astype(np.uint8)
     panel2[mask] = blend[mask]
-    rigid_xy = np.asarray(project(fit.pose, fit.head.vertices[fit.vertex_index]))
+    rigid_xy = np.asarray(project(fit.pose, start[fit.vertex_index]))
     panel2 = dots(dots(panel2, fit.image_points, GIVEN), rigid_xy, FITTED, cross=True)
 
     panel3, _ = in_drawing_camera(fit, fit.vertices, textured=False)
     panel4, _ = in_drawing_camera(fit, fit.vertices, textured=True)
-    titles = ("points: given / fitted", "registered generic head", "deformed head", "textured")
+    second = "registered generic head" if fit.identity is None else "registered + identity prior"
+    titles = ("points: given / fitted", second, "deformed head", "textured")
     panels = []
     for p, t in zip((panel1, panel2, panel3, panel4), titles, strict=True):
         p = p.copy()
@@ -116,30 +121,39 @@ def main() -> None:
     ap.add_argument("--preview-size", type=int, default=512)
     ap.add_argument("--texture-size", type=int, default=1024)
     ap.add_argument("--skip-demo", action="store_true", help="only the Sharaku figures")
+    ap.add_argument("--prior", action="store_true", help="fit with the identity prior")
+    ap.add_argument("--out", type=pathlib.Path, default=DOCS, help="where the PNGs go")
     args = ap.parse_args()
+    out = args.out
+    out.mkdir(parents=True, exist_ok=True)
+    identity = kabuki_jax.IdentitySettings() if args.prior else None
 
     if PRINT.exists():
         fit = kabuki_jax.fit_drawing(
             read_image(PRINT),
             read_points(POINTS),
             texture=kabuki_jax.TextureSettings(size=args.texture_size),
+            identity=identity,
         )
         report("sharaku", fit)
         for view in ("front", "three_quarter", "side"):
-            save_png(DOCS / f"sharaku_preview_{view}.png", preview(fit, view, args.preview_size))
-        save_png(DOCS / "sharaku_stages.png", stages_figure(fit))
+            save_png(out / f"sharaku_preview_{view}.png", preview(fit, view, args.preview_size))
+        save_png(out / "sharaku_stages.png", stages_figure(fit))
     else:
         print(f"sharaku: skipped ({PRINT} is absent)")
 
     for view in () if args.skip_demo else ("front", "profile"):
         d = demo.draw_kabuki(view)
         fit = kabuki_jax.fit_drawing(
-            d.image, d.points, texture=kabuki_jax.TextureSettings(size=args.texture_size)
+            d.image,
+            d.points,
+            texture=kabuki_jax.TextureSettings(size=args.texture_size),
+            identity=identity,
         )
         true = np.asarray(d.pose.yaw_pitch_roll_deg())
         print(f"demo {view}: true yaw {true[0]:.1f}°, pitch {true[1]:.1f}°, roll {true[2]:.1f}°")
         report(f"demo {view}", fit)
-        save_png(DOCS / f"demo_fit_{view}.png", strip(fit, args.preview_size * 3 // 4))
+        save_png(out / f"demo_fit_{view}.png", strip(fit, args.preview_size * 3 // 4))
 
 
 if __name__ == "__main__":
