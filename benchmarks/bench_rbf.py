@@ -382,12 +382,15 @@ def make_batched(kernel, max_levels, chunk_size, mode, batch_size=None):
 
     if mode == "vmap":
         return eqx.filter_jit(lambda x, y, xq: jax.vmap(one)(x, y, xq))
-    if mode == "sorted":
+    if mode in ("sorted", "sorted_dense"):
+        # "sorted" evaluates compact kernels sparsely (the default); "sorted_dense" forces
+        # the dense path, for the side-by-side comparison.
+        sparse = None if mode == "sorted" else False
 
         def sorted_fn(x, y, xq):
             fit = lambda a, b: rbf.fit_multilevel(a, b, kernel=kernel, max_levels=max_levels)
             models = jax.vmap(fit)(x, y)
-            out = rbf.evaluate_batch(models, xq, group_size=batch_size)
+            out = rbf.evaluate_batch(models, xq, group_size=batch_size, sparse=sparse)
             return out, models.n_levels, models.converged
 
         return eqx.filter_jit(sorted_fn)
@@ -445,7 +448,7 @@ def section_batched(n_problems, n_query, chunk_size, batch_size, repeats, plan, 
             needed = {}
             configs, cut_kernels = plan[dtype.__name__]
             for kernel, max_levels, mode in configs:
-                bs = 16 if mode == "sorted" else batch_size
+                bs = 16 if mode.startswith("sorted") else batch_size
                 fn = make_batched(kernel, max_levels, chunk_size, mode, bs)
                 compiled, _ = aot(fn, bx, by, bq)
                 t, (_, lev, conv) = timed(
@@ -457,9 +460,21 @@ def section_batched(n_problems, n_query, chunk_size, batch_size, repeats, plan, 
                                         conv, n_problems, n_query, n, scipy_t))  # fmt: skip
                 results[f"batch_{kernel}_{mode}_{dtype.__name__}"] = scipy_best / t
                 if kernel.startswith("wendland"):
+                    fit_only = aot(
+                        eqx.filter_jit(jax.vmap(lambda a, b, k=kernel, ml=max_levels:
+                                                rbf.fit_multilevel(a, b, kernel=k,
+                                                                   max_levels=ml).n_levels)),
+                        bx, by)[0]  # fmt: skip
+                    t_fit, _ = timed(lambda c=fit_only, a=(bx, by): c(*a), repeats, warmup=False)
+                    how = ("evaluated densely (`sparse=False`)" if mode == "sorted_dense" else
+                           "narrow levels evaluated sparsely from 24-wide neighbour lists of "
+                           "128-query blocks, the 2–3 wide levels (support ≈ the whole "
+                           "domain) densely; the fit stays dense")  # fmt: skip
                     results[f"why_batch_{kernel}_{mode}_{dtype.__name__}"] = (
-                        "evaluated densely: sparse evaluation of compact kernels from a "
-                        "neighbour structure is not implemented, so every pair is computed"
+                        f"{how}; the vmapped fit alone (dense SVD + GCV per level) takes "
+                        f"{fmt_t(t_fit)} of the {fmt_t(t)}, so the SciPy loop "
+                        f"({fmt_t(scipy_best)}) allows at most {scipy_best / t_fit:.1f}× "
+                        "even with free evaluation"
                     )
                 if kernel == "gaussian" and mode == "vmap":
                     results[f"batched_{dtype.__name__}"] = scipy_best / t
@@ -497,8 +512,10 @@ def section_batched(n_problems, n_query, chunk_size, batch_size, repeats, plan, 
         "evaluates 16 at a time, so each group pays for the levels of similar problems (its "
         'fit is still one vmap over all). "computed" counts problems × queries × centres × '
         'the levels evaluated plus the fit\'s 2·n² kernel values per level; "needed" counts '
-        "only each problem's own active levels. The Wendland rows are evaluated densely: "
-        "sparse evaluation of compact kernels is not implemented."
+        "only each problem's own active levels (for the sparse rows it overstates the work: "
+        "narrow levels touch only the 24 listed centres). Wendland `vmap` and `evaluate_batch` "
+        "rows evaluate the narrow levels sparsely (the default for compact kernels); the "
+        "`sparse=False` row is the dense reference, side by side."
     )
     return "\n".join(
         [
@@ -524,7 +541,7 @@ def computed_levels(lev: np.ndarray, mode: str, batch_size: int | None) -> np.nd
     """Levels evaluated per problem: a level is skipped only when it is inactive in every
     problem that is vmapped together (the whole batch, or each `lax.map` batch)."""
     group = lev.size if mode == "vmap" or batch_size is None else batch_size
-    if mode == "sorted":  # evaluate_batch groups problems with similar level counts
+    if mode.startswith("sorted"):  # evaluate_batch groups problems with similar level counts
         lev = np.sort(lev)
     out = np.empty_like(lev)
     for start in range(0, lev.size, group):
@@ -538,7 +555,10 @@ def batched_row(kernel, dtype, max_levels, mode, batch_size, t, lev, conv, b, m,
     label = {
         "vmap": "kabuki vmap",
         "lax.map": f"kabuki lax.map (batch {batch_size})",
-        "sorted": f"kabuki vmap fit + `evaluate_batch` (groups of {batch_size})",
+        "sorted": f"kabuki vmap fit + `evaluate_batch` (groups of {batch_size}; "
+        "sparse for compact kernels)",
+        "sorted_dense": f"kabuki vmap fit + `evaluate_batch` (groups of {batch_size}), "
+        "`sparse=False`",
     }[mode]
     conv_note = "" if bool(np.all(conv)) else f" ({int(np.sum(~np.asarray(conv)))} unconverged)"
     return [label, dtype.__name__, kernel, str(max_levels), f"{lev.mean():.1f} / {lev.max()}"
@@ -683,8 +703,8 @@ def verdicts(results: dict, quick: bool) -> str:
     for mode in ("vmap", "lax.map", "sorted"):
         add(f"batched float32 Gaussian ({mode}): ≥ 2× SciPy",
             f"batch_gaussian_{mode}_float32", lambda v: v >= 2.0, shown)  # fmt: skip
-    for mode in ("vmap", "sorted"):
-        add(f"batched float32 Wendland C4 ({mode}, dense): ≥ 10× SciPy",
+    for mode in ("vmap", "sorted", "sorted_dense"):
+        add(f"batched float32 Wendland C4 ({mode}): ≥ 10× SciPy",
             f"batch_wendland_c4_{mode}_float32", lambda v: v >= 10.0, shown)  # fmt: skip
     for dtype in ("float32", "float64"):
         add(f"Gaussian evaluation {dtype}: within 1.5× of the jitted exp", f"rate_{dtype}",
@@ -751,6 +771,9 @@ def main(argv=None) -> None:
     parser.add_argument("--sections", default="franke,single,batched,rate,first",
                         help="comma-separated subset of "
                         "franke,single,batched,rate,first")  # fmt: skip
+    parser.add_argument("--wendland-only", action="store_true",
+                        help="batched section: only the SciPy loops and the float32 Wendland "
+                        "C4 rows (dense vs sparse evaluation)")  # fmt: skip
     args = parser.parse_args(argv)
     global BUDGET
     BUDGET = 0.3 if args.quick else BUDGET
@@ -782,9 +805,13 @@ def main(argv=None) -> None:
         run("single", section_single, [5_000, 200_000], 5, [np.float32, np.float64])
         g16 = [("gaussian", 16, "vmap"), ("gaussian", 16, "lax.map"), ("gaussian", 16, "sorted")]
         plan = {
-            "float32": ([*g16, ("wendland_c4", 16, "vmap"), ("wendland_c4", 16, "sorted")], []),
+            "float32": ([*g16, ("wendland_c4", 16, "vmap"), ("wendland_c4", 16, "sorted_dense"),
+                         ("wendland_c4", 16, "sorted")], []),
             "float64": ([("gaussian", 16, "vmap"), ("gaussian", 16, "sorted")], []),
         }  # fmt: skip
+        if args.wendland_only:
+            w16 = [("wendland_c4", 16, "sorted_dense"), ("wendland_c4", 16, "sorted")]
+            plan = {"float32": (w16, [])}
         run("batched", section_batched, N_BATCH, 5_000, 250, 50, 2, plan)
         run("rate", section_rate, 200_000, [np.float32, np.float64])
         run("first", section_first_call, ["float32", "float64"])

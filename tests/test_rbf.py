@@ -625,3 +625,132 @@ def test_evaluate_batch_errors(noisy):
         rbf.evaluate_batch(models, x, chunk_size=-1)
     with pytest.raises(ValueError, match=r"`xq` should have shape \(2, m, 2\)"):
         rbf.evaluate_batch(models, np.zeros((3, 5, 2)))
+
+
+# ----------------------------------------------------------------------------- sparse compact
+
+
+def _np_model_eval(name, model, xq):
+    """Independent dense NumPy evaluation of a fitted model: Σ_l H_l(xq) W_l + ȳ."""
+    c = np.asarray(model.centres, float) - np.asarray(model.x_shift, float)
+    z = np.asarray(xq, float) - np.asarray(model.x_shift, float)
+    w = np.where(np.asarray(model.mask)[None, :, None], np.asarray(model.weights, float), 0.0)
+    out = sum(
+        np_design(name, z, c, np.asarray(model.radii[lv], float)) @ w[lv]
+        for lv in range(w.shape[0])
+    )
+    return out + np.asarray(model.y_shift, float)
+
+
+def _compact_problem(dtype, n=150, m=700, seed=31):
+    rng = np.random.default_rng(seed)
+    x = rng.uniform(size=(n, 2)).astype(dtype)
+    y = np.stack([franke(x[:, 0], x[:, 1]), np.sin(3 * x[:, 1])], axis=1).astype(dtype)
+    xq = rng.uniform(-0.1, 1.1, size=(m, 2)).astype(dtype)
+    return x, y, xq
+
+
+@pytest.mark.parametrize("name", ["wendland_c0", "wendland_c2", "wendland_c4"])
+@pytest.mark.parametrize("dtype, atol", [(np.float32, 2e-5), (np.float64, 1e-12)])
+def test_sparse_compact_evaluation_equals_dense_and_numpy(name, dtype, atol):
+    x, y, xq = _compact_problem(dtype)
+    model = rbf.fit_multilevel(x, y, kernel=name)
+    assert model.num_levels >= 4  # narrow levels exist, where the lists are used
+    sparse = model(xq)  # compact kernel: sparse by default
+    dense = model(xq, sparse=False)
+    assert sparse.dtype == dense.dtype == dtype
+    scale = np.abs(np.asarray(dense)).max()
+    np.testing.assert_allclose(np.asarray(sparse), np.asarray(dense), rtol=0, atol=atol * scale)
+    ref = _np_model_eval(name, model, xq)
+    np.testing.assert_allclose(np.asarray(sparse), ref, rtol=0, atol=atol * scale)
+    odd = model(xq[:101], chunk_size=16, neighbours=5)  # padded last chunk, short lists
+    np.testing.assert_allclose(np.asarray(odd), ref[:101], rtol=0, atol=atol * scale)
+
+
+class _LeakyCompact(rbf.AbstractKernel):
+    """Claims compact support but does not vanish outside it: the sparse path then gives a
+    different answer from the dense one, which shows which path ran."""
+
+    compact = True
+
+    def __call__(self, r, radius):
+        q = r / radius
+        return np.float32(0.01) + jnp.maximum(1.0 - q, 0.0) ** 4 * (4.0 * q + 1.0)
+
+
+def test_sparse_lists_are_used_and_overflow_falls_back_to_dense():
+    x, y, xq = _compact_problem(np.float64)
+    model = rbf.fit_multilevel(x, y, kernel=rbf.WendlandC2(), max_levels=8)
+    # Unit weights at every level, so that each dropped (leaking) pair shows by 0.01.
+    leaky = eqx.tree_at(
+        lambda m: (m.kernel, m.weights, m.active),
+        model,
+        (_LeakyCompact(), jnp.ones_like(model.weights), jnp.ones_like(model.active)),
+    )
+    dense = np.asarray(leaky(xq, sparse=False))
+    # Narrow levels use the lists: the leak outside the support is dropped there.
+    assert np.abs(np.asarray(leaky(xq)) - dense).max() > 1e-3
+    # One chunk holding every query: its box contains the centres, every list overflows and
+    # every level falls back to dense evaluation, which keeps every neighbour.
+    np.testing.assert_allclose(np.asarray(leaky(xq, chunk_size=len(xq))), dense, rtol=0, atol=1e-12)
+    # Lists as wide as the network: sparse is pointless and the dense path runs.
+    np.testing.assert_allclose(np.asarray(leaky(xq, neighbours=len(x))), dense, rtol=0, atol=1e-12)
+    # A global kernel has no support radius: `sparse=True` evaluates it densely.
+    gauss = rbf.fit_multilevel(x, y, max_levels=4)
+    np.testing.assert_array_equal(
+        np.asarray(gauss(xq, sparse=True)), np.asarray(gauss(xq, sparse=False))
+    )
+
+
+@pytest.mark.parametrize("dtype, atol", [(np.float32, 2e-5), (np.float64, 1e-12)])
+def test_sparse_under_vmap_with_masks_equals_dense(dtype, atol):
+    rng = np.random.default_rng(32)
+    B, n = 5, 90
+    x = rng.uniform(size=(B, n, 2)).astype(dtype)
+    y = np.sin((2 + np.arange(B))[:, None, None] * x[..., :1]).astype(dtype)
+    mask = np.ones((B, n), bool)
+    for b in range(B):
+        mask[b, n - 9 * b :] = False
+    x[~mask] = np.nan  # hidden rows may hold anything
+    xq = rng.uniform(size=(B, 300, 2)).astype(dtype)
+    fit = lambda a, c, mk: rbf.fit_multilevel(a, c, kernel="wendland_c4", mask=mk)
+    models = jax.vmap(fit)(x, y, mask)
+    dense = np.asarray(jax.vmap(lambda m, q: m(q, sparse=False))(models, xq))
+    sparse = np.asarray(jax.vmap(lambda m, q: m(q))(models, xq))
+    grouped = np.asarray(rbf.evaluate_batch(models, xq, group_size=2))
+    grouped_dense = np.asarray(rbf.evaluate_batch(models, xq, group_size=2, sparse=False))
+    scale = np.abs(dense).max()
+    for got in (sparse, grouped, grouped_dense):
+        np.testing.assert_allclose(got, dense, rtol=0, atol=atol * scale)
+    for b in (0, 4):  # and against an independent NumPy evaluation of each masked model
+        one = jax.tree.map(lambda a, b=b: a[b] if eqx.is_array(a) else a, models)
+        ref = _np_model_eval("wendland_c4", one, xq[b])
+        np.testing.assert_allclose(sparse[b], ref, rtol=0, atol=atol * scale)
+
+
+def test_sparse_option_errors(noisy):
+    x, y = noisy
+    model = rbf.fit_multilevel(x, y, kernel="wendland_c2", max_levels=2)
+    with pytest.raises(ValueError, match="`sparse` should be None, True or False"):
+        model(x, sparse="yes")
+    with pytest.raises(ValueError, match="`neighbours` should be ≥ 1"):
+        model(x, neighbours=0)
+    with pytest.raises(ValueError, match="`neighbours` should be a positive int"):
+        model(x, neighbours=2.5)
+    models = jax.vmap(lambda a, b: rbf.fit_multilevel(a, b, max_levels=2))(
+        np.stack([x, x]), np.stack([y, y])
+    )
+    with pytest.raises(ValueError, match="`neighbours` should be ≥ 1"):
+        rbf.evaluate_batch(models, x, neighbours=-3)
+
+
+@pytest.mark.parametrize("d", [1, 3])
+def test_sparse_equals_dense_in_other_dimensions(d):
+    rng = np.random.default_rng(33 + d)
+    x = rng.uniform(size=(120, d))
+    y = np.sin(3 * x[:, :1]) + x[:, -1:] ** 2
+    model = rbf.fit_multilevel(x, y, kernel="wendland_c2")
+    xq = rng.uniform(size=(257, d))
+    dense = np.asarray(model(xq, sparse=False))
+    np.testing.assert_allclose(np.asarray(model(xq, chunk_size=16)), dense, rtol=0, atol=1e-12)
+    assert model(np.zeros((0, d))).shape == (0, 1)

@@ -46,8 +46,10 @@ class AbstractKernel(eqx.Module):
     """A radial kernel h(r; ρ): distance ``r`` ≥ 0 and radius ``ρ`` > 0 → value.
 
     Subclasses implement ``__call__``; it must broadcast over arrays of ``r`` and ``radius``.
-    ``compact`` says whether h vanishes for r ≥ ρ (used only for documentation and
-    reporting, never to branch on values).
+    ``compact`` says whether h vanishes for r ≥ ρ. It is a class constant, so evaluation
+    branches on it statically (never on values): compact kernels are evaluated sparsely
+    from neighbour lists (see ``MultilevelRBF.__call__``). A user kernel that sets it must
+    really vanish for r ≥ ρ.
     """
 
     compact: ClassVar[bool] = False

@@ -36,6 +36,11 @@ __all__ = ["MultilevelRBF", "evaluate_batch", "fit_multilevel", "fit_ridge", "in
 # `jnp.exp` over as many elements, where 30,000-row chunks (2²¹ elements) took 3.3×.
 _CHUNK_ELEMENTS = 2**15
 _MIN_CHUNK_ROWS = 64
+# Width of the fixed neighbour lists of sparse (compact-kernel) evaluation.
+_DEFAULT_NEIGHBOURS = 24
+# Query rows per chunk of sparse evaluation: small, so that a chunk's bounding box (and so its
+# neighbour list) stays small.
+_SPARSE_CHUNK_ROWS = 128
 
 
 class MultilevelRBF(eqx.Module):
@@ -82,7 +87,12 @@ class MultilevelRBF(eqx.Module):
     tol: Float[Array, ""]
 
     def __call__(
-        self, xq: Float[ArrayLike, "m d"], *, chunk_size: int | None = None
+        self,
+        xq: Float[ArrayLike, "m d"],
+        *,
+        chunk_size: int | None = None,
+        sparse: bool | None = None,
+        neighbours: int = _DEFAULT_NEIGHBOURS,
     ) -> Float[Array, "m k"]:
         """Evaluate the network at query points ``xq`` (m, d) → (m, k).
 
@@ -91,8 +101,18 @@ class MultilevelRBF(eqx.Module):
         The squared distances of a chunk are computed once and shared by every level. Under
         ``vmap`` the chunk memory is multiplied by the batch size; for many models at once
         :func:`evaluate_batch` is faster.
+
+        For a compactly supported kernel (``kernel.compact``: the Wendland kernels) the
+        narrow levels are evaluated sparsely by default (``sparse=None``): each query keeps
+        its ``neighbours`` nearest centres in units of their level-0 radius (fixed-width
+        lists from one ``top_k`` per chunk), and a level whose support holds at most that
+        many centres around every query of the chunk sums over the list only. A level whose
+        support could hold more (the wide first levels, or a list that would overflow) is
+        evaluated densely, so no neighbour is ever dropped. ``sparse=False`` forces the
+        dense path everywhere; ``sparse=True`` asks for it with a global kernel too (which
+        then always falls back to dense, since a global kernel has no support radius).
         """
-        return evaluate(self, xq, chunk_size=chunk_size)
+        return evaluate(self, xq, chunk_size=chunk_size, sparse=sparse, neighbours=neighbours)
 
     @property
     def num_levels(self) -> int:
@@ -100,10 +120,33 @@ class MultilevelRBF(eqx.Module):
         return int(self.n_levels)
 
 
+def _check_sparse(sparse, neighbours):
+    if sparse is not None and not isinstance(sparse, bool):
+        raise ValueError(f"`sparse` should be None, True or False, got {sparse!r}")
+    if not isinstance(neighbours, int | np.integer) or isinstance(neighbours, bool):
+        raise ValueError(f"`neighbours` should be a positive int, got {neighbours!r}")
+    if neighbours < 1:
+        raise ValueError(f"`neighbours` should be ≥ 1, got {neighbours}")
+    return int(neighbours)
+
+
+def _use_sparse(kernel, n, sparse, neighbours) -> bool:
+    """Static choice of the sparse path: a compact kernel, and lists shorter than n."""
+    if sparse is False:
+        return False
+    return bool(getattr(kernel, "compact", False)) and neighbours < n
+
+
 def evaluate(
-    model: MultilevelRBF, xq: Float[ArrayLike, "m d"], *, chunk_size: int | None = None
+    model: MultilevelRBF,
+    xq: Float[ArrayLike, "m d"],
+    *,
+    chunk_size: int | None = None,
+    sparse: bool | None = None,
+    neighbours: int = _DEFAULT_NEIGHBOURS,
 ) -> Float[Array, "m k"]:
     """Chunked evaluation of a :class:`MultilevelRBF`; see ``MultilevelRBF.__call__``."""
+    neighbours = _check_sparse(sparse, neighbours)
     d = model.centres.shape[1]
     xq = jnp.asarray(xq)
     if xq.ndim == 1 and d == 1:
@@ -115,46 +158,120 @@ def evaluate(
     xq = xq.astype(jnp.result_type(xq.dtype, model.centres.dtype))
     if chunk_size is not None and (not isinstance(chunk_size, int) or chunk_size < 1):
         raise ValueError(f"`chunk_size` should be a positive int, got {chunk_size!r}")
-    return _evaluate(model, xq, chunk_size)
+    n = model.centres.shape[0]
+    width = neighbours if _use_sparse(model.kernel, n, sparse, neighbours) else 0
+    return _evaluate(model, xq, chunk_size, width)
 
 
 @eqx.filter_jit
-def _evaluate(model: MultilevelRBF, xq, chunk_size):
+def _evaluate(model: MultilevelRBF, xq, chunk_size, width=0):
     xq = eqx.error_if(xq, ~jnp.all(jnp.isfinite(xq)), "`xq` contains NaN or inf")
     m = xq.shape[0]
     n = model.centres.shape[0]
-    rows = chunk_size or max(_MIN_CHUNK_ROWS, _CHUNK_ELEMENTS // max(n, 1))
+    if width:
+        rows = chunk_size or _SPARSE_CHUNK_ROWS
+    else:
+        rows = chunk_size or max(_MIN_CHUNK_ROWS, _CHUNK_ELEMENTS // max(n, 1))
     rows = min(rows, m) if m > 0 else 1
     z = xq - model.x_shift
-    centres = model.centres - model.x_shift
+    centres = (model.centres - model.x_shift).astype(z.dtype)
     weights = jnp.where(model.mask[None, :, None], model.weights, 0.0).astype(z.dtype)
+    all_radii = model.radii.astype(z.dtype)
+    k = weights.shape[2]
 
-    def one_chunk(zc):
-        r2 = squared_distances(zc, centres.astype(z.dtype))
+    def dense_level(r2, radii, w):
+        return model.kernel.of_squared(r2, radii[None, :]).astype(z.dtype) @ w
+
+    def skip_or(active, compute, rows_here):
+        # `unvmap_any`: under vmap a level is skipped only when it is inactive in every
+        # problem of the batch (a batched predicate would turn the cond into a select and
+        # compute every level); inactive problems have zero weights there anyway.
+        return jax.lax.cond(unvmap_any(active), compute, lambda: jnp.zeros((rows_here, k), z.dtype))
+
+    def dense_chunk(zc):
+        r2 = squared_distances(zc, centres)
 
         def level(acc, lv):
             radii, w, active = lv
-            # `unvmap_any`: under vmap a level is skipped only when it is inactive in every
-            # problem of the batch (a batched predicate would turn the cond into a select and
-            # compute every level); inactive problems have zero weights there anyway.
-            contrib = jax.lax.cond(
-                unvmap_any(active),
-                lambda: model.kernel.of_squared(r2, radii[None, :]).astype(z.dtype) @ w,
-                lambda: jnp.zeros((zc.shape[0], w.shape[1]), z.dtype),
-            )
-            return acc + contrib, None
+            return acc + skip_or(active, lambda: dense_level(r2, radii, w), zc.shape[0]), None
 
-        acc0 = jnp.zeros((zc.shape[0], weights.shape[2]), z.dtype)
-        out, _ = jax.lax.scan(level, acc0, (model.radii.astype(z.dtype), weights, model.active))
+        acc0 = jnp.zeros((zc.shape[0], k), z.dtype)
+        out, _ = jax.lax.scan(level, acc0, (all_radii, weights, model.active))
         return out
 
-    if m <= rows:
-        out = one_chunk(z)
+    if width and m > 0:
+        # Blocked neighbour lists. Queries are sorted along a coarse cell grid so that a
+        # chunk is spatially compact; each chunk keeps the `width` centres nearest to its
+        # bounding box in units of their level-0 radius (q_j = dist(box, c_j)/ρ_0j, one
+        # top_k over n per chunk). Centre j reaches a query of the box at level l only if
+        # q_j < ρ_lj/ρ_0j ≤ S_l, so when the (width+1)-th smallest q² of the chunk is ≥ S_l²
+        # the list holds every centre of that level's support and the rest contribute
+        # exactly 0; otherwise (overflow) the level is evaluated densely.
+        inv_r0sq = jnp.where(model.mask, 1.0 / (all_radii[0] * all_radii[0]), 0.0)
+        ratio = jnp.where(model.mask[None, :], all_radii / all_radii[0][None, :], 0.0)
+        reach_sq = jnp.max(ratio, axis=1) ** 2  # (L,) S_l²
+
+        def sparse_chunk(zc):
+            lo, hi = jnp.min(zc, axis=0), jnp.max(zc, axis=0)
+            gap = jnp.maximum(jnp.maximum(lo - centres, centres - hi), 0.0)
+            # Masked centres get q² = ∞ and never enter a list (their weights are 0 anyway).
+            q2 = jnp.where(model.mask, jnp.sum(gap * gap, axis=1) * inv_r0sq, jnp.inf)
+            neg, idx = jax.lax.top_k(-q2, width + 1)
+            fits = reach_sq <= -neg[width]
+            idx = idx[:width]
+            r2_list = squared_distances(zc, centres[idx])
+
+            def level(acc, lv):
+                radii, w, active, fit = lv
+
+                def compute():
+                    def sparse_level():
+                        h = model.kernel.of_squared(r2_list, radii[idx][None, :])
+                        return h.astype(z.dtype) @ w[idx]
+
+                    def dense():
+                        return dense_level(squared_distances(zc, centres), radii, w)
+
+                    # `unvmap_all`: sparse only when the list fits in every problem that is
+                    # vmapped together, so the cond never becomes a select.
+                    return jax.lax.cond(unvmap_all(fit), sparse_level, dense)
+
+                return acc + skip_or(active, compute, zc.shape[0]), None
+
+            acc0 = jnp.zeros((zc.shape[0], k), z.dtype)
+            out, _ = jax.lax.scan(level, acc0, (all_radii, weights, model.active, fits))
+            return out
+
+        lo, hi = jnp.min(z, axis=0), jnp.max(z, axis=0)
+        d = z.shape[1]
+        cells = max(1, int(np.ceil((max(m, 1) / rows) ** (1.0 / d))))
+        # Order along as many axes as an int32 key holds (the order only affects speed).
+        d_key = d
+        while d_key > 1 and cells**d_key > 2**30:
+            d_key -= 1
+        cell = jnp.clip(
+            jnp.floor((z - lo) / jnp.where(hi > lo, hi - lo, 1.0) * cells), 0, cells - 1
+        ).astype(jnp.int32)
+        key = jnp.zeros((m,), jnp.int32)
+        for axis in range(d_key):
+            # Boustrophedon order: consecutive cells are neighbours, so a chunk that spans
+            # two cells stays compact.
+            key = key * cells + jnp.where(key % 2 == 1, cells - 1 - cell[:, axis], cell[:, axis])
+        order = jnp.argsort(key)
+        zs = z[order]
+        n_chunks = -(-m // rows)
+        pad = n_chunks * rows - m
+        zp = jnp.concatenate([zs, jnp.broadcast_to(zs[-1:], (pad, d))], axis=0) if pad else zs
+        out = jax.lax.map(sparse_chunk, zp.reshape(n_chunks, rows, d))
+        out = out.reshape(n_chunks * rows, -1)[:m]
+        out = out[jnp.argsort(order)]
+    elif m <= rows:
+        out = dense_chunk(z)
     else:
         n_chunks = -(-m // rows)
         pad = n_chunks * rows - m
         zp = jnp.concatenate([z, jnp.zeros((pad, z.shape[1]), z.dtype)], axis=0)
-        out = jax.lax.map(one_chunk, zp.reshape(n_chunks, rows, z.shape[1]))
+        out = jax.lax.map(dense_chunk, zp.reshape(n_chunks, rows, z.shape[1]))
         out = out.reshape(n_chunks * rows, -1)[:m]
     return out + model.y_shift.astype(z.dtype)
 
@@ -165,6 +282,8 @@ def evaluate_batch(
     *,
     group_size: int = 16,
     chunk_size: int | None = None,
+    sparse: bool | None = None,
+    neighbours: int = _DEFAULT_NEIGHBOURS,
 ) -> Float[Array, "b m k"]:
     """Evaluate a batch of models (the result of ``jax.vmap(fit_multilevel)``) at their query
     points, each problem paying only for its own levels.
@@ -181,6 +300,8 @@ def evaluate_batch(
     xq : (b, m, d) query points per problem, or (m, d) shared by all.
     group_size : problems vmapped together (a static shape).
     chunk_size : query rows per chunk (default: about 2¹⁵ kernel values per group and chunk).
+    sparse, neighbours : sparse evaluation of compact kernels, as in ``MultilevelRBF.__call__``
+        (a level goes sparse for a group when it fits every query of every problem in it).
     """
     if not isinstance(models, MultilevelRBF) or models.centres.ndim != 3:
         raise ValueError(
@@ -191,6 +312,7 @@ def evaluate_batch(
         raise ValueError(f"`group_size` should be a positive int, got {group_size!r}")
     if chunk_size is not None and (not isinstance(chunk_size, int) or chunk_size < 1):
         raise ValueError(f"`chunk_size` should be a positive int, got {chunk_size!r}")
+    neighbours = _check_sparse(sparse, neighbours)
     b, n, d = models.centres.shape
     xq = jnp.asarray(xq)
     if not jnp.issubdtype(xq.dtype, jnp.floating):
@@ -201,12 +323,16 @@ def evaluate_batch(
         raise ValueError(f"`xq` should have shape ({b}, m, {d}) or (m, {d}), got {xq.shape}")
     xq = xq.astype(jnp.result_type(xq.dtype, models.centres.dtype))
     group = min(group_size, b)
-    rows = chunk_size or max(16, _CHUNK_ELEMENTS // (group * max(n, 1)))
-    return _evaluate_batch(models, xq, group, rows)
+    width = neighbours if _use_sparse(models.kernel, n, sparse, neighbours) else 0
+    if width:
+        rows = chunk_size or _SPARSE_CHUNK_ROWS
+    else:
+        rows = chunk_size or max(16, _CHUNK_ELEMENTS // (group * max(n, 1)))
+    return _evaluate_batch(models, xq, group, rows, width)
 
 
 @eqx.filter_jit
-def _evaluate_batch(models, xq, group, rows):
+def _evaluate_batch(models, xq, group, rows, width=0):
     b = xq.shape[0]
     order = jnp.argsort(models.n_levels, stable=True)
     n_groups = -(-b // group)
@@ -219,7 +345,7 @@ def _evaluate_batch(models, xq, group, rows):
     def one_group(args):
         arr, q = args
         batch = eqx.combine(arr, static)
-        return jax.vmap(lambda mdl, qq: _evaluate(mdl, qq, rows))(batch, q)
+        return jax.vmap(lambda mdl, qq: _evaluate(mdl, qq, rows, width))(batch, q)
 
     out = jax.lax.map(one_group, (jax.tree.map(grouped, arrays), grouped(xq)))
     out = out.reshape(n_groups * group, *out.shape[2:])[:b]
