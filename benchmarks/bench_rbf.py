@@ -372,6 +372,41 @@ def section_single(query_sizes, repeats, dtypes, results: dict) -> str:
     )
 
 
+def section_single_compact(query_sizes, repeats, results: dict) -> str:
+    """One 68-point warp, Wendland C4 float32: sparse against dense evaluation and SciPy."""
+    x, y = warp_problem(np.random.default_rng(1))
+    fx, fy = jnp.asarray(x, np.float32), jnp.asarray(y, np.float32)
+    rows = []
+    for m in query_sizes:
+        xq = np.random.default_rng(2).uniform(0.0, 1.0, (m, 2))
+        fq = jnp.asarray(xq, np.float32)
+        t_sp = {}
+        for sparse in (None, False):  # None here means `sparse=True`
+            fn = eqx.filter_jit(
+                lambda a, b, q, s=(sparse is None) or False: rbf.fit_multilevel(
+                    a, b, kernel="wendland_c4"
+                )(q, sparse=s)
+            )
+            compiled, _ = aot(fn, fx, fy, fq)
+            t_sp[sparse], _ = timed(lambda c=compiled, a=(fx, fy, fq): c(*a), repeats, False)
+        t_tps, _ = timed(lambda q=xq: scipy_fit_eval(x, y, q, "thin_plate_spline"), repeats)
+        t_g, _ = timed(lambda q=xq: scipy_fit_eval(x, y, q, "gaussian"), repeats)
+        best = min(t_tps, t_g)
+        results[f"compact_one_{m}"] = best / t_sp[None]
+        rows.append([f"{m:,}", fmt_t(t_sp[None]), fmt_t(t_sp[False]), fmt_t(t_tps), fmt_t(t_g),
+                     f"{best / t_sp[None]:.2f}×", f"{best / t_sp[False]:.2f}×"])  # fmt: skip
+    return "\n".join([
+        "## 2b. One 68-point warp, Wendland C4, float32: sparse against dense evaluation", "",
+        "As §2 (same problem, `eqx.filter_jit` of fit + evaluation, compiled ahead of time), "
+        "with `kernel=\"wendland_c4\"`; sparse is `sparse=True`, dense `sparse=False` (one model "
+        "with fewer than 256 centres is evaluated densely by default, from this table). "
+        "Times are \"median (fastest)\".", "",
+        table(["query points", "kabuki sparse fit + eval", "kabuki dense fit + eval",
+               "SciPy TPS fit + eval", "SciPy Gaussian fit + eval", "sparse vs faster SciPy",
+               "dense vs faster SciPy"], rows),
+    ])  # fmt: skip
+
+
 # ----------------------------------------------------------------------------- 3. batched
 
 
@@ -513,9 +548,10 @@ def section_batched(n_problems, n_query, chunk_size, batch_size, repeats, plan, 
         'fit is still one vmap over all). "computed" counts problems × queries × centres × '
         'the levels evaluated plus the fit\'s 2·n² kernel values per level; "needed" counts '
         "only each problem's own active levels (for the sparse rows it overstates the work: "
-        "narrow levels touch only the 24 listed centres). Wendland `vmap` and `evaluate_batch` "
-        "rows evaluate the narrow levels sparsely (the default for compact kernels); the "
-        "`sparse=False` row is the dense reference, side by side."
+        "narrow levels touch only the 24 listed centres). The Wendland `evaluate_batch` row "
+        "evaluates the narrow levels sparsely (its default for compact kernels); the `vmap` "
+        "row is dense (one model with < 256 centres is) and the `sparse=False` row is the "
+        "dense reference, side by side."
     )
     return "\n".join(
         [
@@ -768,9 +804,9 @@ def main(argv=None) -> None:
     parser.add_argument("--out", type=pathlib.Path, default=None,
                         help="Markdown file to update (default: RESULTS.md for a full run, "
                         "none for --quick)")  # fmt: skip
-    parser.add_argument("--sections", default="franke,single,batched,rate,first",
+    parser.add_argument("--sections", default="franke,single,single_compact,batched,rate,first",
                         help="comma-separated subset of "
-                        "franke,single,batched,rate,first")  # fmt: skip
+                        "franke,single,single_compact,batched,rate,first")  # fmt: skip
     parser.add_argument("--wendland-only", action="store_true",
                         help="batched section: only the SciPy loops and the float32 Wendland "
                         "C4 rows (dense vs sparse evaluation)")  # fmt: skip
@@ -803,6 +839,7 @@ def main(argv=None) -> None:
     else:
         run("franke", section_franke, [81, 289, 1089, 4225], ["gaussian", "wendland_c4"], args.big)
         run("single", section_single, [5_000, 200_000], 5, [np.float32, np.float64])
+        run("single_compact", section_single_compact, [5_000, 200_000], 5)
         g16 = [("gaussian", 16, "vmap"), ("gaussian", 16, "lax.map"), ("gaussian", 16, "sorted")]
         plan = {
             "float32": ([*g16, ("wendland_c4", 16, "vmap"), ("wendland_c4", 16, "sorted_dense"),

@@ -656,14 +656,16 @@ def test_sparse_compact_evaluation_equals_dense_and_numpy(name, dtype, atol):
     x, y, xq = _compact_problem(dtype)
     model = rbf.fit_multilevel(x, y, kernel=name)
     assert model.num_levels >= 4  # narrow levels exist, where the lists are used
-    sparse = model(xq)  # compact kernel: sparse by default
+    sparse = model(xq, sparse=True)
     dense = model(xq, sparse=False)
     assert sparse.dtype == dense.dtype == dtype
     scale = np.abs(np.asarray(dense)).max()
     np.testing.assert_allclose(np.asarray(sparse), np.asarray(dense), rtol=0, atol=atol * scale)
     ref = _np_model_eval(name, model, xq)
     np.testing.assert_allclose(np.asarray(sparse), ref, rtol=0, atol=atol * scale)
-    odd = model(xq[:101], chunk_size=16, neighbours=5)  # padded last chunk, short lists
+    odd = model(
+        xq[:101], chunk_size=16, neighbours=5, sparse=True
+    )  # padded last chunk, short lists
     np.testing.assert_allclose(np.asarray(odd), ref[:101], rtol=0, atol=atol * scale)
 
 
@@ -689,12 +691,18 @@ def test_sparse_lists_are_used_and_overflow_falls_back_to_dense():
     )
     dense = np.asarray(leaky(xq, sparse=False))
     # Narrow levels use the lists: the leak outside the support is dropped there.
-    assert np.abs(np.asarray(leaky(xq)) - dense).max() > 1e-3
+    assert np.abs(np.asarray(leaky(xq, sparse=True)) - dense).max() > 1e-3
+    # Automatic choice: one model with fewer than 256 centres is evaluated densely.
+    np.testing.assert_allclose(np.asarray(leaky(xq)), dense, rtol=0, atol=1e-12)
     # One chunk holding every query: its box contains the centres, every list overflows and
     # every level falls back to dense evaluation, which keeps every neighbour.
-    np.testing.assert_allclose(np.asarray(leaky(xq, chunk_size=len(xq))), dense, rtol=0, atol=1e-12)
+    np.testing.assert_allclose(
+        np.asarray(leaky(xq, chunk_size=len(xq), sparse=True)), dense, rtol=0, atol=1e-12
+    )
     # Lists as wide as the network: sparse is pointless and the dense path runs.
-    np.testing.assert_allclose(np.asarray(leaky(xq, neighbours=len(x))), dense, rtol=0, atol=1e-12)
+    np.testing.assert_allclose(
+        np.asarray(leaky(xq, neighbours=len(x), sparse=True)), dense, rtol=0, atol=1e-12
+    )
     # A global kernel has no support radius: `sparse=True` evaluates it densely.
     gauss = rbf.fit_multilevel(x, y, max_levels=4)
     np.testing.assert_array_equal(
@@ -716,7 +724,7 @@ def test_sparse_under_vmap_with_masks_equals_dense(dtype, atol):
     fit = lambda a, c, mk: rbf.fit_multilevel(a, c, kernel="wendland_c4", mask=mk)
     models = jax.vmap(fit)(x, y, mask)
     dense = np.asarray(jax.vmap(lambda m, q: m(q, sparse=False))(models, xq))
-    sparse = np.asarray(jax.vmap(lambda m, q: m(q))(models, xq))
+    sparse = np.asarray(jax.vmap(lambda m, q: m(q, sparse=True))(models, xq))
     grouped = np.asarray(rbf.evaluate_batch(models, xq, group_size=2))
     grouped_dense = np.asarray(rbf.evaluate_batch(models, xq, group_size=2, sparse=False))
     scale = np.abs(dense).max()
@@ -752,5 +760,7 @@ def test_sparse_equals_dense_in_other_dimensions(d):
     model = rbf.fit_multilevel(x, y, kernel="wendland_c2")
     xq = rng.uniform(size=(257, d))
     dense = np.asarray(model(xq, sparse=False))
-    np.testing.assert_allclose(np.asarray(model(xq, chunk_size=16)), dense, rtol=0, atol=1e-12)
+    np.testing.assert_allclose(
+        np.asarray(model(xq, chunk_size=16, sparse=True)), dense, rtol=0, atol=1e-12
+    )
     assert model(np.zeros((0, d))).shape == (0, 1)

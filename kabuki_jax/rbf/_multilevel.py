@@ -41,6 +41,12 @@ _DEFAULT_NEIGHBOURS = 24
 # Query rows per chunk of sparse evaluation: small, so that a chunk's bounding box (and so its
 # neighbour list) stays small.
 _SPARSE_CHUNK_ROWS = 128
+# One model evaluates sparsely by default only from this many centres: at 68 centres (one
+# face, 200,000 queries, float32) its per-chunk top_k made it 1.8× slower than dense
+# (benchmarks/RESULTS.md §2b), while grouped batches (`evaluate_batch`) gain 1.36×. 256 is
+# not a measured crossover: one ad-hoc float64 run at 1,089 centres and 20,000 queries gave
+# sparse 0.59 s against dense 0.67 s.
+_SPARSE_MIN_CENTRES = 256
 
 
 class MultilevelRBF(eqx.Module):
@@ -102,8 +108,10 @@ class MultilevelRBF(eqx.Module):
         ``vmap`` the chunk memory is multiplied by the batch size; for many models at once
         :func:`evaluate_batch` is faster.
 
-        For a compactly supported kernel (``kernel.compact``: the Wendland kernels) the
-        narrow levels are evaluated sparsely by default (``sparse=None``): each query keeps
+        For a compactly supported kernel (``kernel.compact``: the Wendland kernels) with at
+        least 256 centres the narrow levels are evaluated sparsely by default
+        (``sparse=None``; with fewer, dense is faster, see benchmarks/RESULTS.md §2b; under
+        :func:`evaluate_batch` compact kernels always go sparse by default): each query keeps
         its ``neighbours`` nearest centres in units of their level-0 radius (fixed-width
         lists from one ``top_k`` per chunk), and a level whose support holds at most that
         many centres around every query of the chunk sums over the list only. A level whose
@@ -130,9 +138,10 @@ def _check_sparse(sparse, neighbours):
     return int(neighbours)
 
 
-def _use_sparse(kernel, n, sparse, neighbours) -> bool:
-    """Static choice of the sparse path: a compact kernel, and lists shorter than n."""
-    if sparse is False:
+def _use_sparse(kernel, n, sparse, neighbours, min_centres=0) -> bool:
+    """Static choice of the sparse path: a compact kernel, lists shorter than n and, when
+    automatic (``sparse=None``), at least ``min_centres`` centres."""
+    if sparse is False or (sparse is None and n < min_centres):
         return False
     return bool(getattr(kernel, "compact", False)) and neighbours < n
 
@@ -159,7 +168,8 @@ def evaluate(
     if chunk_size is not None and (not isinstance(chunk_size, int) or chunk_size < 1):
         raise ValueError(f"`chunk_size` should be a positive int, got {chunk_size!r}")
     n = model.centres.shape[0]
-    width = neighbours if _use_sparse(model.kernel, n, sparse, neighbours) else 0
+    auto_min = _SPARSE_MIN_CENTRES
+    width = neighbours if _use_sparse(model.kernel, n, sparse, neighbours, auto_min) else 0
     return _evaluate(model, xq, chunk_size, width)
 
 
@@ -302,6 +312,7 @@ def evaluate_batch(
     chunk_size : query rows per chunk (default: about 2¹⁵ kernel values per group and chunk).
     sparse, neighbours : sparse evaluation of compact kernels, as in ``MultilevelRBF.__call__``
         (a level goes sparse for a group when it fits every query of every problem in it).
+        Here ``sparse=None`` means sparse for every compact kernel, whatever n.
     """
     if not isinstance(models, MultilevelRBF) or models.centres.ndim != 3:
         raise ValueError(
