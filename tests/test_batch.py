@@ -226,6 +226,10 @@ SHARDED = textwrap.dedent(
 )
 
 
+@pytest.mark.skip(
+    reason="issue 7 open: the two-host-device subprocess stalls (17 s of CPU in 10 min, seen "
+    "twice under pytest -n 2); sharding over devices is unverified"
+)
 def test_sharded_over_two_host_devices(collection, batch_items):
     # The float32 chunk of four, split over two (host) devices: each holds, and so computes,
     # half of the chunk, and the results are those of one device to float32 rounding.

@@ -200,12 +200,13 @@ def test_max_pixels_is_checked(value, match, tmp_path, capfd):
 
 
 def test_texture_size_1_is_refused_before_the_fit(tmp_path, capfd):
-    # It passed the command's check and failed in the texture code after the whole fit.
+    # It passed the command's check and failed in the texture code after the whole fit; the
+    # smallest size the settings accept reaches the fit.
     image = _blank_png(tmp_path)
     points = _points_text(tmp_path, "p.json", json.dumps({"points": FACE}))
     _, line = _run(capfd, _fit_argv(image, points, tmp_path, "--texture-size", "1"), tmp_path)
-    assert "be 0 (no texture) or at least 2, got 1" in line
-    reached, _ = _run(capfd, _fit_argv(image, points, tmp_path, "--texture-size", "2"), tmp_path)
+    assert "should lie in [16, 8192] texels (or be 0: no texture), got 1" in line
+    reached, _ = _run(capfd, _fit_argv(image, points, tmp_path, "--texture-size", "16"), tmp_path)
     assert reached
 
 

@@ -1106,7 +1106,7 @@ def _fit_sharaku(image, points):
     """The one call of the fitting API in these tests (the lead updates it at merge time)."""
     import kabuki_jax
 
-    return kabuki_jax.fit_drawing(image, points, texture_size=0)
+    return kabuki_jax.fit_drawing(image, points, texture=None)
 
 
 @pytest.mark.skipif(not (PRINT / "sharaku_oniji_met37358.jpg").exists(), reason="../shared absent")
