@@ -26,7 +26,8 @@ import numpy as np
 import optimistix as optx
 from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
-from .deform import Deformation, DeformationSettings, deform_arrays
+from ._blas import one_blas_thread
+from .deform import Deformation, DeformationSettings, constraint_count, deform_arrays
 from .face import FaceModel, load_head
 from .io import FeaturePoints, KabukiInputError
 from .pipeline import (
@@ -59,13 +60,20 @@ __all__ = ["DEFAULT_CHUNK", "BatchItem", "KabukiViewWarning", "fit_drawings", "i
 #: Drawings per compiled chunk by default: large enough to amortise the per-call overhead,
 #: small enough that a chunk's vertices (V × 3 per drawing) stay a few tens of MB.
 DEFAULT_CHUNK = 64
-# Padded number of feature points (all FDPs of the head plus room for extras): every drawing
-# of up to _BUCKET points shares one compilation.
-_BUCKET = 96
+# Padded sizes: the feature points and the RBF constraints of a chunk are padded up to a
+# multiple of _BUCKET, so drawings of similar size share one compilation while each level's
+# SVD (whose cost is the cube of the constraint count) is not paid for empty rows.
+_BUCKET = 32
+
+
+def _bucket(n: int) -> int:
+    return max(_BUCKET, -(-n // _BUCKET) * _BUCKET)
+
 
 # How often the batched program has been traced (a test proves that new settings values
 # reuse the compilation).
 TRACE_COUNT = 0
+GROUP = 64
 
 
 class KabukiViewWarning(UserWarning):
@@ -91,6 +99,7 @@ class _Geometry(eqx.Module):
     deformation: Deformation | None
     result: FitResult
     identity: IdentityFit | None = None
+    yaw_deg: jax.Array | None = None  # the kept pose's yaw (for the view warning)
 
 
 def _finite_tree(tree) -> jax.Array:
@@ -99,7 +108,18 @@ def _finite_tree(tree) -> jax.Array:
 
 
 def _one_drawing(
-    vertices, mirror, vidx, xy, mask, view, reg_arrays, deformation, solver, steps, prior=None
+    vertices,
+    mirror,
+    vidx,
+    xy,
+    mask,
+    view,
+    reg_arrays,
+    deformation,
+    solver,
+    steps,
+    constraints,
+    prior=None,
 ):
     """Registration, identity prior and deformation of one drawing, traced (the chunk vmaps
     it). ``prior`` is ``None`` or ``(shape_head, IdentitySettings, outline, outline_mask)``."""
@@ -136,13 +156,23 @@ def _one_drawing(
         )
         noise = idfit.noise_px
     if deformation is not None:
-        defm = deform_arrays(vertices, vidx, xy, mask, mirror, safe, deformation, noise_px=noise)
+        defm = deform_arrays(
+            vertices,
+            vidx,
+            xy,
+            mask,
+            mirror,
+            safe,
+            deformation,
+            noise_px=noise,
+            constraints=constraints,
+        )
         result = FitResult.where(
             (result == FitResult.successful) & ~_finite_tree(defm.vertices),
             FitResult.deformation_failed,
             result,
         )
-    return _Geometry(reg, defm, result, idfit)
+    return _Geometry(reg, defm, result, idfit, reg.pose.yaw_pitch_roll_deg()[0])
 
 
 def _identity_stage(reg, safe, vertices, vidx, xy, mask, result, prior):
@@ -204,46 +234,78 @@ def _frontal_pose(pose, xy, mask):
 
 @eqx.filter_jit
 def _geometry_chunk(
-    head_arrays, batched, reg_arrays, deformation, solver, steps, n_devices, prior=None
+    head_arrays,
+    batched,
+    reg_arrays,
+    deformation,
+    solver,
+    steps,
+    n_devices,
+    prior=None,
+    constraints=None,
+    group=None,
 ):
-    """One chunk: ``vmap`` of :func:`_one_drawing`, split over ``n_devices`` devices.
+    """One chunk of drawings, split over ``n_devices`` devices, ``group`` at a time on each.
 
-    The drawings' axis is sharded over a one-axis device mesh (``jax.sharding``); XLA's
-    partitioner then runs each device's rows there, and the head and settings are replicated.
+    The drawings' axis is sharded over a one-axis device mesh (``jax.sharding``): the rows
+    are reshaped to (devices, rows per device) and the device axis is vmapped, so XLA's
+    partitioner runs each device's rows there; the head and settings are replicated. On each
+    device the rows run ``group`` at a time (``jax.lax.map`` with ``batch_size``): a group is
+    vmapped, and the groups run one after another, so a group's solver loops and RBF levels
+    stop when that group is done rather than when the slowest drawing of the chunk is. On a
+    CPU ``group=1`` is fastest (batched small SVDs and QRs gain nothing there, and every
+    drawing stops at its own step and level); on a GPU the whole chunk is one group.
     """
     global TRACE_COUNT
     TRACE_COUNT += 1
     vertices, mirror = head_arrays
-    if n_devices > 1:
-        mesh = Mesh(np.asarray(jax.local_devices()[:n_devices]), ("batch",))
-        rows = NamedSharding(mesh, PartitionSpec("batch"))
-        batched = jax.lax.with_sharding_constraint(batched, rows)
     if prior is None:
-        out = jax.vmap(
-            lambda vidx, xy, mask, view: _one_drawing(
-                vertices, mirror, vidx, xy, mask, view, reg_arrays, deformation, solver, steps
-            )
-        )(*batched)
+        shared, per_row = None, batched
     else:  # (shape head, identity settings) shared; (outline, outline mask) per drawing
         sh, identity, outlines, outline_masks = prior
-        out = jax.vmap(
-            lambda vidx, xy, mask, view, ol, om: _one_drawing(
-                vertices,
-                mirror,
-                vidx,
-                xy,
-                mask,
-                view,
-                reg_arrays,
-                deformation,
-                solver,
-                steps,
-                (sh, identity, ol, om),
-            )
-        )(*batched, outlines, outline_masks)
-    if n_devices > 1:
-        out = jax.lax.with_sharding_constraint(out, rows)
-    return out
+        shared, per_row = (sh, identity), (*batched, outlines, outline_masks)
+
+    def one(row):
+        vidx, xy, mask, view, *outline = row
+        drawing_prior = None if shared is None else (*shared, *outline)
+        return _one_drawing(
+            vertices,
+            mirror,
+            vidx,
+            xy,
+            mask,
+            view,
+            reg_arrays,
+            deformation,
+            solver,
+            steps,
+            constraints,
+            drawing_prior,
+        )
+
+    rows = per_row[0].shape[0]
+    per_device = rows // n_devices
+    group = per_device if group is None else max(1, min(group, per_device))
+
+    def local(block):
+        if group >= per_device:
+            return jax.vmap(one)(block)
+        return jax.lax.map(one, block, batch_size=group)
+
+    if n_devices == 1:
+        return local(per_row)
+    mesh = Mesh(np.asarray(jax.local_devices()[:n_devices]), ("batch",))
+    spec = NamedSharding(mesh, PartitionSpec("batch"))
+    split = jax.tree.map(lambda a: a.reshape(n_devices, per_device, *a.shape[1:]), per_row)
+    split = jax.lax.with_sharding_constraint(split, spec)
+    out = jax.lax.with_sharding_constraint(jax.vmap(local)(split), spec)
+    return jax.tree.map(lambda a: a.reshape(rows, *a.shape[2:]), out)
+
+
+def default_group() -> int | None:
+    """Drawings vmapped together on each device: 1 on a CPU, the whole chunk elsewhere
+    (``None``). See :func:`_geometry_chunk`."""
+    return 1 if jax.default_backend() == "cpu" else None
 
 
 class _Prepared(NamedTuple):
@@ -254,6 +316,12 @@ class _Prepared(NamedTuple):
     vertex_index: np.ndarray
     xy: np.ndarray
     kumadori: KumadoriInput | None
+    constraints: int
+
+    @property
+    def key(self) -> tuple[int, int]:
+        """The shape bucket: padded point and constraint counts."""
+        return _bucket(len(self.names)), _bucket(self.constraints)
 
 
 def _prepare(index, image, points, head, kumadori) -> _Prepared:
@@ -269,7 +337,8 @@ def _prepare(index, image, points, head, kumadori) -> _Prepared:
             f"`kumadori` should be a KumadoriInput, not {type(kumadori).__name__}"
         )
     names, vidx, xy = resolve_points(head, points, size)
-    return _Prepared(index, image, points, names, vidx, xy, kumadori)
+    constraints = constraint_count(head.vertices, head.mirror, vidx)
+    return _Prepared(index, image, points, names, vidx, xy, kumadori, constraints)
 
 
 def _n_devices(chunk: int, devices: int | None) -> int:
@@ -283,8 +352,7 @@ def _n_devices(chunk: int, devices: int | None) -> int:
 
 def _stack(items: Sequence[_Prepared], rows: int, dtype) -> tuple[np.ndarray, ...]:
     """Padded, masked arrays for a chunk of ``rows`` drawings (the last ones repeat item 0)."""
-    n_max = max(len(it.names) for it in items)
-    n_pad = max(_BUCKET, -(-n_max // 32) * 32)
+    n_pad = items[0].key[0]
     vidx = np.zeros((rows, n_pad), np.int32)
     xy = np.zeros((rows, n_pad, 2), dtype)
     mask = np.zeros((rows, n_pad), bool)
@@ -378,7 +446,7 @@ def _item_fit(
         vertices = np.asarray(idfit.vertices, np.float64)
     else:
         vertices = np.asarray(head.vertices, np.float64)
-    yaw = float(np.asarray(reg.pose.yaw_pitch_roll_deg())[0])
+    yaw = float(one.yaw_deg)
     status = result_name(one.result)
     message = result_message(one.result)
     if status == "registration_failed":
@@ -464,81 +532,111 @@ def iter_fit_drawings(
         jnp.asarray(np.asarray(head.vertices, np.float64), dtype),
         jnp.asarray(head.mirror),
     )
-    def_settings = deformation
     # The head's identity modes as arrays, built once per call (outside the compiled program).
     shape = None if identity is None else shape_head(head, identity.num_modes, dtype)
 
-    for start in range(0, total, chunk):
-        stop = min(start + chunk, total)
-        ready: list[_Prepared] = []
-        failed: dict[int, str] = {}
-        for i in range(start, stop):
-            try:
-                ready.append(
-                    _prepare(
-                        i,
-                        None if images is None else images[i],
-                        points[i],
-                        head,
-                        None if kumadori is None else kumadori[i],
-                    )
+    def fit_chunk(ready: list[_Prepared]) -> dict[int, BatchItem]:
+        """Fit one chunk of drawings of one shape bucket; their items by index."""
+        if len(ready) == 1:
+            n_pts = len(ready[0].names)
+            say(
+                f"registering the head to {n_pts} points"
+                + (
+                    ""
+                    if deformation is None
+                    else " and deforming it with a multilevel RBF "
+                    f"(up to {deformation.max_levels} levels)"
                 )
-            except KabukiInputError as err:
-                if throw:
-                    raise
-                failed[i] = str(err).splitlines()[0] if str(err) else type(err).__name__
-        geometry = None
-        seconds = 0.0
-        if ready:
+            )
+        else:
             what = "registering and deforming" if deformation is not None else "registering"
-            if len(ready) == 1:
-                n_pts = len(ready[0].names)
-                say(
-                    f"registering the head to {n_pts} points"
-                    + (
-                        ""
-                        if deformation is None
-                        else " and deforming it with a multilevel RBF "
-                        f"(up to {deformation.max_levels} levels)"
-                    )
-                )
-            else:
-                say(f"{what} {len(ready)} drawings")
-            t0 = time.perf_counter()
-            vidx, xy, mask, view = _stack(ready, rows, dtype)
-            prior = None
-            if identity is not None:
-                ol, om = _stack_outlines(ready, rows, dtype)
-                prior = (shape, identity, jnp.asarray(ol), jnp.asarray(om))
+            say(f"{what} {len(ready)} drawings")
+        t0 = time.perf_counter()
+        vidx, xy, mask, view = _stack(ready, rows, dtype)
+        prior = None
+        if identity is not None:
+            ol, om = _stack_outlines(ready, rows, dtype)
+            prior = (shape, identity, jnp.asarray(ol), jnp.asarray(om))
+        with one_blas_thread():
             geometry = _geometry_chunk(
                 head_arrays,
                 (jnp.asarray(vidx), jnp.asarray(xy), jnp.asarray(mask), jnp.asarray(view)),
                 reg_arrays,
-                def_settings,
+                deformation,
                 solver,
                 steps,
                 n_dev,
                 prior,
+                ready[0].key[1],
+                default_group(),
             )
             geometry = jax.device_get(geometry)
-            seconds = (time.perf_counter() - t0) / len(ready)
-        row_of = {it.index: r for r, it in enumerate(ready)}
-        for i in range(start, stop):
-            if i in failed:
-                yield BatchItem(i, "invalid_input", failed[i], None)
-                continue
-            it = ready[row_of[i]]
-            fit = _item_fit(
-                it, geometry, row_of[i], head, registration, deformation, seconds, identity
-            )
+        seconds = (time.perf_counter() - t0) / len(ready)
+        out = {}
+        for row, it in enumerate(ready):
+            fit = _item_fit(it, geometry, row, head, registration, deformation, seconds, identity)
             if fit.status != "successful" and throw:
                 raise FitError(f"{it.points.source}: {fit.message}", fit.result)
+            out[it.index] = fit
+        return out
+
+    # Drawings are fitted in chunks of one shape bucket (padded point and constraint counts,
+    # `_Prepared.key`), so a drawing's numbers do not depend on the others in its chunk. A
+    # bucket's chunk runs when it is full, or early when the drawing it holds is the next to
+    # be yielded and `window` drawings wait: memory stays that of a few chunks.
+    window = 4 * chunk
+    pending: dict[tuple[int, int], list[_Prepared]] = {}
+    done: dict[int, FaceFit | str] = {}
+    waiting = 0
+    next_out = 0
+
+    def emit() -> Iterator[BatchItem]:
+        nonlocal next_out
+        while next_out in done:
+            i = next_out
+            fit = done.pop(i)
+            next_out += 1
+            if isinstance(fit, str):
+                yield BatchItem(i, "invalid_input", fit, None)
+                continue
             if warn:
                 for text in fit.warnings:
-                    warnings.warn(f"{it.points.source}: {text}", KabukiViewWarning, stacklevel=3)
+                    warnings.warn(f"{fit.points.source}: {text}", KabukiViewWarning, stacklevel=4)
             if fit.status == "successful":
-                fit = bake_texture(fit, texture, it.kumadori, say)
+                fit = bake_texture(fit, texture, kumadori_of.pop(i, None), say)
             yield BatchItem(i, fit.status, fit.message, fit)
+
+    kumadori_of: dict[int, KumadoriInput] = {}
+    for i in range(total + 1):
+        if i < total:
+            try:
+                it = _prepare(
+                    i,
+                    None if images is None else images[i],
+                    points[i],
+                    head,
+                    None if kumadori is None else kumadori[i],
+                )
+            except KabukiInputError as err:
+                if throw:
+                    raise
+                done[i] = str(err).splitlines()[0] if str(err) else type(err).__name__
+            else:
+                if it.kumadori is not None:
+                    kumadori_of[i] = it.kumadori
+                pending.setdefault(it.key, []).append(it)
+                waiting += 1
+                if len(pending[it.key]) == chunk:
+                    ready = pending.pop(it.key)
+                    waiting -= len(ready)
+                    done.update(fit_chunk(ready))
+        # Run early what blocks the output: at the end, or when too many drawings wait.
+        while pending and (i == total or waiting >= window):
+            key = min(pending, key=lambda k: pending[k][0].index)
+            ready = pending.pop(key)
+            waiting -= len(ready)
+            done.update(fit_chunk(ready))
+        yield from emit()
 
 
 def fit_drawings(

@@ -41,6 +41,7 @@ __all__ = [
     "MAX_LEVELS",
     "Deformation",
     "DeformationSettings",
+    "constraint_count",
     "deform_arrays",
     "unproject_at_depth",
 ]
@@ -248,6 +249,7 @@ def deform_arrays(
     settings: DeformationSettings | None = None,
     *,
     noise_px: Float[ArrayLike, ""] | None = None,
+    constraints: int | None = None,
 ) -> Deformation:
     """Deform ``vertices`` so that the masked-in feature vertices project onto ``image_points``.
 
@@ -265,6 +267,12 @@ def deform_arrays(
     settings : the :class:`DeformationSettings` (default ``DeformationSettings()``).
     noise_px : the identity prior's point noise (pixels), when it ran: with
         ``settings.stereo`` ``None`` it switches the symmetry-stereo targets on.
+    constraints : how many constraint rows the RBF fit holds (a static size, default
+        ``2n``: every given point and a mirrored partner for each). The used constraints are
+        moved to the front and the rest dropped, so a fit of 40 constraints padded for 96
+        points factorises 48 × 48 designs instead of 192 × 192 (each level's SVD costs the
+        cube). :func:`constraint_count` gives the number a drawing needs; if more are used
+        than fit, the deformation is NaN (and a batch reports it as failed).
     """
     settings = DeformationSettings() if settings is None else settings
     dtype = vertices.dtype
@@ -288,7 +296,33 @@ def deform_arrays(
     centres = jnp.concatenate([p, pm], axis=0)
     targets = jnp.concatenate([D, D * jnp.asarray(_MIRROR, dtype)], axis=0)
     cmask = jnp.concatenate([mask, mirrored_mask])
+    if constraints is not None and constraints < cmask.shape[0]:
+        # Used rows first (stable, so given points keep their order), then a fixed size.
+        order = jnp.argsort(~cmask, stable=True)[:constraints]
+        overflow = jnp.sum(cmask) > constraints
+        centres, targets, cmask = centres[order], targets[order], cmask[order]
+        targets = jnp.where(overflow, jnp.nan, targets)
     return _fit_and_apply(vertices, vertex_index, q, mask, pose, settings, centres, targets, cmask)
+
+
+def constraint_count(
+    vertices: np.ndarray, mirror: np.ndarray, vertex_index: np.ndarray, symmetric: bool = True
+) -> int:
+    """The number of RBF constraints :func:`deform_arrays` uses for these given points (host
+    side, NumPy): each given point, plus the mirrored partner of each given point whose
+    partner is not given and which is not on the symmetry plane (with ``symmetric``)."""
+    vertices = np.asarray(vertices)
+    vertex_index = np.asarray(vertex_index)
+    n = len(vertex_index)
+    if not symmetric or n == 0:
+        return n
+    p = vertices[vertex_index]
+    pm = vertices[np.asarray(mirror)[vertex_index]]
+    on_plane = np.all(pm == p, axis=1)
+    # Positions, not indices, as in deform_arrays (UV seams split a vertex into copies).
+    same = np.all(pm[:, None, :] == p[None, :, :], axis=-1)
+    partner_given = np.any(same, axis=1)
+    return n + int(np.sum(~partner_given & ~on_plane))
 
 
 def _stereo_displacements(p, q, mask, vertices, vertex_index, mirror, pose, symmetric, noise_px):

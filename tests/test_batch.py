@@ -88,12 +88,10 @@ def test_a_drawings_fit_does_not_depend_on_its_batch(collection, batch_items):
 
 
 def test_batch_equals_a_loop_of_fit_drawing_float32(collection, batch_items):
-    # fit_drawing is the batch of one. A program compiled for one drawing rounds differently
-    # from one compiled for four (XLA vectorises the reductions over the batch), so the poses
-    # differ by about one float32 ulp (3e-5 px at 300 px), which the RBF's wide levels carry
-    # to the hidden side of the head (0.2 px seen at the back of a 35° view); the solver may
-    # stop one step apart within its sqrt(eps) tolerance (2e-4 px seen in the registration
-    # errors). The 1e-5 px equality holds between programs of one chunk size (test above).
+    # fit_drawing is the batch of one. On a CPU each drawing of a chunk runs unbatched
+    # (`default_group() == 1`) in a program whose shapes depend only on the drawing's own
+    # bucket (padded point and constraint counts), so the loop and the batch agree to the
+    # last bit; the issue asks for 1e-5 px in float32.
     for points, item in zip(collection, batch_items, strict=True):
         single = kj.fit_drawing(None, points, texture=None, dtype=F32, throw=False)
         if item.fit is None:
@@ -101,12 +99,9 @@ def test_batch_equals_a_loop_of_fit_drawing_float32(collection, batch_items):
             continue
         assert item.status == single.status
         np.testing.assert_allclose(
-            item.fit.registration.errors, single.registration.errors, atol=1e-3
+            item.fit.registration.errors, single.registration.errors, atol=1e-5
         )
-        given = item.fit.vertex_index
-        a, b = _pixels(item.fit, item.fit.vertices[given]), _pixels(single, single.vertices[given])
-        assert np.abs(a - b).max() <= 1e-3
-        assert np.abs(_pixels(item.fit) - _pixels(single)).max() <= 0.5
+        assert np.abs(_pixels(item.fit) - _pixels(single)).max() <= 1e-5
 
 
 def test_bad_drawings_get_a_status_and_do_not_stop_the_batch(batch_items, collection):
@@ -226,10 +221,6 @@ SHARDED = textwrap.dedent(
 )
 
 
-@pytest.mark.skip(
-    reason="issue 7 open: the two-host-device subprocess stalls (17 s of CPU in 10 min, seen "
-    "twice under pytest -n 2); sharding over devices is unverified"
-)
 def test_sharded_over_two_host_devices(collection, batch_items):
     # The float32 chunk of four, split over two (host) devices: each holds, and so computes,
     # half of the chunk, and the results are those of one device to float32 rounding.
@@ -244,7 +235,8 @@ def test_sharded_over_two_host_devices(collection, batch_items):
     assert proc.returncode == 0, proc.stderr[-3000:]
     out = json.loads(proc.stdout.strip().splitlines()[-1])
     assert out["status"] == ["successful"] * 3
-    assert out["shards"] == [[2, 2]]
+    # One chunk per shape bucket, each split two and two over the devices.
+    assert out["shards"] and all(sh == [2, 2] for sh in out["shards"])
     for k, i in enumerate(good):
         fit = batch_items[i].fit
         np.testing.assert_allclose(out["errors"][k], fit.registration.errors, atol=1e-3)

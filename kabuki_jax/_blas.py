@@ -1,0 +1,36 @@
+"""One BLAS/LAPACK thread while a compiled fit runs.
+
+XLA runs its CPU linear algebra (each level's SVD, the registration's QR) through the
+OpenBLAS that SciPy ships, and calls it from its own worker threads. OpenBLAS then starts
+threads of its own that spin while they wait. On a machine whose cores are busy (a notebook
+beside a test suite, a batch beside another batch) those spinning threads take turns with
+XLA's, and one fit of a drawing took 1.4 s instead of 60 ms (measured on the 2-core
+development machine at load 4; benchmarks/RESULTS_batch.md). The matrices are small (the
+constraints of one drawing), so one BLAS thread loses nothing, and XLA keeps every core busy
+with its own threads.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import functools
+from collections.abc import Iterator
+
+__all__ = ["one_blas_thread"]
+
+
+@functools.cache
+def _controller():
+    # XLA loads SciPy's LAPACK at its first linear-algebra lowering; load it now so that the
+    # controller sees it even when the block is the process's first fit.
+    import scipy.linalg.cython_lapack  # noqa: F401
+    from threadpoolctl import ThreadpoolController
+
+    return ThreadpoolController()
+
+
+@contextlib.contextmanager
+def one_blas_thread() -> Iterator[None]:
+    """Limit every loaded BLAS library to one thread inside the block, then restore it."""
+    with _controller().limit(limits=1, user_api="blas"):
+        yield
