@@ -49,7 +49,7 @@ def shape_head(
     dtype=None,
     *,
     symmetric: bool = False,
-    contour: Bool | None = None,
+    contour: Bool[np.ndarray, " V"] | None = None,
 ) -> ShapeHead:
     """:class:`ShapeHead` of ``head`` with its first ``num_modes`` identity modes (default all).
 
