@@ -244,6 +244,7 @@ def _geometry_chunk(
     prior=None,
     constraints=None,
     group=None,
+    live=None,
 ):
     """One chunk of drawings, split over ``n_devices`` devices, ``group`` at a time on each.
 
@@ -255,18 +256,27 @@ def _geometry_chunk(
     stop when that group is done rather than when the slowest drawing of the chunk is. On a
     CPU ``group=1`` is fastest (batched small SVDs and QRs gain nothing there, and every
     drawing stops at its own step and level); on a GPU the whole chunk is one group.
+    ``live`` (rows,) marks the rows that hold drawings: the padding rows of a part-filled
+    chunk are skipped where the rows run one at a time (under ``vmap`` they are computed).
     """
     global TRACE_COUNT
     TRACE_COUNT += 1
     vertices, mirror = head_arrays
+    if live is None:
+        live = jnp.ones(batched[0].shape[0], bool)
     if prior is None:
-        shared, per_row = None, batched
+        shared, per_row = None, (*batched, live)
     else:  # (shape head, identity settings) shared; (outline, outline mask) per drawing
         sh, identity, outlines, outline_masks = prior
-        shared, per_row = (sh, identity), (*batched, outlines, outline_masks)
+        shared, per_row = (sh, identity), (*batched, live, outlines, outline_masks)
 
     def one(row):
-        vidx, xy, mask, view, *outline = row
+        *inputs, is_live = row[:5]
+        out = jax.eval_shape(fit, *inputs, *row[5:])
+        skipped = jax.tree.map(lambda a: jnp.zeros(a.shape, a.dtype), out)
+        return jax.lax.cond(is_live, fit, lambda *_: skipped, *inputs, *row[5:])
+
+    def fit(vidx, xy, mask, view, *outline):
         drawing_prior = None if shared is None else (*shared, *outline)
         return _one_drawing(
             vertices,
@@ -319,9 +329,10 @@ class _Prepared(NamedTuple):
     constraints: int
 
     @property
-    def key(self) -> tuple[int, int]:
-        """The shape bucket: padded point and constraint counts."""
-        return _bucket(len(self.names)), _bucket(self.constraints)
+    def key(self) -> tuple[int, int, int]:
+        """The shape bucket: padded point, constraint and outline-point counts."""
+        k = len(self.points.outline)
+        return _bucket(len(self.names)), _bucket(self.constraints), k and _bucket(k)
 
 
 def _prepare(index, image, points, head, kumadori) -> _Prepared:
@@ -368,9 +379,9 @@ def _stack(items: Sequence[_Prepared], rows: int, dtype) -> tuple[np.ndarray, ..
 
 
 def _stack_outlines(items: Sequence[_Prepared], rows: int, dtype) -> tuple[np.ndarray, ...]:
-    """Padded (rows, m, 2) outline pixels and (rows, m) masks (m = 0 when none has one)."""
-    k_max = max(len(it.points.outline) for it in items)
-    m = 0 if k_max == 0 else max(32, -(-k_max // 32) * 32)
+    """Padded (rows, m, 2) outline pixels and (rows, m) masks; m is the outline bucket the
+    ``items`` share (0 when they have no outline)."""
+    m = items[0].key[2]
     outline = np.zeros((rows, m, 2), dtype)
     mask = np.zeros((rows, m), bool)
     for r in range(rows):
