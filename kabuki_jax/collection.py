@@ -469,9 +469,14 @@ def synthetic_collection(
     rng = np.random.default_rng(seed)
     names = np.asarray(head.fdp_names)
     fdp_vidx = np.asarray([head.fdp[k] for k in names])
+    positions = np.asarray(head.vertices, np.float64)
+    # One name per position (11.4 and 11.5 share a vertex on a bald head): a points file with
+    # two names at one pixel is refused as doubled.
+    _, one = np.unique(positions[fdp_vidx], axis=0, return_index=True)
+    one = np.sort(one)
+    names, fdp_vidx = names[one], fdp_vidx[one]
     # Extra points on face vertices of their own position (a UV seam splits one point into
     # copies, and two names on one position must agree), none at an FDP.
-    positions = np.asarray(head.vertices, np.float64)
     _, first = np.unique(positions, axis=0, return_index=True)
     taken = {tuple(p) for p in positions[fdp_vidx]}
     face = np.asarray(

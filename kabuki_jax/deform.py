@@ -301,7 +301,18 @@ def deform_arrays(
         order = jnp.argsort(~cmask, stable=True)[:constraints]
         overflow = jnp.sum(cmask) > constraints
         centres, targets, cmask = centres[order], targets[order], cmask[order]
-        targets = jnp.where(overflow, jnp.nan, targets)
+        out = _fit_and_apply(
+            vertices, vertex_index, q, mask, pose, settings, centres, targets, cmask
+        )
+        # Dropped constraints would be a silent wrong answer: say it with NaN vertices.
+        return eqx.tree_at(
+            lambda d: (d.vertices, d.displacement),
+            out,
+            (
+                jnp.where(overflow, jnp.nan, out.vertices),
+                jnp.where(overflow, jnp.nan, out.displacement),
+            ),
+        )
     return _fit_and_apply(vertices, vertex_index, q, mask, pose, settings, centres, targets, cmask)
 
 

@@ -7,8 +7,14 @@ import numpy as np
 import pytest
 
 from kabuki_jax.camera import Pose, project, view_depth
-from kabuki_jax.deform import DeformationSettings, deform_arrays, unproject_at_depth
+from kabuki_jax.deform import (
+    DeformationSettings,
+    constraint_count,
+    deform_arrays,
+    unproject_at_depth,
+)
 from kabuki_jax.face import load_head
+from kabuki_jax.rbf import fit_multilevel
 
 NAMES = ("2.1", "3.12", "3.7", "3.11", "3.8", "8.4", "8.3", "9.3", "4.1", "4.2", "10.9", "10.10")
 
@@ -130,3 +136,53 @@ def test_settings_record_and_label(problem):
     out = _run(problem, problem["vidx"], problem["xy"], np.ones(len(NAMES), bool), fixed)
     assert int(out.rbf.n_levels) == 1
     assert float(jnp.max(out.error_px)) > 1e-3  # one smooth level does not interpolate
+
+
+@pytest.mark.parametrize("subset", ["all", "right side", "mixed"])
+def test_constraint_count_and_compaction(head, problem, subset):
+    # The host-side count equals the constraints deform_arrays uses, and fitting only those
+    # rows (moved to the front, the rest dropped) gives the same deformation.
+    n = len(NAMES)
+    mask = np.ones(n, bool)
+    if subset == "right side":
+        mask[[i for i, m in enumerate(NAMES) if m in ("3.7", "3.8", "8.3", "4.2", "10.10")]] = False
+    elif subset == "mixed":
+        mask[[1, 4, 6]] = False
+    vidx = problem["vidx"][mask]
+    xy = problem["xy"][mask]
+    full = _run(problem, vidx, xy, np.ones(len(vidx), bool))
+    count = constraint_count(head.vertices, head.mirror, vidx)
+    assert count == int(np.asarray(full.constraint_mask).sum())
+    assert constraint_count(head.vertices, head.mirror, vidx, symmetric=False) == len(vidx)
+
+    def compacted(rows):
+        return deform_arrays(
+            jnp.asarray(problem["vertices"]),
+            jnp.asarray(vidx),
+            jnp.asarray(xy),
+            jnp.ones(len(vidx), bool),
+            jnp.asarray(problem["mirror"]),
+            problem["pose"],
+            constraints=rows,
+        )
+
+    # The reference: the multilevel RBF through exactly the used constraints, unpadded.
+    used = np.asarray(full.constraint_mask)
+    ref = fit_multilevel(
+        np.asarray(full.centres)[used], np.asarray(full.targets)[used], lambda_floor=1e-4
+    )
+    expected = problem["vertices"] + np.asarray(ref(jnp.asarray(problem["vertices"])))
+    exact = compacted(count)
+    assert exact.centres.shape == (count, 3)
+    np.testing.assert_allclose(exact.vertices, expected, atol=1e-9)
+    # More rows than constraints (up to the 2n of no compaction): padding rows only, the
+    # same constraints first, still exact at the points.
+    rows = min(count + 5, 2 * len(vidx))
+    padded = compacted(rows)
+    assert padded.centres.shape == (rows, 3)
+    kept = np.asarray(padded.constraint_mask)
+    assert int(kept.sum()) == count
+    np.testing.assert_array_equal(np.asarray(padded.centres)[kept], np.asarray(ref.centres))
+    assert float(jnp.max(padded.error_px)) < 1e-6
+    if count > len(vidx):  # too few rows for the constraints: NaN, never a silent drop
+        assert not np.isfinite(np.asarray(compacted(count - 1).vertices)).any()
