@@ -298,6 +298,8 @@ def _geometry_chunk(
     group = per_device if group is None else max(1, min(group, per_device))
 
     def local(block):
+        if group == 1:  # one drawing at a time, unbatched: its conds and loops are its own
+            return jax.lax.map(one, block)
         if group >= per_device:
             return jax.vmap(one)(block)
         return jax.lax.map(one, block, batch_size=group)
