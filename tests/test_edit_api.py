@@ -194,6 +194,11 @@ def test_content_type_must_be_json(client, scene):
         (b'{"points": {"3.12": [1, 2]}, "fix": {"yaw_deg": 400}}', 400, "outside"),
         (b'{"points": {"3.12": [1, 2]}, "fix": {"scale": -3}}', 400, "> 0"),
         (b'{"points": {"3.12": [1, 2]}, "fix": [1]}', 400, "'fix'"),
+        (b'{"points": {"3.12": [1, 2]}, "prior": "yes"}', 400, "'prior' must be true or false"),
+        (b'{"points": {"3.12": [1, 2]}, "prior": 1}', 400, "'prior' must be true or false"),
+        (b'{"points": {"3.12": [1, 2]}, "outline": {"a": 1}}', 422, "'outline' must be a list"),
+        (b'{"points": {"3.12": [1, 2]}, "outline": [[1, 2], [3, 4]]}', 422, "at least 3"),
+        (b'{"points": {"3.12": [1, 2]}, "outline": [[1, 2], "x", [3, 9]]}', 422, "outline[1]"),
     ],
 )
 def test_bad_payloads_get_a_clear_message(client, body, status, words):
@@ -214,6 +219,20 @@ def test_points_outside_the_image_too_few_or_collinear(client, scene):
     line = {"points": {n: [10.0 + 20 * i, 50.0 + 10 * i] for i, n in enumerate(ANCHOR_NAMES)}}
     r = post(client, "api/refit", line)
     assert r.status_code == 422 and "one line" in r.json()["error"]
+
+
+def test_bad_outlines_are_refused_with_the_vertex_named(client, scene):
+    truth = scene[1]
+    cases = [
+        ([[10.0, 10.0], [50.0, 10.0], [50.0, 10.0], [10.0, 60.0]], "outline[2] repeats outline[1]"),
+        ([[10.0, 10.0], [50.0, 10.0], [SIZE[0] + 1.0, 60.0]], "outline[2]"),
+        ([[10.0, 10.0], [20.0, 20.0], [30.0, 30.0], [40.0, 40.0]], "one line"),
+    ]
+    for outline, words in cases:
+        r = post(client, "api/refit", payload(truth, outline=outline))
+        assert r.status_code == 422, r.text
+        assert words in r.json()["error"], r.json()["error"]
+        assert post(client, "api/save", payload(truth, outline=outline)).status_code == 422
 
 
 def test_extra_points_are_checked_against_the_head(client, scene, head):
@@ -322,6 +341,42 @@ def test_held_pose_parameters_are_held(client, scene):
     assert abs(pose["yaw_deg"] - 25.0) < 1e-3 and abs(pose["roll_deg"]) < 1e-3
 
 
+def _silhouette_outline(image, truth, k=12):
+    """Pixels on the drawn head's silhouette, from the nose level down the jaw, in order."""
+    import cv2
+
+    background = np.array([0.86, 0.82, 0.74]) * 255
+    ink = (np.abs(image.astype(float) - background).sum(-1) > 12).astype(np.uint8)
+    contours, _ = cv2.findContours(ink, cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_NONE)
+    c = max(contours, key=len)[:, 0, :].astype(float)
+    nose, chin = truth["9.3"], truth["2.1"]
+    c = c[(c[:, 1] > nose[1]) & (c[:, 1] < chin[1] - 5)]
+    c = c[np.argsort(np.arctan2(c[:, 1] - nose[1], c[:, 0] - nose[0]))]
+    return c[np.linspace(0, len(c) - 1, k).astype(int)]
+
+
+def test_the_outline_shapes_the_prior_fit(client, session, scene):
+    image, truth = scene
+    outline = _silhouette_outline(image, truth)
+    body = post(client, "api/refit", payload(truth, outline=outline.tolist(), prior=True))
+    assert body.status_code == 200, body.text
+    on = body.json()
+    assert on["prior"] and len(on["outline_error_px"]) == len(outline)
+    # The drawn silhouette is the head's own occluding contour: it is met to a pixel or two.
+    assert np.median(on["outline_error_px"]) < 2.0
+    assert session._last_fit.points.outline.tolist() == outline.tolist()
+    v_on = np.asarray(session._last_fit.vertices)
+    # The same outline drawn 12 px wider moves the fitted head (same compiled fit).
+    wide = outline + 12.0 * np.sign(outline - truth["9.3"]) * [1.0, 0.0]
+    body = post(client, "api/refit", payload(truth, outline=wide.tolist(), prior=True))
+    assert body.status_code == 200, body.text
+    assert np.abs(np.asarray(session._last_fit.vertices) - v_on).max() > 1e-3
+    assert np.median(body.json()["outline_error_px"]) > np.median(on["outline_error_px"])
+    # Without the prior the outline is carried but not used.
+    off = post(client, "api/refit", payload(truth, outline=outline.tolist())).json()
+    assert not off["prior"] and off["outline_error_px"] == []
+
+
 def test_a_failed_refit_leaves_the_server_working(client, scene):
     few = payload(scene[1], names=ANCHOR_NAMES[:2])
     assert post(client, "api/refit", few).status_code == 422
@@ -337,12 +392,25 @@ def test_save_writes_what_fit_reads(client, session, scene):
     body["fix"] = {"yaw_deg": 10.0}
     r = post(client, "api/save", body)
     assert r.status_code == 200, r.text
-    assert r.json()["fix_args"] == ["--fix yaw_deg=10"]
+    assert r.json()["fit_args"] == ["--fix yaw_deg=10"]
     saved = read_points(session.points_path, image_size=SIZE)
     assert saved.view == "front"
     assert dict(zip(saved.names, saved.xy.tolist(), strict=True)) == body["points"]
     assert [(e.name, e.vertex, list(e.xy)) for e in saved.extra] == [("mole", 42, [100.5, 200.25])]
     assert set(json.loads(session.points_path.read_text())) == {"points", "extra", "view"}
+
+
+def test_save_writes_the_outline_as_fit_reads_it(client, session, scene):
+    outline = [[60.0, 200.5], [80.0, 330.0], [200.0, 420.0], [320.0, 330.25], [340.0, 200.0]]
+    r = post(client, "api/save", payload(scene[1], outline=outline, prior=True))
+    assert r.status_code == 200, r.text
+    assert r.json()["fit_args"] == ["--prior"]
+    on_disk = json.loads(session.points_path.read_text())
+    assert on_disk["outline"] == outline  # in the order drawn
+    np.testing.assert_array_equal(read_points(session.points_path).outline, outline)
+    # Saving again without one removes it (a file without an outline has no such key).
+    assert post(client, "api/save", payload(scene[1])).status_code == 200
+    assert "outline" not in json.loads(session.points_path.read_text())
 
 
 def test_save_never_replaces_a_file_without_asking(client, session, scene):

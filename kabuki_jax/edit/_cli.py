@@ -9,7 +9,7 @@ import threading
 from collections.abc import Callable
 from pathlib import Path
 
-__all__ = ["add_parser", "run"]
+__all__ = ["add_parser", "run", "session_from_args"]
 
 
 def add_parser(subparsers) -> argparse.ArgumentParser:
@@ -40,6 +40,12 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
     p.add_argument(
         "--out", type=Path, help="where Export writes the full fit (default: IMAGE's name + _fit)"
     )
+    p.add_argument(
+        "--prior",
+        action="store_true",
+        help="start with the identity prior on (as 'fit --prior'): the drawn outline then "
+        "shapes the fit; the page can switch it",
+    )
     p.add_argument("--no-browser", action="store_true", help="only print the URL")
     p.add_argument("--quiet", action="store_true", help="no progress messages")
     return p
@@ -59,17 +65,14 @@ def _load_points(path: Path, size: tuple[int, int]):
     return read_points(path, image_size=size)
 
 
-def run(args: argparse.Namespace, say: Callable[[str], None]) -> None:
-    """Serve the editor until Ctrl-C. User errors raise ``KabukiInputError`` before serving."""
-    from ..io import KabukiInputError, read_image
+def session_from_args(args: argparse.Namespace):
+    """The :class:`EditSession` that ``kabuki-jax edit ARGS`` serves (files read, checked).
 
-    try:
-        from ._server import EditServer
-        from ._session import EditSession
-    except ImportError as e:  # the optional server dependencies
-        raise KabukiInputError(
-            f"the editor needs Starlette and uvicorn ({e}); pip install 'kabuki-jax[edit]'"
-        ) from None
+    Raises ``KabukiInputError`` for unreadable images or points files and bad combinations.
+    """
+    from ..io import KabukiInputError, read_image
+    from ._session import EditSession
+
     if args.kumadori_points is not None and args.kumadori is None:
         raise KabukiInputError("--kumadori-points needs --kumadori (the make-up image)")
     image = read_image(args.image)
@@ -84,8 +87,7 @@ def run(args: argparse.Namespace, say: Callable[[str], None]) -> None:
     out = args.out or args.image.with_name(args.image.stem + "_fit")
     if out.exists() and not out.is_dir():
         raise KabukiInputError(f"{out}: output path exists and is not a directory")
-    say("loading the head")
-    session = EditSession(
+    return EditSession(
         image,
         points_path=points_path,
         out_dir=out,
@@ -94,13 +96,29 @@ def run(args: argparse.Namespace, say: Callable[[str], None]) -> None:
         kumadori_points=kpts,
         kumadori_points_path=kpath,
         image_name=args.image.name,
+        prior=args.prior,
     )
+
+
+def run(args: argparse.Namespace, say: Callable[[str], None]) -> None:
+    """Serve the editor until Ctrl-C. User errors raise ``KabukiInputError`` before serving."""
+    from ..io import KabukiInputError
+
+    try:
+        from ._server import EditServer
+    except ImportError as e:  # the optional server dependencies
+        raise KabukiInputError(
+            f"the editor needs Starlette and uvicorn ({e}); pip install 'kabuki-jax[edit]'"
+        ) from None
+    say("loading the drawing and the head")
+    session = session_from_args(args)
     server = EditServer(session)
     # Compile the fit while the user finds the first anchor: the first drag is then fast.
     warm = threading.Thread(target=session.warm_up, daemon=True)
     warm.start()
     print(f"kabuki-jax edit: {server.url}", flush=True)
-    print(f"  points file: {points_path}{'' if points else ' (new)'}; export: {out}/", flush=True)
+    new = "" if session.points else " (new)"
+    print(f"  points file: {session.points_path}{new}; export: {session.out_dir}/", flush=True)
     print("  press Ctrl-C to stop", flush=True)
     if not args.no_browser:
         import webbrowser

@@ -18,16 +18,37 @@ from ..register import FIXABLE_PARAMETERS, RegistrationSettings
 __all__ = ["FIXABLE_PARAMETERS", "fit_full", "fit_live"]
 
 
+def _identity(prior: bool):
+    """The identity prior as ``kabuki-jax fit --prior`` sets it (``None``: off)."""
+    if not prior:
+        return None
+    from ..shape import IdentitySettings
+
+    return IdentitySettings()
+
+
 def fit_live(
     image: np.ndarray,
     points: FeaturePoints,
     *,
     head: FaceModel,
     fix: Mapping[str, float] | None,
+    prior: bool = False,
 ) -> FaceFit:
-    """Registration and deformation only (no texture): what a drag needs (paper fig. 6)."""
+    """Registration and deformation only (no texture): what a drag needs (paper fig. 6).
+
+    ``prior``: fit the head's identity prior with the pose first (issue 9 §1); the points'
+    drawn outline, if any, is matched to the head's occluding contour there.
+    """
     registration = RegistrationSettings(fix=dict(fix or {}) or None)
-    return fit_drawing(image, points, head=head, registration=registration, texture=None)
+    return fit_drawing(
+        image,
+        points,
+        head=head,
+        registration=registration,
+        texture=None,
+        identity=_identity(prior),
+    )
 
 
 def fit_full(
@@ -36,6 +57,7 @@ def fit_full(
     *,
     head: FaceModel,
     fix: Mapping[str, float] | None,
+    prior: bool = False,
     kumadori: KumadoriInput | None = None,
     texture_size: int = 1024,
 ) -> FaceFit:
@@ -46,5 +68,6 @@ def fit_full(
         head=head,
         registration=RegistrationSettings(fix=dict(fix or {}) or None),
         texture=TextureSettings(size=texture_size),
+        identity=_identity(prior),
         kumadori=kumadori,
     )

@@ -3,9 +3,11 @@
 The session owns no fitting logic: fits go through :mod:`._fitting`. It validates every payload
 the front end sends (:func:`parse_points_payload`), keeps the latest fits for the 3D view, and
 writes the points file and the full fit. Payloads are the points-file layout of
-:mod:`kabuki_jax.io` plus an optional ``"fix"`` object of held pose parameters::
+:mod:`kabuki_jax.io` (the drawn face ``"outline"`` included) plus an optional ``"fix"`` object
+of held pose parameters and a ``"prior"`` switch (the identity prior, as ``fit --prior``)::
 
-    {"points": {"3.12": [x, y], ...}, "extra": [...], "view": "auto", "fix": {"yaw_deg": 20}}
+    {"points": {"3.12": [x, y], ...}, "extra": [...], "outline": [[x, y], ...],
+     "view": "auto", "fix": {"yaw_deg": 20}, "prior": false}
 """
 
 from __future__ import annotations
@@ -40,6 +42,7 @@ __all__ = [
     "EditSession",
     "parse_json_body",
     "parse_points_payload",
+    "parse_prior",
 ]
 
 #: The guided first step (issue 11): outer eye corners, nose tip, mouth corners, chin.
@@ -52,7 +55,8 @@ ANCHORS: tuple[tuple[str, str], ...] = (
     ("2.1", "bottom of the chin"),
 )
 
-MAX_BODY_BYTES = 256 * 1024  # a payload of every FDP and a hundred extras is ~10 kB
+MAX_BODY_BYTES = 256 * 1024  # every FDP, a hundred extras and a long outline: ~20 kB
+_PAYLOAD_KEYS = ("points", "extra", "outline", "view", "fix", "prior", "overwrite")
 MAX_EXTRA = 100
 _FIX_LIMITS = {
     "yaw_deg": (-180.0, 180.0),
@@ -150,7 +154,9 @@ def parse_points_payload(
 
     The points part is checked by :meth:`kabuki_jax.io.FeaturePoints.from_dict` exactly as a
     points file is (names, finite pairs inside the image, at least ``min_points``, not
-    collinear); extra points must name one of the head's ``n_vertices`` vertices.
+    collinear; an outline of at least 3 vertices inside the image, spanning a plane, with no
+    repeated vertex); extra points must name one of the head's ``n_vertices`` vertices. The
+    ``"prior"`` switch is read by :func:`parse_prior`.
 
     Raises
     ------
@@ -161,14 +167,15 @@ def parse_points_payload(
     """
     if not isinstance(payload, Mapping):
         raise EditRequestError("the request must be a JSON object")
-    unknown = [k for k in payload if k not in ("points", "extra", "view", "fix", "overwrite")]
+    unknown = [k for k in payload if k not in _PAYLOAD_KEYS]
     if unknown:
         raise EditRequestError(f"unknown key {unknown[0]!r} in the request")
     extra = payload.get("extra", [])
     if isinstance(extra, list) and len(extra) > MAX_EXTRA:
         raise EditRequestError(f"at most {MAX_EXTRA} extra points, got {len(extra)}")
     fix = _parse_fix(payload.get("fix"), image_size)
-    d = {k: payload[k] for k in ("points", "extra", "view") if k in payload}
+    parse_prior(payload, False)  # a bad switch is refused before the points are checked
+    d = {k: payload[k] for k in ("points", "extra", "outline", "view") if k in payload}
     try:
         points = FeaturePoints.from_dict(
             d, source=source, image_size=image_size, min_points=min_points
@@ -182,6 +189,14 @@ def parse_points_payload(
                 f"extra point {e.name!r} names vertex {e.vertex}; the head has {n_vertices}"
             )
     return points, fix
+
+
+def parse_prior(payload: Mapping[str, Any], default: bool) -> bool:
+    """The payload's ``"prior"`` switch (the identity prior), ``default`` when absent."""
+    prior = payload.get("prior", default)
+    if not isinstance(prior, bool):
+        raise EditRequestError(f"'prior' must be true or false, not {type(prior).__name__}")
+    return prior
 
 
 def _encode_png(image: np.ndarray) -> bytes:
@@ -212,6 +227,8 @@ class EditSession:
     points : points to start from (e.g. read from ``points_path``).
     kumadori, kumadori_points, kumadori_points_path : the make-up sheet, its points and file.
     head : the generic head (default :func:`kabuki_jax.face.load_head`).
+    prior : whether the page starts with the identity prior on (``kabuki-jax edit --prior``);
+        each request may switch it (``"prior"``). The drawn outline only shapes a fit with it.
     """
 
     def __init__(
@@ -226,6 +243,7 @@ class EditSession:
         kumadori_points_path: Path | None = None,
         head: FaceModel | None = None,
         image_name: str = "drawing",
+        prior: bool = False,
     ):
         self.image = np.ascontiguousarray(image[:, :, :3])
         self.image_size = (int(image.shape[1]), int(image.shape[0]))
@@ -239,6 +257,7 @@ class EditSession:
             None if kumadori_points_path is None else Path(kumadori_points_path)
         )
         self.image_name = image_name
+        self.prior = bool(prior)
         self._lock = threading.Lock()
         self._fits: OrderedDict[int, _Live] = OrderedDict()
         self._next_id = 1
@@ -314,6 +333,7 @@ class EditSession:
             "out_dir": None if self.out_dir is None else self.out_dir.name,
             "fixable": list(_fitting.FIXABLE_PARAMETERS),
             "min_points": MIN_POINTS,
+            "prior": self.prior,
             "kumadori": kumadori,
         }
 
@@ -329,13 +349,16 @@ class EditSession:
 
         Returns the projection of every FDP (and extra point) of the fitted head, which of
         them the drawing's view hides, the pose, per-point errors, timings and the id of the
-        fit's GLB (:meth:`glb`).
+        fit's GLB (:meth:`glb`). ``"outline_error_px"`` holds each drawn outline point's
+        distance to the head's occluding contour after the prior fit (empty without the prior
+        or an outline: the RBF alone does not use the outline).
         """
         points, fix = self._parse(payload)
+        prior = parse_prior(payload, self.prior)
         with self._lock:
             t0 = time.perf_counter()
             try:
-                fit = _fitting.fit_live(self.image, points, head=self.head, fix=fix)
+                fit = _fitting.fit_live(self.image, points, head=self.head, fix=fix, prior=prior)
             except (KabukiInputError, ValueError) as e:
                 raise EditRequestError(str(e).splitlines()[0], status=422) from None
             t_fit = time.perf_counter() - t0
@@ -350,20 +373,30 @@ class EditSession:
         }
         return result
 
-    def warm_up(self) -> None:
+    def warm_up(self, prior: bool | None = None) -> None:
         """Compile the live fit once (tens of seconds on a CPU) on the head's own frontal
-        projection, so that the user's first refit takes the warm path."""
+        projection, so that the user's first refit takes the warm path.
+
+        ``prior`` (default: the session's): also compile the identity-prior fit, with an
+        outline (the anchors' box), the path a drag takes once the outline is drawn.
+        """
         names = [a for a, _ in ANCHORS]
         p = np.asarray(self.head.fdp_positions(names), np.float64)
         w, h = self.image_size
         span = max(float(np.ptp(p[:, 0])), float(np.ptp(p[:, 1])))
         s = 0.4 * min(w, h) / span
         xy = np.stack([w / 2 + s * p[:, 0], h / 2 - s * (p[:, 1] - p[:, 1].mean())], axis=1)
-        with self._lock:
-            fit = _fitting.fit_live(
-                self.image, FeaturePoints(tuple(names), xy), head=self.head, fix={}
-            )
-            self._describe(fit)
+        lo, hi = xy.min(0) - 10, xy.max(0) + 10
+        box = np.clip([[lo[0], lo[1]], [hi[0], lo[1]], [hi[0], hi[1]], [lo[0], hi[1]]], 0, [w, h])
+        runs = [(FeaturePoints(tuple(names), xy), False)]
+        if self.prior if prior is None else prior:
+            runs.append((FeaturePoints(tuple(names), xy, outline=box), True))
+        for points, with_prior in runs:
+            with self._lock:
+                fit = _fitting.fit_live(
+                    self.image, points, head=self.head, fix={}, prior=with_prior
+                )
+                self._describe(fit)
 
     def _describe(self, fit) -> tuple[dict[str, Any], np.ndarray]:
         from ..camera import Pose
@@ -416,6 +449,10 @@ class EditSession:
             "registration_error_px": {n: float(e) for n, e in zip(fit.names, reg_err, strict=True)},
             "fit_error_px": errors,
             "levels": 0 if fit.deformation is None else int(fit.deformation.rbf.n_levels),
+            "prior": fit.identity is not None,
+            "outline_error_px": []
+            if fit.identity is None
+            else np.asarray(fit.identity.outline_errors_px, np.float64).tolist(),
         }
         return summary, self._projective_uvs(xy, seen)
 
@@ -467,12 +504,13 @@ class EditSession:
     def save(self, payload: Any) -> dict[str, Any]:
         """Write the points as ``kabuki-jax fit`` reads them (atomically; asks before replacing).
 
-        The held pose parameters are not part of the points format; the reply lists them as
-        the ``--fix`` options that reproduce them.
+        The held pose parameters and the prior switch are not part of the points format; the
+        reply lists them as the ``fit`` options that reproduce them (``--fix``, ``--prior``).
         """
         if self.points_path is None:
             raise EditRequestError("no points file for this session (--points)", status=409)
         points, fix = self._parse(payload)
+        prior = parse_prior(payload, self.prior)
         overwrite = payload.get("overwrite", False)
         self._may_write(self.points_path, overwrite, "points")
         with self._lock:
@@ -485,7 +523,8 @@ class EditSession:
         return {
             "saved": str(self.points_path),
             "n_points": len(points.names) + len(points.extra),
-            "fix_args": [f"--fix {k}={v:.6g}" for k, v in fix.items()],
+            "fit_args": [f"--fix {k}={v:.6g}" for k, v in fix.items()]
+            + (["--prior"] if prior else []),
         }
 
     def export(self, payload: Any) -> dict[str, Any]:
@@ -495,7 +534,10 @@ class EditSession:
 
         if self.out_dir is None:
             raise EditRequestError("no output directory for this session (--out)", status=409)
+        if not isinstance(payload, Mapping):
+            raise EditRequestError("the request must be a JSON object")
         points, fix = self._parse({k: v for k, v in payload.items() if k != "kumadori"})
+        prior = parse_prior(payload, self.prior)
         overwrite = payload.get("overwrite", False)
         kumadori = None
         if payload.get("kumadori") is not None:
@@ -517,7 +559,7 @@ class EditSession:
             t0 = time.perf_counter()
             try:
                 fit = _fitting.fit_full(
-                    self.image, points, head=self.head, fix=fix, kumadori=kumadori
+                    self.image, points, head=self.head, fix=fix, prior=prior, kumadori=kumadori
                 )
                 export_fit(fit, self.out_dir, overwrite=True)
             except OutputExistsError as e:  # pragma: no cover - checked above
@@ -545,6 +587,8 @@ class EditSession:
         )
         if fix:
             raise EditRequestError("the Kumadori points take no 'fix'")
+        if "prior" in payload:
+            raise EditRequestError("the Kumadori points take no 'prior' (the drawing's fit has it)")
         return points
 
     def kumadori_suggest(self, payload: Any) -> dict[str, Any]:

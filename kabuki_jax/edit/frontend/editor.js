@@ -1,5 +1,5 @@
 // The point editor: the drawing with zoom and pan, the guided anchors, draggable FDP markers,
-// undo/redo, pose holds, save/export, the Kumadori tab and the 3D view.
+// the drawn face outline, undo/redo, pose holds, save/export, the Kumadori tab and the 3D view.
 //
 // It talks to a `backend` (HTTP for `kabuki-jax edit`, widget messages in a notebook):
 //   backend.state() -> state; backend.url(name) -> URL of "image" | "reference" | "kumadori";
@@ -34,6 +34,17 @@ function svg(tag, attrs = {}) {
 
 const clone = (x) => JSON.parse(JSON.stringify(x));
 
+// Outline vertices are markers named "outline:<index>".
+const outlineIndex = (name) =>
+  name && name.startsWith("outline:") ? Number(name.slice("outline:".length)) : -1;
+
+function segmentDistance(p, a, b) {
+  const [dx, dy] = [b[0] - a[0], b[1] - a[1]];
+  const len2 = dx * dx + dy * dy || 1e-12;
+  const t = Math.min(1, Math.max(0, ((p[0] - a[0]) * dx + (p[1] - a[1]) * dy) / len2));
+  return Math.hypot(p[0] - a[0] - t * dx, p[1] - a[1] - t * dy);
+}
+
 export async function mountEditor(root, backend) {
   const st = await backend.state();
   const ed = new Editor(root, backend, st);
@@ -51,13 +62,16 @@ class Editor {
     this.doc = {
       points: {},
       extra: [],
+      outline: [], // the face contour, [x, y] in the order drawn (the points file's "outline")
       view: "auto",
       fix: {},
+      prior: Boolean(st.prior),
       kpoints: {},
     };
     if (st.points) {
       this.doc.points = clone(st.points.points);
       this.doc.extra = clone(st.points.extra || []);
+      this.doc.outline = clone(st.points.outline || []);
       this.doc.view = st.points.view || "auto";
     }
     if (st.kumadori && st.kumadori.points) this.doc.kpoints = clone(st.kumadori.points.points);
@@ -70,6 +84,8 @@ class Editor {
     this.ksuggest = {};
     this.selected = null;
     this.showHidden = true;
+    this.outlineMode = false;
+    this.hoverName = null;
     this.inflight = false;
     this.dirty = false;
     this.refScale = null;
@@ -103,6 +119,13 @@ class Editor {
       this.showHidden = this.hiddenBox.checked;
       this.draw();
     });
+    this.priorBox = el("input", { type: "checkbox", "data-testid": "prior" });
+    this.priorBox.checked = this.doc.prior;
+    this.priorBox.addEventListener("change", () => {
+      const on = this.priorBox.checked;
+      this.change((d) => (d.prior = on));
+      if (on) this.say("Identity prior on: its first fit compiles (up to a minute).");
+    });
     const bar = el(
       "div",
       { class: "kj-bar" },
@@ -114,23 +137,49 @@ class Editor {
       btn("Redo", () => this.redo(), "redo", "Ctrl+Shift+Z"),
       btn("Delete point", () => this.deleteSelected(), "delete", "Del: back to its suggestion"),
       btn("Add point in 3D", () => this.togglePick(), "add-point", "pick a head vertex"),
+      btn("Outline", () => this.toggleOutline(), "outline-mode", "draw the face contour"),
       el("label", {}, "view ", this.viewSel),
       el("label", {}, this.hiddenBox, " hidden points"),
+      el(
+        "label",
+        { title: "fit the identity prior first (as fit --prior): the outline shapes it" },
+        this.priorBox,
+        " identity prior",
+      ),
       el("span", { class: "kj-sep" }),
       btn("Save", () => this.save(false), "save", this.st.points_file || ""),
       btn("Export fit", () => this.exportFit(false), "export", this.st.out_dir || ""),
     );
     this.pickBtn = bar.querySelector('[data-testid="add-point"]');
+    this.outlineBtn = bar.querySelector('[data-testid="outline-mode"]');
     // The 2-D canvas: one SVG, a transformed group holding the image and the markers.
     this.svg = svg("svg", { class: "kj-2d", "data-testid": "drawing" });
     this.group = svg("g");
     this.imageEl = svg("image", { x: 0, y: 0 });
+    // The outline: a polyline in the order drawn, and the segment that closes the contour.
+    this.outlineLine = svg("polyline", { class: "kj-outline", "data-testid": "outline-line" });
+    this.outlineClose = svg("line", { class: "kj-outline-close" });
     this.markers = svg("g");
-    this.group.append(this.imageEl, this.markers);
+    this.group.append(this.imageEl, this.outlineLine, this.outlineClose, this.markers);
     this.svg.append(this.group);
     const left = el("div", { class: "kj-left" }, this.svg);
     // Right column: anchor guide, 3D view, pose, numbers.
     this.guide = el("div", { class: "kj-guide", "data-testid": "guide" });
+    this.obox = el(
+      "div",
+      { class: "kj-obar", "data-testid": "outline-bar" },
+      el("b", {}, "Outline: "),
+      "click along the face contour in order (near a segment: insert there); drag a vertex to " +
+        "move it, Delete removes the selected one. It shapes the fit with the identity prior. ",
+      el(
+        "button",
+        { type: "button", "data-testid": "outline-clear", onclick: () => this.clearOutline() },
+        "Clear outline",
+      ),
+      " ",
+      el("button", { type: "button", onclick: () => this.toggleOutline(false) }, "Done"),
+    );
+    this.obox.style.display = "none";
     this.view3d = el("div", { class: "kj-3d", "data-testid": "view3d" });
     this.poseBox = el("div", { class: "kj-pose" });
     this.sliders = {};
@@ -161,6 +210,7 @@ class Editor {
       "div",
       { class: "kj-right" },
       this.guide,
+      this.obox,
       this.view3d,
       el("div", { class: "kj-hint" }, "drag to orbit · Add point in 3D, then click the head"),
       this.poseBox,
@@ -330,6 +380,7 @@ class Editor {
   clickImage(xy) {
     const [w, h] = this.currentSize();
     if (xy[0] < 0 || xy[1] < 0 || xy[0] > w || xy[1] > h) return;
+    if (this.tab === "drawing" && this.outlineMode) return this.addOutlinePoint(xy);
     if (this.tab === "drawing" && this.anchorIndex >= 0) {
       const a = this.st.anchors[this.anchorIndex];
       this.change((d) => (d.points[a.name] = xy), { refit: false });
@@ -382,6 +433,7 @@ class Editor {
 
   afterChange(refit = true) {
     this.viewSel.value = this.doc.view;
+    this.priorBox.checked = this.doc.prior;
     this.syncHolds();
     this.draw();
     if (this.backend.changed) this.backend.changed(this.payload());
@@ -411,6 +463,9 @@ class Editor {
     if (this.tab === "kumadori") {
       if (!(s in this.doc.kpoints)) return;
       this.change((d) => delete d.kpoints[s]);
+    } else if (outlineIndex(s) >= 0) {
+      const i = outlineIndex(s);
+      this.change((d) => d.outline.splice(i, 1));
     } else if (s in this.doc.points) {
       this.change((d) => delete d.points[s]);
     } else if (this.doc.extra.some((e) => e.name === s)) {
@@ -430,16 +485,23 @@ class Editor {
       this.redo();
     } else if (e.key === "Delete" || e.key === "Backspace") {
       this.deleteSelected();
+    } else if (e.key === "Escape" && this.outlineMode) {
+      this.toggleOutline(false);
     }
   }
 
-  payload() {
-    return {
+  // What Save sends: the whole document, a half-drawn outline included (the server names
+  // what is wrong with it). A refit leaves out an outline too short to be a contour yet.
+  payload({ forFit = false } = {}) {
+    const p = {
       points: clone(this.doc.points),
       extra: clone(this.doc.extra),
       view: this.doc.view,
       fix: clone(this.doc.fix),
+      prior: this.doc.prior,
     };
+    if (this.doc.outline.length >= (forFit ? 3 : 1)) p.outline = clone(this.doc.outline);
+    return p;
   }
 
   kpayload() {
@@ -482,7 +544,7 @@ class Editor {
     while (this.dirty) {
       this.dirty = false;
       const t0 = performance.now();
-      const reply = await this.backend.post("refit", this.payload());
+      const reply = await this.backend.post("refit", this.payload({ forFit: true }));
       if (reply.status !== 200) {
         this.say(`Refit failed: ${reply.body.error}`, "error");
         this.root.dataset.refit = "error";
@@ -516,9 +578,17 @@ class Editor {
     const f = this.fit;
     const worst = Math.max(0, ...Object.values(f.fit_error_px));
     const t = f.timing_ms;
+    let outline = "";
+    const k = this.doc.outline.length;
+    if (k && f.outline_error_px.length) {
+      const errs = [...f.outline_error_px].sort((a, b) => a - b);
+      const e = errs[Math.floor(errs.length / 2)];
+      outline = ` · outline ${k} points, median ${e.toFixed(1)} px off the head's contour`;
+    } else if (k) outline = ` · outline ${k} points (used with the identity prior)`;
     this.numbers.textContent =
       `pose rms ${f.registration_rms_px.toFixed(2)} px · fit max ${worst.toExponential(1)} px · ` +
-      `${f.levels} RBF levels · refit ${t.total.toFixed(0)} ms (server) / ${ms.toFixed(0)} ms`;
+      `${f.levels} RBF levels${f.prior ? " · identity prior" : ""}${outline} · ` +
+      `refit ${t.total.toFixed(0)} ms (server) / ${ms.toFixed(0)} ms`;
   }
 
   async requestSuggest() {
@@ -549,7 +619,24 @@ class Editor {
     for (const [n, xy] of Object.entries(this.doc.points))
       out.push({ name: n, xy, kind: "placed" });
     for (const e of this.doc.extra) out.push({ name: e.name, xy: e.xy, kind: "extra" });
+    this.doc.outline.forEach((xy, i) => out.push({ name: `outline:${i}`, xy, kind: "outline" }));
     return out;
+  }
+
+  drawOutline() {
+    const o = this.tab === "drawing" ? this.doc.outline : [];
+    const s = this.zoom.s;
+    this.outlineLine.setAttribute("points", o.map((p) => `${p[0]},${p[1]}`).join(" "));
+    this.outlineLine.setAttribute("stroke-width", 2 / s);
+    const c = this.outlineClose;
+    c.style.display = o.length >= 3 ? "" : "none";
+    if (o.length >= 3) {
+      const [a, b] = [o[o.length - 1], o[0]];
+      for (const [k, v] of [["x1", a[0]], ["y1", a[1]], ["x2", b[0]], ["y2", b[1]]])
+        c.setAttribute(k, v);
+      c.setAttribute("stroke-width", 1.5 / s);
+      c.setAttribute("stroke-dasharray", `${4 / s} ${4 / s}`);
+    }
   }
 
   draw() {
@@ -557,10 +644,16 @@ class Editor {
     const g = this.markers;
     g.innerHTML = "";
     const s = this.zoom.s;
-    const order = { hidden: 0, suggested: 1, placed: 2, extra: 2 };
+    this.drawOutline();
+    const order = { hidden: 0, suggested: 1, outline: 2, placed: 3, extra: 3 };
     const list = this.markerList().sort((a, b) => order[a.kind] - order[b.kind]);
+    // A marker under the pointer is rebuilt here; the old node never gets its pointerleave.
+    if (!list.some((m) => m.name === this.hoverName)) {
+      this.hoverName = null;
+      this.hover.textContent = "";
+    }
     for (const m of list) {
-      const r = (m.kind === "hidden" ? 4 : 6) / s;
+      const r = (m.kind === "hidden" || m.kind === "outline" ? 4 : 6) / s;
       const c = svg(m.kind === "extra" ? "rect" : "circle", {
         class: `kj-marker ${m.kind}${m.name === this.selected ? " selected" : ""}`,
         "data-name": m.name,
@@ -579,11 +672,20 @@ class Editor {
       }
       if (m.kind === "hidden") c.setAttribute("stroke-dasharray", `${2 / s} ${2 / s}`);
       const title = svg("title");
-      const d = this.desc[m.name] || `extra point on vertex`;
+      const d =
+        m.kind === "outline"
+          ? `vertex ${outlineIndex(m.name) + 1} of ${this.doc.outline.length} of the face outline`
+          : this.desc[m.name] || "extra point on a head vertex";
       title.textContent = `${m.name}: ${d}${m.kind === "hidden" ? " (hidden in this view)" : ""}`;
       c.append(title);
-      c.addEventListener("pointerenter", () => (this.hover.textContent = title.textContent));
-      c.addEventListener("pointerleave", () => (this.hover.textContent = ""));
+      c.addEventListener("pointerenter", () => {
+        this.hoverName = m.name;
+        this.hover.textContent = title.textContent;
+      });
+      c.addEventListener("pointerleave", () => {
+        this.hoverName = null;
+        this.hover.textContent = "";
+      });
       c.addEventListener("pointerdown", (e) => this.startDrag(e, m));
       g.append(c);
     }
@@ -600,6 +702,7 @@ class Editor {
     // Listen on the window: a refit redraws every marker, this node included, mid-drag.
     const live = (xy) => {
       if (this.tab === "kumadori") this.doc.kpoints[m.name] = xy;
+      else if (m.kind === "outline") this.doc.outline[outlineIndex(m.name)] = xy;
       else if (m.kind === "extra") this.doc.extra.find((x) => x.name === m.name).xy = xy;
       else this.doc.points[m.name] = xy;
     };
@@ -630,6 +733,52 @@ class Editor {
     };
     window.addEventListener("pointermove", move);
     window.addEventListener("pointerup", up);
+  }
+
+  // ---------------------------------------------------------------- outline
+
+  toggleOutline(on = !this.outlineMode) {
+    if (on && this.tab !== "drawing") return this.say("The outline belongs to the drawing tab.");
+    this.outlineMode = on;
+    this.outlineBtn.classList.toggle("on", on);
+    this.obox.style.display = on ? "" : "none";
+    this.root.dataset.outline = on ? "1" : "0";
+    if (on) {
+      const k = this.doc.outline.length;
+      this.say(
+        k
+          ? `Outline: ${k} points; click to add more, drag to move.`
+          : "Outline: click along the face contour, in order (jaw, cheek, forehead).",
+      );
+    } else if (this.anchorIndex >= 0) {
+      this.say(`Click the ${this.st.anchors[this.anchorIndex].hint}.`);
+    } else this.say("Outline done.");
+  }
+
+  addOutlinePoint(xy) {
+    const o = this.doc.outline;
+    const s = this.zoom.s;
+    // A second click on the last vertex would make a zero-length segment, which no contour has.
+    const last = o[o.length - 1];
+    if (last && Math.hypot(xy[0] - last[0], xy[1] - last[1]) * s < 3) return;
+    // Near a segment (within 6 screen pixels): insert the vertex there, else append it.
+    let at = o.length;
+    let best = 6 / s;
+    for (let i = 0; i + 1 < o.length; i++) {
+      const d = segmentDistance(xy, o[i], o[i + 1]);
+      if (d < best) [best, at] = [d, i + 1];
+    }
+    this.change((d) => d.outline.splice(at, 0, xy));
+    this.selected = `outline:${at}`;
+    this.draw();
+    const k = this.doc.outline.length;
+    this.say(k < 3 ? `Outline: ${k} of at least 3 points.` : `Outline: ${k} points.`);
+  }
+
+  clearOutline() {
+    if (!this.doc.outline.length) return;
+    this.change((d) => (d.outline = []));
+    this.say("Outline cleared (Undo brings it back).");
   }
 
   // ---------------------------------------------------------------- 3D picking
@@ -666,6 +815,7 @@ class Editor {
     this.tabs.kumadori.classList.toggle("on", tab === "kumadori");
     this.root.dataset.tab = tab;
     this.selected = null;
+    if (tab !== "drawing" && this.outlineMode) this.toggleOutline(false);
     this.setImage();
     this.fitView();
     this.renderGuide();
@@ -719,7 +869,7 @@ class Editor {
   save() {
     this.say("Saving…");
     return this.writeWithConfirm("save", this.payload(), (b) => {
-      const fix = b.fix_args.length ? ` (held pose: ${b.fix_args.join(" ")})` : "";
+      const fix = b.fit_args.length ? ` (fit with: ${b.fit_args.join(" ")})` : "";
       this.say(`Saved ${b.n_points} points to ${b.saved}${fix}.`);
       this.root.dataset.saved = String(Number(this.root.dataset.saved || 0) + 1);
     });
