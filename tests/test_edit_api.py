@@ -10,7 +10,14 @@ import pytest
 
 pytest.importorskip("starlette")
 from starlette.testclient import TestClient
-from test_edit_helpers import ANCHOR_NAMES, SIZE, TRUE_YAW, drawing, payload
+from test_edit_helpers import (
+    ANCHOR_NAMES,
+    SIZE,
+    TRUE_YAW,
+    drawing,
+    payload,
+    silhouette_outline,
+)
 
 from kabuki_jax.edit import EditSession, create_app, parse_points_payload
 from kabuki_jax.edit._session import MAX_BODY_BYTES
@@ -341,23 +348,9 @@ def test_held_pose_parameters_are_held(client, scene):
     assert abs(pose["yaw_deg"] - 25.0) < 1e-3 and abs(pose["roll_deg"]) < 1e-3
 
 
-def _silhouette_outline(image, truth, k=12):
-    """Pixels on the drawn head's silhouette, from the nose level down the jaw, in order."""
-    import cv2
-
-    background = np.array([0.86, 0.82, 0.74]) * 255
-    ink = (np.abs(image.astype(float) - background).sum(-1) > 12).astype(np.uint8)
-    contours, _ = cv2.findContours(ink, cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_NONE)
-    c = max(contours, key=len)[:, 0, :].astype(float)
-    nose, chin = truth["9.3"], truth["2.1"]
-    c = c[(c[:, 1] > nose[1]) & (c[:, 1] < chin[1] - 5)]
-    c = c[np.argsort(np.arctan2(c[:, 1] - nose[1], c[:, 0] - nose[0]))]
-    return c[np.linspace(0, len(c) - 1, k).astype(int)]
-
-
 def test_the_outline_shapes_the_prior_fit(client, session, scene):
     image, truth = scene
-    outline = _silhouette_outline(image, truth)
+    outline = silhouette_outline(image, truth)
     body = post(client, "api/refit", payload(truth, outline=outline.tolist(), prior=True))
     assert body.status_code == 200, body.text
     on = body.json()

@@ -1,9 +1,12 @@
 """The editor in a real browser: Debian's chromium (headless, WebGL) driven by Playwright.
 
-One page goes through the issue's steps in order: load, click the six anchors, drag a marker
-(the saved JSON moves by the dragged amount, the 3D canvas re-renders), undo, a failing refit
-shown in the page, and the confirmation before an existing points file is replaced.
-Skips only when chromium (or Playwright) is absent; CI installs both.
+One page, started from ``kabuki-jax edit``'s own arguments (``--kumadori`` included), goes
+through the issue's steps in order: load, click the six anchors, drag a marker (the saved JSON
+moves by the dragged amount, the 3D canvas re-renders), undo, a failing refit shown in the page,
+the confirmation before an existing points file is replaced, a point added in 3D, the drawn
+outline (click, drag, insert, delete, undo, save) and the Kumadori tab (drag the suggested
+points onto the make-up sheet, save them). Skips only when chromium (or Playwright) is absent;
+CI installs both.
 """
 
 from __future__ import annotations
@@ -21,10 +24,11 @@ if CHROMIUM is None:
     )
 playwright = pytest.importorskip("playwright.sync_api")
 
-from test_edit_helpers import ANCHOR_NAMES, drawing  # noqa: E402
+from test_edit_helpers import ANCHOR_NAMES, drawing, silhouette_outline  # noqa: E402
 
-from kabuki_jax.edit import EditServer, EditSession  # noqa: E402
-from kabuki_jax.io import FeaturePoints, read_points  # noqa: E402
+from kabuki_jax.edit import EditServer  # noqa: E402
+from kabuki_jax.edit._cli import add_parser, session_from_args  # noqa: E402
+from kabuki_jax.io import FeaturePoints, read_points, write_image  # noqa: E402
 
 ARGS = [
     "--headless",
@@ -37,11 +41,33 @@ ARGS = [
 FIT_TIMEOUT_MS = 240_000  # the first fit compiles (tens of seconds on 2 shared cores)
 
 
+def _makeup_sheet() -> np.ndarray:
+    """A white sheet with red bands, as a Kumadori make-up drawing is."""
+    sheet = np.full((300, 260, 3), 255, np.uint8)
+    sheet[90:120, 30:230] = (200, 30, 30)
+    sheet[180:200, 70:190] = (200, 30, 30)
+    return sheet
+
+
+def _session(tmp):
+    """The session `kabuki-jax edit d.png --kumadori makeup.png ...` serves."""
+    import argparse
+
+    image, truth = drawing()
+    write_image(tmp / "d.png", image)
+    write_image(tmp / "makeup.png", _makeup_sheet())
+    parser = argparse.ArgumentParser()
+    add_parser(parser.add_subparsers(dest="command"))
+    argv = ["edit", tmp / "d.png", "--out", tmp / "fit", "--kumadori", tmp / "makeup.png"]
+    args = parser.parse_args([str(a) for a in argv])
+    return session_from_args(args), truth
+
+
 @pytest.fixture(scope="module")
 def env(tmp_path_factory):
-    image, truth = drawing()
-    tmp = tmp_path_factory.mktemp("edit")
-    session = EditSession(image, points_path=tmp / "d.points.json", out_dir=tmp / "fit")
+    session, truth = _session(tmp_path_factory.mktemp("edit"))
+    assert session.points_path.name == "d.points.json"
+    assert session.kumadori_points_path.name == "makeup.points.json"
     session.warm_up()
     server = EditServer(session).start()
     pw = playwright.sync_playwright().start()
@@ -51,6 +77,7 @@ def env(tmp_path_factory):
     page.on("pageerror", lambda e: errors.append(str(e)))
     page.goto(server.url)
     yield {"page": page, "truth": truth, "session": session, "errors": errors, "server": server}
+    assert not errors, errors
     browser.close()
     pw.stop()
     server.stop()
@@ -228,4 +255,144 @@ def test_6_add_a_point_picked_on_the_3d_head(env):
     saved = read_points(env["session"].points_path)
     assert [e.name for e in saved.extra] == ["extra1"]
     assert 0 <= saved.extra[0].vertex < len(env["session"].head.vertices)
+    assert not env["errors"]
+
+
+def _drag(page, x, y, dx, dy, steps=6):
+    page.mouse.move(x, y)
+    page.mouse.down()
+    for k in range(1, steps + 1):
+        page.mouse.move(x + dx * k / steps, y + dy * k / steps)
+    page.mouse.up()
+
+
+def _xy(marker):
+    return [float(marker.get_attribute("cx")), float(marker.get_attribute("cy"))]
+
+
+def _outline_markers(page):
+    return page.locator('.kj-marker[data-kind="outline"]')
+
+
+def _wait_idle(page, fits):
+    _wait_until_fits_above(page, fits)
+    page.wait_for_selector('.kj-editor[data-busy="0"]', timeout=FIT_TIMEOUT_MS)
+
+
+def test_7_draw_drag_and_delete_the_outline(env):
+    page, truth, session = env["page"], env["truth"], env["session"]
+    root = page.locator(".kj-editor")
+    placed = {n: _xy(_marker(page, n)) for n in ANCHOR_NAMES}
+    page.locator('[data-testid="outline-mode"]').click()
+    assert page.locator('[data-testid="outline-bar"]').is_visible()
+    # Click five points down the drawn jaw line, in order (point markers there take no clicks).
+    drawn = silhouette_outline(session.image, truth, k=5)
+    for xy in drawn:
+        fits = int(root.get_attribute("data-fits"))
+        x, y, s = _to_screen(page, xy)
+        page.mouse.click(x, y)
+    tol = 0.6 / s + 1e-3
+    _wait_idle(page, fits)
+    assert _outline_markers(page).count() == 5
+    line = page.locator('[data-testid="outline-line"]').get_attribute("points").split()
+    np.testing.assert_allclose([[float(v) for v in p.split(",")] for p in line], drawn, atol=tol)
+    # The clicks drew the outline and moved no point.
+    for n in ANCHOR_NAMES:
+        assert _xy(_marker(page, n)) == placed[n]
+    # The refit got the outline, in order.
+    np.testing.assert_allclose(session._last_fit.points.outline, drawn, atol=tol)
+    # A click on a segment inserts a vertex there.
+    fits = int(root.get_attribute("data-fits"))
+    mid = (drawn[1] + drawn[2]) / 2
+    page.mouse.click(*_to_screen(page, mid)[:2])
+    assert _outline_markers(page).count() == 6
+    np.testing.assert_allclose(_xy(_marker(page, "outline:2")), mid, atol=tol)
+    # Drag a vertex.
+    x, y, s = _to_screen(page, drawn[0])
+    _drag(page, x, y, 15.0, -10.0)
+    moved = drawn[0] + np.array([15.0, -10.0]) / s
+    np.testing.assert_allclose(_xy(_marker(page, "outline:0")), moved, atol=tol)
+    _wait_idle(page, fits)
+    expected = np.vstack([moved, drawn[1], mid, drawn[2:]])
+    np.testing.assert_allclose(session._last_fit.points.outline, expected, atol=tol)
+    # Delete one, undo brings it back, redo deletes it again.
+    _marker(page, "outline:4").dispatch_event("pointerdown")
+    _marker(page, "outline:4").dispatch_event("pointerup")
+    page.locator('[data-testid="delete"]').click()
+    assert _outline_markers(page).count() == 5
+    page.locator('[data-testid="undo"]').click()
+    assert _outline_markers(page).count() == 6
+    np.testing.assert_allclose(_xy(_marker(page, "outline:4")), expected[4], atol=tol)
+    page.locator('[data-testid="redo"]').click()
+    assert _outline_markers(page).count() == 5
+    page.locator('[data-testid="undo"]').click()
+    # The identity-prior switch sends the outline to a prior fit (intercepted here: the
+    # prior's own fit is the API tests' business, and compiling it would take a minute).
+    sent: list[dict] = []
+
+    def stop(route):
+        sent.append(route.request.post_data_json)
+        route.fulfill(status=422, json={"error": "stopped by the test"})
+
+    page.route("**/api/refit", stop)
+    page.locator('[data-testid="prior"]').check()
+    page.wait_for_selector('.kj-editor[data-refit="error"]', timeout=30_000)
+    page.unroute("**/api/refit")
+    assert sent[-1]["prior"] is True
+    np.testing.assert_allclose(sent[-1]["outline"], expected, atol=tol)
+    assert "stopped by the test" in page.locator('[data-testid="message"]').text_content()
+    fits = int(root.get_attribute("data-fits"))
+    page.locator('[data-testid="prior"]').uncheck()
+    _wait_idle(page, fits)
+    assert root.get_attribute("data-refit") == "ok"
+    # Save: the "outline" key holds the vertices in order, as `fit` reads them.
+    page.locator('[data-testid="outline-mode"]').click()  # done drawing
+    assert page.locator('[data-testid="outline-bar"]').is_hidden()
+    saved_n = int(root.get_attribute("data-saved"))
+    page.locator('[data-testid="save"]').click()
+    page.wait_for_selector(f'.kj-editor[data-saved="{saved_n + 1}"]', timeout=30_000)
+    saved = read_points(session.points_path)
+    np.testing.assert_allclose(saved.outline, expected, atol=tol)
+    assert saved.names == ANCHOR_NAMES
+
+
+def test_8_the_kumadori_tab_places_and_saves_the_makeup_points(env):
+    page, session = env["page"], env["session"]
+    page.locator('[data-testid="tab-kumadori"]').click()
+    page.wait_for_selector('.kj-marker[data-kind="suggested"]', timeout=30_000)
+    assert page.locator('[data-testid="drawing"] image').first.get_attribute("width") == "260"
+    assert page.locator('.kj-marker[data-kind="outline"]').count() == 0  # the drawing's
+    moves = {"3.12": (12.0, 8.0), "3.7": (-10.0, 6.0), "9.3": (4.0, -9.0), "2.1": (0.0, 14.0)}
+    want = {}
+    for name, (dx, dy) in moves.items():
+        m = page.locator(f'.kj-marker[data-name="{name}"]')
+        xy = _xy(m)
+        x, y, s = _to_screen(page, xy)
+        _drag(page, x, y, dx, dy)
+        want[name] = [xy[0] + dx / s, xy[1] + dy / s]
+        assert m.get_attribute("data-kind") == "placed"
+        page.wait_for_timeout(100)  # the suggestions follow the placed points
+    page.locator('[data-testid="k-save"]').click()
+    msg = page.locator('[data-testid="message"]')
+    page.wait_for_selector('.kj-editor[data-ksaved="1"]', timeout=30_000)
+    assert msg.text_content().startswith("Saved 4 make-up points")
+    assert "makeup.points.json" in msg.text_content()
+    saved = read_points(session.kumadori_points_path, image_size=(260, 300))
+    got = dict(zip(saved.names, saved.xy.tolist(), strict=True))
+    assert set(got) == set(moves)
+    for name in moves:
+        np.testing.assert_allclose(got[name], want[name], atol=0.6 / s + 1e-3)
+    # Preview: the make-up, mapped through the MRBF, textures the fitted face in the 3D view.
+    before = _canvas_pixels(page)
+    page.locator('[data-testid="k-preview"]').click()
+    page.wait_for_selector('.kj-editor[data-kpreview="1"]', timeout=FIT_TIMEOUT_MS)
+    after = _canvas_pixels(page)
+    assert np.abs(after - before).mean() > 1.0
+    b, g, r = (after[:, :, c] for c in range(3))  # OpenCV's BGR
+    assert ((r > 150) & (g < 90) & (b < 90)).sum() > 50, "no red make-up on the face"
+    # Undo works on the sheet too; back on the drawing, its own points are untouched.
+    page.locator('[data-testid="undo"]').click()
+    assert page.locator('.kj-marker[data-name="2.1"]').get_attribute("data-kind") == "suggested"
+    page.locator('[data-testid="tab-drawing"]').click()
+    assert _outline_markers(page).count() == 6
     assert not env["errors"]

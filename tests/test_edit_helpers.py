@@ -48,3 +48,20 @@ def anchor_points(truth: dict[str, list[float]]) -> FeaturePoints:
 
 def payload(truth, names=ANCHOR_NAMES, **extra) -> dict:
     return {"points": {n: list(truth[n]) for n in names}, "view": "auto", **extra}
+
+
+def silhouette_outline(image: np.ndarray, truth, k: int = 12) -> np.ndarray:
+    """(k, 2) pixels on the drawn head's silhouette, from the nose level down the jaw, in order.
+
+    Found in the image itself (the background is one flat colour), not from the head model.
+    """
+    import cv2
+
+    background = np.array([0.86, 0.82, 0.74]) * 255
+    ink = (np.abs(image.astype(float) - background).sum(-1) > 12).astype(np.uint8)
+    contours, _ = cv2.findContours(ink, cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_NONE)
+    c = max(contours, key=len)[:, 0, :].astype(float)
+    nose, chin = truth["9.3"], truth["2.1"]
+    c = c[(c[:, 1] > nose[1]) & (c[:, 1] < chin[1] - 5)]
+    c = c[np.argsort(np.arctan2(c[:, 1] - nose[1], c[:, 0] - nose[0]))]
+    return c[np.linspace(0, len(c) - 1, k).astype(int)]

@@ -654,8 +654,11 @@ class Editor {
     }
     for (const m of list) {
       const r = (m.kind === "hidden" || m.kind === "outline" ? 4 : 6) / s;
+      // Drawing the outline, only its own vertices take the pointer: a click on a point marker
+      // along the jaw adds a vertex instead of dragging that point.
+      const inert = this.outlineMode && m.kind !== "outline" ? " inert" : "";
       const c = svg(m.kind === "extra" ? "rect" : "circle", {
-        class: `kj-marker ${m.kind}${m.name === this.selected ? " selected" : ""}`,
+        class: `kj-marker ${m.kind}${m.name === this.selected ? " selected" : ""}${inert}`,
         "data-name": m.name,
         "data-kind": m.kind,
         "stroke-width": 2 / s,
@@ -743,6 +746,7 @@ class Editor {
     this.outlineBtn.classList.toggle("on", on);
     this.obox.style.display = on ? "" : "none";
     this.root.dataset.outline = on ? "1" : "0";
+    this.draw();
     if (on) {
       const k = this.doc.outline.length;
       this.say(
@@ -852,6 +856,7 @@ class Editor {
     if (reply.status !== 200) return this.say(`Kumadori: ${reply.body.error}`, "error");
     await this.viewer.show(await this.backend.glb(reply.body.fit), { useDrawing: false });
     this.say(`Make-up mapped in ${reply.body.seconds.toFixed(1)} s.`);
+    this.root.dataset.kpreview = String(Number(this.root.dataset.kpreview || 0) + 1);
   }
 
   // ---------------------------------------------------------------- writing
@@ -876,9 +881,10 @@ class Editor {
   }
 
   ksave() {
-    return this.writeWithConfirm("kumadori/save", this.kpayload(), (b) =>
-      this.say(`Saved ${b.n_points} make-up points to ${b.saved}.`),
-    );
+    return this.writeWithConfirm("kumadori/save", this.kpayload(), (b) => {
+      this.say(`Saved ${b.n_points} make-up points to ${b.saved}.`);
+      this.root.dataset.ksaved = String(Number(this.root.dataset.ksaved || 0) + 1);
+    });
   }
 
   exportFit() {
