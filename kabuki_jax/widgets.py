@@ -40,11 +40,12 @@ class PointEditor(anywidget.AnyWidget):
     points : points to start from (otherwise the guided anchors come first).
     points_path, out_dir : where Save and Export write (``None``: refused, with a message).
     head : the generic head (default :func:`kabuki_jax.face.load_head`).
+    prior : start with the identity prior on (the drawn outline then shapes the fit).
 
     Attributes
     ----------
-    points : dict, the points-file layout (``{"points": ..., "extra": ..., "view": ...,
-        "fix": ...}``), updated from the page on every change.
+    points : dict, the points-file layout (``{"points": ..., "extra": ..., "outline": ...,
+        "view": ..., "fix": ..., "prior": ...}``), updated from the page on every change.
     """
 
     _esm = _ESM
@@ -60,6 +61,7 @@ class PointEditor(anywidget.AnyWidget):
         points_path: str | Path | None = None,
         out_dir: str | Path | None = None,
         head=None,
+        prior: bool = False,
         **kwargs: Any,
     ):
         image = np.asarray(image)
@@ -73,6 +75,7 @@ class PointEditor(anywidget.AnyWidget):
             points_path=None if points_path is None else Path(points_path),
             out_dir=None if out_dir is None else Path(out_dir),
             head=head,
+            prior=prior,
         )
         initial = {} if points is None else points.as_dict()
         super().__init__(points=initial, **kwargs)

@@ -486,6 +486,10 @@ def test_kumadori_endpoints(client, session, scene):
     assert post(client, "api/kumadori/save", {"points": pts}).status_code == 200  # confirmed
     r = post(client, "api/kumadori/save", {"points": {"3.12": [999.0, 1.0]}})
     assert r.status_code == 422
+    r = post(client, "api/kumadori/save", {"points": pts, "prior": True})
+    assert r.status_code == 400 and "take no 'prior'" in r.json()["error"]
+    r = post(client, "api/kumadori/save", {"points": pts, "fix": {"yaw_deg": 1}})
+    assert r.status_code == 400 and "take no 'fix'" in r.json()["error"]
 
 
 def test_kumadori_needs_a_makeup_image(scene, head):

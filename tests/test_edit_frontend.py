@@ -67,6 +67,27 @@ def test_edit_command_errors(tmp_path, capsys, extra, words):
     assert words in capsys.readouterr().err
 
 
+def test_edit_arguments_make_the_session(tmp_path):
+    import argparse
+
+    import numpy as np
+
+    from kabuki_jax.edit._cli import session_from_args
+    from kabuki_jax.io import write_image
+
+    image = write_image(tmp_path / "d.png", np.zeros((20, 30, 3), np.uint8))
+    sheet = write_image(tmp_path / "k.png", np.zeros((25, 35, 3), np.uint8))
+    parser = argparse.ArgumentParser()
+    add_parser(parser.add_subparsers(dest="command"))
+    args = parser.parse_args(["edit", str(image), "--kumadori", str(sheet), "--prior"])
+    session = session_from_args(args)
+    assert session.prior and session.state()["prior"] is True
+    assert session.points_path == tmp_path / "d.points.json" and session.points is None
+    assert session.kumadori_points_path == tmp_path / "k.points.json"
+    assert session.out_dir == tmp_path / "d_fit"
+    assert not session_from_args(parser.parse_args(["edit", str(image)])).prior
+
+
 def test_edit_command_missing_image(tmp_path, capsys):
     from kabuki_jax.cli import main
 

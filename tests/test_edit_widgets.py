@@ -70,10 +70,13 @@ def test_messages_are_answered_with_the_request_id(scene, head):
 def test_points_sync_back_to_python(scene, head):
     image, truth = scene
     ed = kj.widgets.PointEditor(image, head=head)
-    ed.points = payload(truth, fix={"yaw_deg": 5.0})  # what the page sets on every change
+    outline = [[60.0, 200.0], [90.0, 330.0], [200.0, 420.0], [320.0, 330.0]]
+    # What the page sets on every change.
+    ed.points = payload(truth, fix={"yaw_deg": 5.0}, outline=outline, prior=True)
     pts = ed.feature_points()
     assert pts.names == ANCHOR_NAMES
     np.testing.assert_allclose(pts.xy[0], truth["3.12"])
+    np.testing.assert_array_equal(pts.outline, outline)
     ed.points = payload(truth, names=ANCHOR_NAMES[:2])
     with pytest.raises(Exception, match="at least 4"):
         ed.feature_points()
