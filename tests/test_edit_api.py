@@ -351,6 +351,7 @@ def test_held_pose_parameters_are_held(client, scene):
 def test_the_outline_shapes_the_prior_fit(client, session, scene):
     image, truth = scene
     outline = silhouette_outline(image, truth)
+    session.warm_up(prior=True)  # compiles the prior path the refits below then take
     body = post(client, "api/refit", payload(truth, outline=outline.tolist(), prior=True))
     assert body.status_code == 200, body.text
     on = body.json()

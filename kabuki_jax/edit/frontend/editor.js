@@ -172,12 +172,15 @@ class Editor {
       "click along the face contour in order (near a segment: insert there); drag a vertex to " +
         "move it, Delete removes the selected one. It shapes the fit with the identity prior. ",
       el(
-        "button",
-        { type: "button", "data-testid": "outline-clear", onclick: () => this.clearOutline() },
-        "Clear outline",
+        "div",
+        { class: "kj-buttons" },
+        el(
+          "button",
+          { type: "button", "data-testid": "outline-clear", onclick: () => this.clearOutline() },
+          "Clear outline",
+        ),
+        el("button", { type: "button", onclick: () => this.toggleOutline(false) }, "Done"),
       ),
-      " ",
-      el("button", { type: "button", onclick: () => this.toggleOutline(false) }, "Done"),
     );
     this.obox.style.display = "none";
     this.view3d = el("div", { class: "kj-3d", "data-testid": "view3d" });
@@ -824,6 +827,7 @@ class Editor {
     this.fitView();
     this.renderGuide();
     if (tab === "kumadori") this.requestSuggest();
+    else if (this.fit) this.showFit(); // the drawing's fit again, not the make-up preview
     this.kbar();
   }
 
@@ -834,20 +838,33 @@ class Editor {
     this.kbox = el(
       "div",
       { class: "kj-kbar" },
-      "Make-up sheet: drag the face's points onto the sheet. ",
+      el("b", {}, "Make-up sheet: "),
+      "drag the face's points onto the sheet (at least 4), then preview the make-up on the " +
+        "fitted face.",
       el(
-        "button",
-        { type: "button", "data-testid": "k-preview", onclick: () => this.kpreview() },
-        "Preview on the face",
-      ),
-      " ",
-      el(
-        "button",
-        { type: "button", "data-testid": "k-save", onclick: () => this.ksave(false) },
-        "Save make-up points",
+        "div",
+        { class: "kj-buttons" },
+        el(
+          "button",
+          { type: "button", "data-testid": "k-preview", onclick: () => this.kpreview() },
+          "Preview on the face",
+        ),
+        el(
+          "button",
+          { type: "button", "data-testid": "k-save", onclick: () => this.ksave(false) },
+          "Save make-up points",
+        ),
       ),
     );
     this.guide.after(this.kbox);
+  }
+
+  async showFit() {
+    try {
+      await this.viewer.show(await this.backend.glb(this.fit.fit));
+    } catch (e) {
+      this.say(`3D view: ${e.message}`, "error");
+    }
   }
 
   async kpreview() {
@@ -855,6 +872,7 @@ class Editor {
     const reply = await this.backend.post("kumadori/preview", this.kpayload());
     if (reply.status !== 200) return this.say(`Kumadori: ${reply.body.error}`, "error");
     await this.viewer.show(await this.backend.glb(reply.body.fit), { useDrawing: false });
+    this.viewer.orbitTo(0); // the sheet is a frontal design: look at the face from the front
     this.say(`Make-up mapped in ${reply.body.seconds.toFixed(1)} s.`);
     this.root.dataset.kpreview = String(Number(this.root.dataset.kpreview || 0) + 1);
   }
