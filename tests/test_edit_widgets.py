@@ -69,7 +69,8 @@ def test_messages_are_answered_with_the_request_id(scene, head):
 
 def test_points_sync_back_to_python(scene, head):
     image, truth = scene
-    ed = kj.widgets.PointEditor(image, head=head)
+    ed = kj.widgets.PointEditor(image, head=head, prior=True)
+    assert ed.session.state()["prior"] is True  # the page starts with the prior on
     outline = [[60.0, 200.0], [90.0, 330.0], [200.0, 420.0], [320.0, 330.0]]
     # What the page sets on every change.
     ed.points = payload(truth, fix={"yaw_deg": 5.0}, outline=outline, prior=True)
