@@ -24,6 +24,8 @@ from .deform import Deformation as Deformation
 from .deform import DeformationSettings as DeformationSettings
 from .deform import deform_arrays as deform_arrays
 from .face import load_head as load_head
+from .multiview import MultiViewFit as MultiViewFit
+from .multiview import fit_views as fit_views
 from .pipeline import DEFAULT as DEFAULT
 from .pipeline import FaceFit as FaceFit
 from .pipeline import FitError as FitError

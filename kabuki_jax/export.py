@@ -56,25 +56,15 @@ def fit_summary(fit: FaceFit) -> dict[str, Any]:
     The settings are serialised from the settings Modules themselves (``to_json``), so the
     file always says what the fit ran with.
     """
-    pose = fit.pose
-    yaw, pitch, roll = (float(a) for a in np.asarray(pose.yaw_pitch_roll_deg()))
     reg = fit.registration
     reg_err = np.asarray(reg.errors)[: len(fit.names)]
-    focal = float(pose.focal)
-    return {
+    summary = {
         "format": FIT_JSON_VERSION,
         "status": fit.status,
         "message": fit.message,
         "warnings": list(fit.warnings),
         "pose": {
-            "yaw_deg": yaw,
-            "pitch_deg": pitch,
-            "roll_deg": roll,
-            "rotvec": [float(a) for a in np.asarray(pose.rotvec)],
-            "translation_px": [float(a) for a in np.asarray(pose.t)],
-            "scale_px_per_unit": float(pose.scale),
-            "camera": "perspective" if math.isfinite(focal) else "ortho",
-            "focal_px": focal if math.isfinite(focal) else None,
+            **pose_json(fit.pose),
             "registration_rms_px": float(reg.rms),
             "solver_steps": int(reg.num_steps),
         },
@@ -101,6 +91,26 @@ def fit_summary(fit: FaceFit) -> dict[str, Any]:
             "identity": _identity_json(fit),
         },
         "timings_s": dict(fit.timings),
+    }
+    views = getattr(fit, "views", ())  # a MultiViewFit: every view's pose and errors
+    if views:
+        summary["views"] = [v.to_json() for v in views]
+    return summary
+
+
+def pose_json(pose) -> dict[str, Any]:
+    """A pose as ``fit.json`` records it (angles in degrees, pixels, camera kind)."""
+    yaw, pitch, roll = (float(a) for a in np.asarray(pose.yaw_pitch_roll_deg()))
+    focal = float(pose.focal)
+    return {
+        "yaw_deg": yaw,
+        "pitch_deg": pitch,
+        "roll_deg": roll,
+        "rotvec": [float(a) for a in np.asarray(pose.rotvec)],
+        "translation_px": [float(a) for a in np.asarray(pose.t)],
+        "scale_px_per_unit": float(pose.scale),
+        "camera": "perspective" if math.isfinite(focal) else "ortho",
+        "focal_px": focal if math.isfinite(focal) else None,
     }
 
 

@@ -25,3 +25,5 @@ from ._stereo import StereoSettings as StereoSettings
 from ._stereo import SymmetricTargets as SymmetricTargets
 from ._stereo import mirror_partners as mirror_partners
 from ._stereo import symmetric_targets as symmetric_targets
+from ._multiview import ViewsShape as ViewsShape
+from ._multiview import fit_views_shape as fit_views_shape

@@ -24,3 +24,6 @@ from ._kumadori import frontal_parameterisation as frontal_parameterisation
 from ._kumadori import map_kumadori as map_kumadori
 from ._texels import TexelSurface as TexelSurface
 from ._texels import texel_surface as texel_surface
+from ._views import BlendedTexture as BlendedTexture
+from ._views import blend_view_textures as blend_view_textures
+from ._views import view_cosines as view_cosines

@@ -1,0 +1,342 @@
+"""One face from several views: joint poses and identity, triangulated targets (issue 9 §5).
+
+The paper reconstructs a face from one front or side drawing (Xu, Akama & Tanaka §3). Prints
+often show one actor several times; with ``V`` views of one face this module finds the 3D
+targets of the given points for one multilevel RBF deformation of one head:
+
+1. **Poses and identity together.** With the identity model of :mod:`._identity`
+   (``X(z) = X̄ + Σ_k z_k σ_k B_k``, ``z ~ N(0, I)``) the MAP estimate of
+   ``x = [θ_1 … θ_V, z]`` minimises
+
+   .. math::  \\sum_v \\sum_{i \\in v} \\lVert P_{θ_v}(X_i(z)) - y_{vi} \\rVert^2 / s^2
+              + \\lVert z \\rVert^2
+
+   by ``optimistix`` least squares; ``s`` (``λ = s²``) is chosen by the evidence or GCV over
+   all views' rows, exactly as for one view (:func:`~kabuki_jax.shape.choose_noise`).
+2. **Targets from the summed normal equations.** Each point's displacement ``D_i`` solves
+   the symmetry-stereo system of :func:`~kabuki_jax.shape.symmetric_targets` with the normal
+   equations of every view that sees it summed,
+   ``Σ_v A_viᵀ A_vi D_i = Σ_v A_viᵀ r_vi`` (plus the mirror partner's, the prior ``μ I`` and
+   the plane row). A point seen in two views is triangulated; a point seen in one view gets
+   its stereo (paired) or minimum-norm (constant-depth) displacement.
+3. **Bundle adjustment.** Poses and displacements are refined together,
+   ``Σ_v Σ_i ‖P_{θ_v}(X_i + D_i) − y_vi‖² / s² + Σ_i ‖D_i − D⁰_i‖² / τ²``, with ``τ`` widened
+   round by round (×10), so that views that agree on the face are met exactly while the
+   directions no view observes keep the stereo estimate ``D⁰``.
+4. **Exactness.** A point seen in one view gets the in-plane correction that puts it on that
+   view's drawing (as in the one-view deformation); a point seen in several gets Gauss–Newton
+   triangulation steps. What is left there is the views' disagreement on the point (their
+   epipolar residual), reported per view.
+
+Pure JAX over stacked, masked views (jit safe; a fixed number of rounds).
+"""
+
+from __future__ import annotations
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import optimistix as optx
+from jaxtyping import Array, Bool, Float, Int
+
+from ..camera import Pose, _project_rt, project, rotvec_to_matrix
+from ..deform import unproject_at_depth
+from ._head import ShapeHead
+from ._identity import IdentitySettings, _noise_grid, _pose_params, _to_pose, choose_noise
+from ._stereo import StereoSettings, mirror_partners
+
+__all__ = ["ViewsShape", "fit_views_shape"]
+
+_M = jnp.array([-1.0, 1.0, 1.0])
+# Bundle-adjustment rounds: the displacement prior τ widens ×10 per round from the stereo
+# prior's (float64); float32 stops earlier, where 1/τ² would fall below its rounding of the
+# data rows (the normal equations' condition is (s_img τ / s)²).
+_BA_ROUNDS = {4: 2, 8: 4}
+
+
+class ViewsShape(eqx.Module):
+    """The result of :func:`fit_views_shape`.
+
+    Attributes
+    ----------
+    pose : the fitted pose of every view (a Pose whose leaves have a leading ``V`` axis).
+    z : (K,) whitened identity coefficients.
+    vertices : (N, 3) the fitted identity (the deformation's base), model space.
+    targets : (n, 3) model-space targets of the given points (base + displacement).
+    displacement : (n, 3) ``targets − vertices[vertex_index]`` (0 where no view sees the point).
+    views_seen : (n,) how many views see each point.
+    paired : (n,) points whose mirror partner is given too (in some view).
+    errors_px : (V, n) reprojection error of each target in each view (0 where not seen).
+    identity_errors_px : (V, n) the same for the fitted identity before any displacement.
+    noise_px : () the chosen point noise ``s``.
+    result : ``optimistix.RESULTS`` of the joint solves (the first failure).
+    num_steps : () solver steps, all solves.
+    """
+
+    pose: Pose
+    z: Float[Array, " K"]
+    vertices: Float[Array, "N 3"]
+    targets: Float[Array, "n 3"]
+    displacement: Float[Array, "n 3"]
+    views_seen: Int[Array, " n"]
+    paired: Bool[Array, " n"]
+    errors_px: Float[Array, "V n"]
+    identity_errors_px: Float[Array, "V n"]
+    noise_px: Float[Array, ""]
+    result: optx.RESULTS
+    num_steps: Int[Array, ""]
+
+
+def _view(poses: Pose, v) -> Pose:
+    return jax.tree.map(lambda a: a[v], poses)
+
+
+def _project_views(x6: Array, pose0: Pose, radius: Array, fit_pose: Array, p: Array) -> Array:
+    """(V, n, 2) projections of the (n, 3) or (V, n, 3) points ``p`` under the updates
+    ``x6`` (V, 6) of the poses ``pose0``."""
+
+    def one(xv, pv, rv, pts):
+        rotvec, t, s = _pose_params(xv, pv, rv, fit_pose)
+        c = pv.principal_point
+        return _project_rt(rotvec_to_matrix(rotvec), t, s, 1 / pv.focal, c, pts)
+
+    pts = jnp.broadcast_to(p, (x6.shape[0], *p.shape[-2:]))
+    return jax.vmap(one)(x6, pose0, radius, pts)
+
+
+class _JointArgs(eqx.Module):
+    base: Array  # (n, 3)
+    modes: Array  # (K, n, 3) σ-scaled
+    y: Array  # (V, n, 2)
+    w: Array  # (V, n)
+    pose0: Pose
+    radius: Array  # (V,)
+    fit_pose: Array
+    noise: Array
+
+
+def _joint_points(x: Array, a: _JointArgs) -> Array:
+    nv = a.y.shape[0]
+    p = a.base + jnp.einsum("k,knd->nd", x[6 * nv :], a.modes)
+    return _project_views(x[: 6 * nv].reshape(nv, 6), a.pose0, a.radius, a.fit_pose, p)
+
+
+def _joint_residuals(x: Array, a: _JointArgs):
+    nv = a.y.shape[0]
+    r = (_joint_points(x, a) - a.y) * (a.w / a.noise)[..., None]
+    return r, x[6 * nv :]
+
+
+class _BAArgs(eqx.Module):
+    base: Array  # (n, 3) the identity's points
+    d0: Array  # (n, 3) the stereo displacements
+    y: Array
+    w: Array
+    pose0: Pose
+    radius: Array
+    fit_pose: Array
+    noise: Array
+    tau: Array
+    seen: Array  # (n,) seen by some view
+
+
+def _ba_residuals(x: Array, a: _BAArgs):
+    nv, n = a.y.shape[0], a.base.shape[0]
+    d = x[6 * nv :].reshape(n, 3)
+    q = _project_views(x[: 6 * nv].reshape(nv, 6), a.pose0, a.radius, a.fit_pose, a.base + d)
+    r = (q - a.y) * (a.w / a.noise)[..., None]
+    return r, (d - a.d0) * (a.seen[:, None] / a.tau)
+
+
+def _jacobians(poses: Pose, points: Array) -> Array:
+    """(V, n, 2, 3) Jacobians of every view's projection at the (n, 3) points."""
+    one = jax.jacfwd(lambda pose, p: project(pose, p[None])[0], argnums=1)
+    return jax.vmap(lambda pose: jax.vmap(lambda p: one(pose, p))(points))(poses)
+
+
+def _stereo_displacements(poses, points, y, mask, partner, on_plane, stereo):
+    """Step 2 of the module docstring: summed normal equations, mirror pairs, plane rows."""
+    dtype = points.dtype
+    M = _M.astype(dtype)
+    A = _jacobians(poses, points).astype(dtype)  # (V, n, 2, 3)
+    r = jnp.where(mask[..., None], y - jax.vmap(lambda p: project(p, points))(poses), 0.0)
+    N = jnp.einsum("vnki,vnkj,vn->nij", A, A, mask.astype(dtype))
+    b = jnp.einsum("vnki,vnk,vn->ni", A, r, mask.astype(dtype))
+    seen = jnp.any(mask, axis=0)
+    has = (partner >= 0) & seen & ~on_plane
+    j = jnp.where(has, partner, 0)
+    has = has & seen[j]
+    Nm = M[:, None] * N[j] * M[None, :]
+    eye = jnp.eye(3, dtype=dtype)
+    scale = jnp.sum(N * eye) / jnp.maximum(3 * jnp.sum(seen), 1)
+    ex = jnp.zeros((3, 3), dtype).at[0, 0].set(1.0)
+    lhs = (
+        N
+        + jnp.where(has[:, None, None], Nm, 0.0)
+        + (stereo.noise_px / stereo.prior_std) ** 2 * eye
+        + jnp.where(on_plane[:, None, None], stereo.plane_weight * scale * ex, 0.0)
+    )
+    rhs = b + jnp.where(has[:, None], M * b[j], 0.0)
+    D = jnp.linalg.solve(lhs, rhs[..., None])[..., 0]
+    return jnp.where(seen[:, None], D, 0.0), has
+
+
+def _exact(poses, points, y, mask, steps: int = 3):
+    """Step 4: in-plane exactness in the one view that sees a point; Gauss–Newton
+    triangulation where several do."""
+    dtype = points.dtype
+    count = jnp.sum(mask, axis=0)
+    first = jnp.argmax(mask, axis=0)
+    own = jax.tree.map(lambda a: a[first], poses)  # each point's first view
+    y_own = jnp.take_along_axis(y, first[None, :, None], axis=0)[0]
+    single = jax.vmap(lambda pose, p, q: unproject_at_depth(pose, p[None], q[None])[0])(
+        own, points, y_own
+    )
+    eye = jnp.eye(3, dtype=dtype)
+
+    def gn(p, _):
+        A = _jacobians(poses, p).astype(dtype)
+        r = jnp.where(mask[..., None], y - jax.vmap(lambda q: project(q, p))(poses), 0.0)
+        N = jnp.einsum("vnki,vnkj,vn->nij", A, A, mask.astype(dtype))
+        b = jnp.einsum("vnki,vnk,vn->ni", A, r, mask.astype(dtype))
+        tr = jnp.trace(N, axis1=1, axis2=2)[:, None, None]
+        lhs = N + jnp.finfo(dtype).eps * tr * eye + (tr == 0) * eye
+        step = jnp.linalg.solve(lhs, b[..., None])[..., 0]
+        return p + step, None
+
+    multi, _ = jax.lax.scan(gn, points, None, length=steps)
+    out = jnp.where((count == 1)[:, None], single, points)
+    return jnp.where((count > 1)[:, None], multi, out)
+
+
+@eqx.filter_jit
+def fit_views_shape(
+    head: ShapeHead,
+    vertex_index: Int[Array, " n"],
+    image_points: Float[Array, "V n 2"],
+    mask: Bool[Array, "V n"],
+    poses: Pose,
+    identity: IdentitySettings | None = None,
+    stereo: StereoSettings | None = None,
+    *,
+    pairs: bool = True,
+    throw: bool = True,
+) -> ViewsShape:
+    """Poses, identity and 3D point targets of one face seen in ``V`` views (module doc).
+
+    Parameters
+    ----------
+    head : the head's arrays (:func:`shape_head`); K = 0 modes refines the poses only.
+    vertex_index : (n,) head vertices of the points given in any view (all at distinct
+        positions).
+    image_points, mask : (V, n, 2) each view's pixels of them and (V, n) which it shows
+        (rows not shown may be NaN).
+    poses : the starting pose of every view (leaves with a leading ``V`` axis), e.g. each
+        view's rigid registration.
+    identity : :class:`IdentitySettings` (rule, rounds, solver; ``fit_pose`` holds the poses);
+        outline points are not used here.
+    stereo : :class:`StereoSettings` (its ``noise_px`` is replaced by the chosen noise;
+        ``plane_weight = 0`` frees the plane points).
+    pairs : couple left/right pairs by the mirror constraint (False: a point seen in one view
+        keeps its depth, the paper's constant-depth move).
+    throw : raise if a solve fails; otherwise report it in ``result``.
+    """
+    identity = IdentitySettings() if identity is None else identity
+    stereo = StereoSettings() if stereo is None else stereo
+    dtype = head.vertices.dtype
+    nv, n = mask.shape
+    k = head.std.shape[0]
+    y = jnp.where(mask[..., None], image_points, 0.0).astype(dtype)
+    poses = jax.tree.map(lambda a: jnp.asarray(a, dtype), poses)
+    w = mask.astype(dtype)
+    n_valid = jnp.sum(mask)
+    count = jnp.maximum(jnp.sum(w, axis=1), 1.0)
+    centre = jnp.einsum("vn,vnd->vd", w, y) / count[:, None]
+    radius = jnp.sqrt(jnp.einsum("vn,vn->v", w, jnp.sum((y - centre[:, None]) ** 2, -1)) / count)
+    radius = jnp.where(radius > 0, radius, 1.0)
+    grid = _noise_grid(jnp.sqrt(jnp.mean(radius**2)))
+    base = head.vertices[vertex_index]
+    modes = (head.modes * head.std[:, None, None])[:, vertex_index]
+    fit_pose = identity.fit_pose
+
+    def joint_args(noise):
+        return _JointArgs(base, modes, y, w, poses, radius, fit_pose, noise)
+
+    def round_(carry, _):
+        x, noise, steps, result = carry
+        args = joint_args(noise)
+        sol = optx.least_squares(
+            _joint_residuals, identity.solver, x, args, max_steps=identity.max_steps, throw=False
+        )
+        x = sol.value
+        if identity.rule != "fixed" and k:
+            J = jax.jacfwd(lambda z: _joint_points(jnp.concatenate([x[: 6 * nv], z]), args))(
+                x[6 * nv :]
+            )
+            J = (J * w[..., None, None]).reshape(-1, k)
+            r0 = ((y - _joint_points(x, args)) * w[..., None]).reshape(-1) + J @ x[6 * nv :]
+            noise = choose_noise(J, r0, n_valid, grid, identity.rule)
+        result = optx.RESULTS.where(result == optx.RESULTS.successful, sol.result, result)
+        return (x, noise, steps + sol.stats["num_steps"], result), None
+
+    init = (
+        jnp.zeros(6 * nv + k, dtype),
+        jnp.asarray(identity.noise_px, dtype),
+        jnp.asarray(0),
+        optx.RESULTS.successful,
+    )
+    (x, noise, steps, result), _ = jax.lax.scan(round_, init, None, length=identity.rounds)
+    x6 = x[: 6 * nv].reshape(nv, 6)
+    fitted = jax.vmap(lambda xv, pv, rv: _to_pose(xv, pv, rv, fit_pose))(x6, poses, radius)
+    z = x[6 * nv :]
+    shaped = head.shape(z)
+    points = shaped[vertex_index]
+    id_err = jnp.where(mask, jnp.linalg.norm(_joint_points(x, joint_args(noise)) - y, axis=-1), 0)
+
+    # Step 2: the stereo / triangulation targets under the joint poses.
+    seen = jnp.any(mask, axis=0)
+    partner, on_plane = mirror_partners(head.vertices, vertex_index, seen, head.mirror)
+    if not pairs:
+        partner = jnp.full_like(partner, -1)
+    st = eqx.tree_at(lambda s: s.noise_px, stereo, noise)
+    d0, paired = _stereo_displacements(fitted, points, y, mask, partner, on_plane, st)
+
+    # Step 3: bundle adjustment of the poses and displacements, τ widening.
+    rounds = _BA_ROUNDS.get(jnp.dtype(dtype).itemsize, 2)
+
+    def ba_round(carry, tau):
+        xb, steps, result = carry
+        args = _BAArgs(points, d0, y, w, fitted, radius, fit_pose, noise, tau, seen)
+        sol = optx.least_squares(
+            _ba_residuals, identity.solver, xb, args, max_steps=identity.max_steps, throw=False
+        )
+        result = optx.RESULTS.where(result == optx.RESULTS.successful, sol.result, result)
+        return (sol.value, steps + sol.stats["num_steps"], result), None
+
+    taus = stereo.prior_std.astype(dtype) * 10.0 ** jnp.arange(1, rounds + 1, dtype=dtype)
+    xb0 = jnp.concatenate([jnp.zeros(6 * nv, dtype), d0.reshape(-1)])
+    (xb, steps, result), _ = jax.lax.scan(ba_round, (xb0, steps, result), taus)
+    xb6 = xb[: 6 * nv].reshape(nv, 6)
+    final = jax.vmap(lambda xv, pv, rv: _to_pose(xv, pv, rv, fit_pose))(xb6, fitted, radius)
+    d = xb[6 * nv :].reshape(n, 3)
+
+    # Step 4: exactness.
+    targets = _exact(final, points + d, y, mask)
+    targets = jnp.where(seen[:, None], targets, points)
+    err = jnp.linalg.norm(jax.vmap(lambda p: project(p, targets))(final) - y, axis=-1)
+    if throw:
+        z = result.error_if(z, result != optx.RESULTS.successful)
+    return ViewsShape(
+        pose=final,
+        z=z,
+        vertices=shaped,
+        targets=targets,
+        displacement=targets - points,
+        views_seen=jnp.sum(mask, axis=0),
+        paired=paired,
+        errors_px=jnp.where(mask, err, 0.0),
+        identity_errors_px=id_err,
+        noise_px=noise,
+        result=result,
+        num_steps=steps,
+    )
