@@ -126,6 +126,16 @@ def build_parser() -> argparse.ArgumentParser:
     fit.add_argument("image", type=Path, help="the drawing (PNG, JPEG, TIFF, ...)")
     fit.add_argument("--points", type=Path, required=True, help="feature points (.json/.pts)")
     fit.add_argument("--out", type=Path, required=True, help="output directory")
+    fit.add_argument(
+        "--view",
+        nargs=2,
+        action="append",
+        type=Path,
+        default=[],
+        metavar=("IMAGE", "POINTS"),
+        help="another drawing of the same face and its points (repeatable): all views are "
+        "fitted as one head, a pose per view (issue 9 §5)",
+    )
     fit.add_argument("--kumadori", type=Path, help="a Kumadori make-up image")
     fit.add_argument("--kumadori-points", type=Path, help="the make-up image's feature points")
     fit.add_argument(
@@ -148,7 +158,8 @@ def build_parser() -> argparse.ArgumentParser:
         help="run the whole pipeline on drawings the program makes itself",
         description=(
             "Draws a Kabuki-style face (front and profile) and a Kumadori pattern with known "
-            "feature points, fits both views and writes the outputs."
+            "feature points, fits each view, then both views as one head (multiview/), and "
+            "writes the outputs."
         ),
     )
     demo.add_argument("--out", type=Path, required=True, help="output directory")
@@ -367,11 +378,46 @@ def _run_fit(args: argparse.Namespace, say: _Progress) -> None:
         kpts = read_points(args.kumadori_points, image_size=(kimg.shape[1], kimg.shape[0]))
         kumadori = KumadoriInput(kimg, kpts, parameterisation=args.kumadori_projection)
     t0 = time.perf_counter()
+    if args.view:
+        if kumadori is not None:
+            raise KabukiInputError("--kumadori is not supported with --view (one drawing only)")
+        images, points_list = [image], [points]
+        for image_path, points_path in args.view:
+            extra = read_image(image_path, max_pixels=max_pixels)
+            images.append(extra)
+            points_list.append(
+                read_points(points_path, image_size=(extra.shape[1], extra.shape[0]))
+            )
+        from .multiview import fit_views
+
+        fit = fit_views(images, points_list, progress=say, **kwargs)
+        export_fit(fit, args.out, overwrite=args.overwrite, progress=say)
+        _report_views(fit, args.out, time.perf_counter() - t0)
+        return
     with warnings.catch_warnings():  # reported by _report, as one line each
         warnings.simplefilter("ignore", KabukiViewWarning)
         fit = fit_drawing(image, points, kumadori=kumadori, progress=say, **kwargs)
     export_fit(fit, args.out, overwrite=args.overwrite, progress=say)
     _report(fit, args.out, time.perf_counter() - t0)
+
+
+def _report_views(fit, out: Path, elapsed: float) -> None:
+    for text in fit.warnings:
+        print(f"kabuki-jax: warning: {text}", file=sys.stderr)
+    print(
+        f"wrote {out}/ (face.glb, face.obj, texture.png, fit.json, previews): one head, "
+        f"{len(fit.views)} views"
+    )
+    for i, view in enumerate(fit.views):
+        yaw, pitch, roll = (float(a) for a in view.pose.yaw_pitch_roll_deg())
+        worst = float(max(view.errors_px)) if len(view.errors_px) else 0.0
+        print(
+            f"  view {i} ({view.points.source}): yaw {yaw:.1f}°, pitch {pitch:.1f}°, "
+            f"roll {roll:.1f}°; {len(view.names)} points, max error {worst:.2e} px"
+        )
+    if fit.deformation is not None:
+        print(f"  RBF levels: {int(fit.deformation.rbf.n_levels)}")
+    print(f"  time: {elapsed:.1f} s")
 
 
 def _run_demo(args: argparse.Namespace, say: _Progress) -> None:
@@ -392,6 +438,7 @@ def _run_demo(args: argparse.Namespace, say: _Progress) -> None:
     )
     _check_output(out, (*OUTPUT_FILES, *inputs, *animation_files()), args.overwrite)
     _check_output(out / "profile", OUTPUT_FILES, args.overwrite)
+    _check_output(out / "multiview", OUTPUT_FILES, args.overwrite)
     # Imported after the checks: the drawing code is the heaviest import of the package.
     from .demo import draw_kabuki, draw_kumadori
 
@@ -421,6 +468,15 @@ def _run_demo(args: argparse.Namespace, say: _Progress) -> None:
     fit_p = fit_drawing(profile.image, profile.points, progress=say, **kwargs)
     export_fit(fit_p, out / "profile", overwrite=args.overwrite, progress=say)
     _report(fit_p, out / "profile", time.perf_counter() - t0)
+    from .multiview import fit_views
+
+    t0 = time.perf_counter()
+    say("fitting the front and profile drawings as one head")
+    fit_m = fit_views(
+        [front.image, profile.image], [front.points, profile.points], progress=say, **kwargs
+    )
+    export_fit(fit_m, out / "multiview", overwrite=args.overwrite, progress=say)
+    _report_views(fit_m, out / "multiview", time.perf_counter() - t0)
     print("the demo inputs were drawn by kabuki_jax itself (see input_*.png)")
 
 

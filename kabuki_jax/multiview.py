@@ -52,6 +52,7 @@ from .shape import IdentitySettings, StereoSettings, ViewsShape, fit_views_shape
 __all__ = ["MultiViewFit", "ViewFit", "fit_views"]
 
 _M = np.array([-1.0, 1.0, 1.0])
+_PAD = 32
 
 
 @dataclasses.dataclass(frozen=True, eq=False)
@@ -96,9 +97,7 @@ class ViewFit:
             "pose": pose_json(self.pose),
             "rigid_rms_px": float(self.registration.rms),
             "given_points": list(self.names),
-            "fit_error_px": {
-                n: float(e) for n, e in zip(self.names, self.errors_px, strict=True)
-            },
+            "fit_error_px": {n: float(e) for n, e in zip(self.names, self.errors_px, strict=True)},
             "warnings": list(self.warnings),
         }
 
@@ -165,13 +164,17 @@ def _union(head: FaceModel, views: Sequence[_View], dtype):
             if key not in rows:
                 rows[key] = len(vidx)
                 vidx.append(int(v))
-    y = np.zeros((len(views), len(vidx), 2), dtype)
-    mask = np.zeros((len(views), len(vidx)), bool)
+    # Padded to a multiple of _PAD rows (masked): drawings with a few more or fewer points
+    # share one compilation.
+    n = len(vidx)
+    n_pad = -(-n // _PAD) * _PAD
+    y = np.zeros((len(views), n_pad, 2), dtype)
+    mask = np.zeros((len(views), n_pad), bool)
     for k, view in enumerate(views):
         for v, p in zip(view.vertex_index, view.xy, strict=True):
             i = rows[tuple(np.asarray(head.vertices[v], np.float64).tolist())]
             y[k, i], mask[k, i] = p, True
-    return np.asarray(vidx, np.int32), y, mask
+    return np.asarray(vidx + [0] * (n_pad - n), np.int32), y, mask, n
 
 
 @eqx.filter_jit
@@ -214,9 +217,7 @@ def _view_pose(poses: Pose, v: int) -> Pose:
 
 
 def _pose_ok(pose: Pose) -> bool:
-    return bool(
-        all(np.all(np.isfinite(np.asarray(a))) for a in (pose.rotvec, pose.t, pose.scale))
-    )
+    return bool(all(np.all(np.isfinite(np.asarray(a))) for a in (pose.rotvec, pose.t, pose.scale)))
 
 
 def fit_views(
@@ -246,9 +247,10 @@ def fit_views(
     points : one :class:`~kabuki_jax.io.FeaturePoints` per view (its ``view`` hint is used by
         that view's registration). Points are matched across views by name (their head vertex).
     head, registration, deformation, texture : as for :func:`~kabuki_jax.fit_drawing`.
-    identity : :class:`~kabuki_jax.shape.IdentitySettings` of the joint pose-and-identity fit;
-        the default (``DEFAULT``) is ``IdentitySettings()`` where the head has an identity
-        basis; ``None`` fits the poses only (the generic head's shape, then the RBF).
+    identity : :class:`~kabuki_jax.shape.IdentitySettings` of the joint pose-and-identity
+        fit, or ``None`` / the default: no prior, the joint solve refines the poses only and
+        the generic head's shape goes to the RBF (off by default as for ``fit_drawing``; the
+        measurements are in ``benchmarks/RESULTS_fidelity.md``).
     stereo : :class:`~kabuki_jax.shape.StereoSettings` of the targets (default
         ``StereoSettings()``; the noise is the joint fit's).
     progress : called with a short message as each stage starts.
@@ -295,8 +297,6 @@ def fit_views(
     if not isinstance(head, FaceModel):
         raise KabukiInputError(f"`head` should be a FaceModel, not {type(head).__name__}")
     registration, deformation, texture = check_settings(registration, deformation, texture)
-    if identity is DEFAULT:
-        identity = IdentitySettings() if head.identity is not None else None
     identity = _resolve_identity(identity, head)
     if stereo is not None and not isinstance(stereo, StereoSettings):
         raise KabukiInputError(
@@ -329,7 +329,7 @@ def fit_views(
         deformation=None,
         texture=None,
         identity=None,
-        chunk=n_views,
+        chunk=1,  # one compilation for any number of views
         throw=False,
         dtype=dtype,
     )
@@ -356,8 +356,18 @@ def fit_views(
         if failed is not None:
             message = f"view {failed} ({views[failed].points.source}): {message}"
         return _face_fit(
-            head, vfits, vertices, result, message, failed, shape, defm, registration,
-            deformation, identity, timings,
+            head,
+            vfits,
+            vertices,
+            result,
+            message,
+            failed,
+            shape,
+            defm,
+            registration,
+            deformation,
+            identity,
+            timings,
         )
 
     for i, it in enumerate(items):
@@ -373,28 +383,55 @@ def fit_views(
         + " of all views together; triangulating the points"
     )
     t0 = time.perf_counter()
-    vidx, y, mask = _union(head, views, dtype)
-    settings = IdentitySettings(rule="fixed") if identity is None else identity
+    vidx, y, mask, n_points = _union(head, views, dtype)
+    # Without identity modes the joint solve only refines the poses: one round does it.
+    settings = IdentitySettings(rule="fixed", rounds=1) if identity is None else identity
     sh = shape_head(head, 0 if identity is None else identity.num_modes, dtype)
-    poses0 = jax.tree.map(lambda *a: jnp.stack([jnp.asarray(x, dtype) for x in a]), *(
-        r.pose for r in regs
-    ))
+    poses0 = jax.tree.map(
+        lambda *a: jnp.stack([jnp.asarray(x, dtype) for x in a]), *(r.pose for r in regs)
+    )
     symmetric = deformation is None or bool(deformation.symmetric)
     pairs = symmetric and (deformation is None or deformation.stereo is not False)
     stereo = StereoSettings() if stereo is None else stereo
     if not symmetric:
         stereo = eqx.tree_at(lambda s: s.plane_weight, stereo, jnp.zeros_like(stereo.plane_weight))
     shape = fit_views_shape(
-        sh, jnp.asarray(vidx), jnp.asarray(y), jnp.asarray(mask), poses0, settings, stereo,
-        pairs=pairs, throw=False,
+        sh,
+        jnp.asarray(vidx),
+        jnp.asarray(y),
+        jnp.asarray(mask),
+        poses0,
+        settings,
+        stereo,
+        pairs=pairs,
+        throw=False,
     )
     shape = jax.device_get(shape)
+    shape = eqx.tree_at(
+        lambda s: (
+            s.targets,
+            s.displacement,
+            s.views_seen,
+            s.paired,
+            s.errors_px,
+            s.identity_errors_px,
+        ),
+        shape,
+        (
+            shape.targets[:n_points],
+            shape.displacement[:n_points],
+            shape.views_seen[:n_points],
+            shape.paired[:n_points],
+            shape.errors_px[:, :n_points],
+            shape.identity_errors_px[:, :n_points],
+        ),
+    )
     poses = [_view_pose(shape.pose, v) for v in range(n_views)]
     ok = shape.result == optx.RESULTS.successful and all(_pose_ok(p) for p in poses)
     ok = ok and bool(np.all(np.isfinite(np.asarray(shape.targets))))
     timings["joint_fit"] = time.perf_counter() - t0
     if not ok:
-        status = FitResult.identity_failed if identity is not None else FitResult.registration_failed
+        status = FitResult.registration_failed if identity is None else FitResult.identity_failed
         fit = finish(status, None, [r.pose for r in regs], head.vertices.copy(), shape)
         if throw:
             raise FitError(fit.message, fit.result)
@@ -406,9 +443,15 @@ def fit_views(
         say(f"deforming the head with a multilevel RBF (up to {deformation.max_levels} levels)")
         t0 = time.perf_counter()
         seen = jnp.asarray(mask.any(axis=0))
+        displacement = np.zeros((len(vidx), 3), dtype)
+        displacement[:n_points] = shape.displacement
         defm = _deform(
-            vertices, jnp.asarray(vidx), jnp.asarray(shape.displacement, dtype), seen,
-            jnp.asarray(head.mirror), deformation,
+            vertices,
+            jnp.asarray(vidx),
+            jnp.asarray(displacement),
+            seen,
+            jnp.asarray(head.mirror),
+            deformation,
         )
         vertices = defm[0]
         timings["deformation"] = time.perf_counter() - t0
@@ -431,8 +474,18 @@ def fit_views(
 
 
 def _face_fit(
-    head, vfits, vertices, result, message, failed, shape, defm, registration, deformation,
-    identity, timings,
+    head,
+    vfits,
+    vertices,
+    result,
+    message,
+    failed,
+    shape,
+    defm,
+    registration,
+    deformation,
+    identity,
+    timings,
 ) -> MultiViewFit:
     """The :class:`MultiViewFit`: view 0's FaceFit fields, the joint fit's head."""
     v0 = vfits[0]

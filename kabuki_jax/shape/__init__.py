@@ -18,6 +18,8 @@ from ._landmarks import IBUG68_INNER as IBUG68_INNER
 from ._landmarks import IBUG68_MIRROR as IBUG68_MIRROR
 from ._landmarks import IBUG68_OUTLINE as IBUG68_OUTLINE
 from ._landmarks import IBUG68_PLANE as IBUG68_PLANE
+from ._multiview import ViewsShape as ViewsShape
+from ._multiview import fit_views_shape as fit_views_shape
 from ._outline import OutlineMatch as OutlineMatch
 from ._outline import contour_vertices as contour_vertices
 from ._outline import match_outline as match_outline
@@ -25,5 +27,3 @@ from ._stereo import StereoSettings as StereoSettings
 from ._stereo import SymmetricTargets as SymmetricTargets
 from ._stereo import mirror_partners as mirror_partners
 from ._stereo import symmetric_targets as symmetric_targets
-from ._multiview import ViewsShape as ViewsShape
-from ._multiview import fit_views_shape as fit_views_shape
