@@ -22,7 +22,11 @@ targets of the given points for one multilevel RBF deformation of one head:
 3. **Bundle adjustment.** Poses and displacements are refined together,
    ``Σ_v Σ_i ‖P_{θ_v}(X_i + D_i) − y_vi‖² / s² + Σ_i ‖D_i − D⁰_i‖² / τ²``, with ``τ`` widened
    round by round (×10), so that views that agree on the face are met exactly while the
-   directions no view observes keep the stereo estimate ``D⁰``.
+   directions no view observes keep the stereo estimate ``D⁰``; ``+ Σ_v (10 L ‖ω_v‖ / τ)²``
+   (``ω_v`` the rotation update, ``L`` the points' RMS radius) holds the rotations where the
+   data leave them open: two affine views determine the structure only up to a
+   one-parameter family of relative rotations (Koenderink & van Doorn 1991), so the
+   relative yaw of a front and a profile stays near that of the registrations.
 4. **Exactness.** A point seen in one view gets the in-plane correction that puts it on that
    view's drawing (as in the one-view deformation); a point seen in several gets Gauss–Newton
    triangulation steps. What is left there is the views' disagreement on the point (their
@@ -52,6 +56,7 @@ _M = jnp.array([-1.0, 1.0, 1.0])
 # prior's (float64); float32 stops earlier, where 1/τ² would fall below its rounding of the
 # data rows (the normal equations' condition is (s_img τ / s)²).
 _BA_ROUNDS = {4: 2, 8: 4}
+_TURN_WEIGHT = 10.0
 
 
 class ViewsShape(eqx.Module):
@@ -138,14 +143,22 @@ class _BAArgs(eqx.Module):
     noise: Array
     tau: Array
     seen: Array  # (n,) seen by some view
+    size: Array  # () RMS radius of the points, model units
 
 
 def _ba_residuals(x: Array, a: _BAArgs):
     nv, n = a.y.shape[0], a.base.shape[0]
+    x6 = x[: 6 * nv].reshape(nv, 6)
     d = x[6 * nv :].reshape(n, 3)
-    q = _project_views(x[: 6 * nv].reshape(nv, 6), a.pose0, a.radius, a.fit_pose, a.base + d)
+    q = _project_views(x6, a.pose0, a.radius, a.fit_pose, a.base + d)
     r = (q - a.y) * (a.w / a.noise)[..., None]
-    return r, (d - a.d0) * (a.seen[:, None] / a.tau)
+    # Two affine views fix the structure only up to a one-parameter family of relative
+    # rotations, each with an exact structure (at 90° apart: a depth scale), and the face's
+    # symmetry does not choose among them (a depth scale keeps pairs mirrored and the plane
+    # on x = 0). The rotations keep the joint fit's unless the data ask otherwise, weighted
+    # ten times a displacement of the same reach (size × angle).
+    turn = x6[:, :3] * (_TURN_WEIGHT * a.size / a.tau)
+    return r, (d - a.d0) * (a.seen[:, None] / a.tau), turn
 
 
 def _jacobians(poses: Pose, points: Array) -> Array:
@@ -306,13 +319,16 @@ def fit_views_shape(
 
     def ba_round(carry, tau):
         xb, steps, result = carry
-        args = _BAArgs(points, d0, y, w, fitted, radius, fit_pose, noise, tau, seen)
+        args = _BAArgs(points, d0, y, w, fitted, radius, fit_pose, noise, tau, seen, size)
         sol = optx.least_squares(
             _ba_residuals, identity.solver, xb, args, max_steps=identity.max_steps, throw=False
         )
         result = optx.RESULTS.where(result == optx.RESULTS.successful, sol.result, result)
         return (sol.value, steps + sol.stats["num_steps"], result), None
 
+    wseen = seen.astype(dtype)
+    middle = wseen @ points / jnp.maximum(jnp.sum(wseen), 1.0)
+    size = jnp.sqrt(wseen @ jnp.sum((points - middle) ** 2, 1) / jnp.maximum(jnp.sum(wseen), 1.0))
     taus = stereo.prior_std.astype(dtype) * 10.0 ** jnp.arange(1, rounds + 1, dtype=dtype)
     xb0 = jnp.concatenate([jnp.zeros(6 * nv, dtype), d0.reshape(-1)])
     (xb, steps, result), _ = jax.lax.scan(ba_round, (xb0, steps, result), taus)

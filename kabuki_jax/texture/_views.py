@@ -33,7 +33,7 @@ from ._texels import check_faces, check_uvs, check_vertices, texel_layout, texel
 __all__ = ["BlendedTexture", "blend_view_textures", "view_cosines"]
 
 #: Weight of the fills against the drawings (see the module docstring).
-FILL_WEIGHT = 1e-2
+FILL_WEIGHT = 1e-3
 _EPS = 1e-3
 
 

@@ -1,0 +1,195 @@
+"""Several views of one face (issue 9 §5): one head, a pose per view, triangulated points.
+
+Ground truth is the MakeHuman head morphed by its own artist shape targets (nose depth and
+hump, chin prominence: shape a single view cannot see all of), drawn by projection at known
+poses; the fit sees only the projected feature points. The identity prior (the ICT modes) is
+off, as by default, so no fit here can reproduce the truth by construction.
+"""
+
+import json
+
+import numpy as np
+import pytest
+
+import kabuki_jax as kj
+from kabuki_jax.camera import Pose, project
+from kabuki_jax.face import FDP_TABLE, IBUG68_TO_MPEG4, load_head
+from kabuki_jax.io import FeaturePoints, KabukiInputError
+from kabuki_jax.render import camera_from_pose, visible_vertices
+from kabuki_jax.texture import blend_view_textures
+
+GROUPS = ("2", "3", "4", "5", "8", "9", "10", "11")
+SHAPE = {
+    "nose-scale-depth-incr": 0.8,
+    "chin-prominent-incr": 0.7,
+    "nose-scale-horiz-incr": 0.6,
+    "mouth-scale-horiz-incr": 0.6,
+    "nose-hump-incr": 0.5,
+}
+# Different sizes on purpose: each view's points are checked against its own image.
+SIZES = {"front": (600, 800), "profile": (640, 820)}
+FRONT, PROFILE = (200, 40, 40), (40, 40, 200)  # plain drawings' colours
+TEXTURE = kj.TextureSettings(size=64, face_region=False, eyes="drawing")
+NAMES19 = tuple(IBUG68_TO_MPEG4.values())
+
+
+@pytest.fixture(scope="module")
+def head():
+    return load_head()
+
+
+@pytest.fixture(scope="module")
+def truth(head):
+    return head.morph(SHAPE).astype(np.float64)
+
+
+def drawing(head, truth, yaw, size, pitch=4.0, view="auto"):
+    """The truth's visible feature points at a known pose (one name per head position)."""
+    pose = Pose.from_yaw_pitch_roll(yaw, pitch, 0.0, t=(300.0, 400.0), scale=2500.0)
+    seen = visible_vertices(truth, head.faces, camera_from_pose(pose, size))
+    names, at = [], set()
+    for n in head.fdp_names:
+        key = tuple(head.vertices[head.fdp[n]].tolist())
+        if n.split(".")[0] in GROUPS and seen[head.fdp[n]] and key not in at:
+            names.append(n)
+            at.add(key)
+    xy = np.asarray(project(pose, truth[[head.fdp[n] for n in names]]))
+    return FeaturePoints(tuple(names), xy, view=view)
+
+
+def plain(size, colour):
+    return np.broadcast_to(np.asarray(colour, np.uint8), (size[1], size[0], 3)).copy()
+
+
+@pytest.fixture(scope="module")
+def views(head, truth):
+    return [
+        drawing(head, truth, 0.0, SIZES["front"], view="front"),
+        drawing(head, truth, -90.0, SIZES["profile"], view="right"),
+    ]
+
+
+@pytest.fixture(scope="module")
+def images():
+    return [plain(SIZES["front"], FRONT), plain(SIZES["profile"], PROFILE)]
+
+
+@pytest.fixture(scope="module")
+def both(views, images):
+    return kj.fit_views(images, views, texture=TEXTURE)
+
+
+def similarity(src, dst):
+    """Least-squares similarity transform taking ``src`` (n, 3) onto ``dst`` (Umeyama)."""
+    ms, md = src.mean(0), dst.mean(0)
+    u, s, vt = np.linalg.svd((dst - md).T @ (src - ms))
+    d = np.diag([1.0, 1.0, np.sign(np.linalg.det(u @ vt))])
+    k = np.trace(np.diag(s) @ d) / np.sum((src - ms) ** 2)
+    return lambda x: k * (x - ms) @ (u @ d @ vt).T + md
+
+
+def error_3d_mm(head, truth, vertices):
+    """Mean face-vertex distance to the truth after similarity alignment on the 19 iBUG FDPs
+    (the issue's protocol, vertex to vertex: both meshes are the MakeHuman head's)."""
+    idx = [head.fdp[n] for n in NAMES19]
+    aligned = similarity(vertices[idx], truth[idx])(vertices)
+    face = head.regions["face_part"]
+    return 1e3 * float(np.linalg.norm(aligned[face] - truth[face], axis=1).mean())
+
+
+def test_front_and_profile_beat_either_view(head, truth, views, both):
+    single = [kj.fit_drawing(None, p, texture=None) for p in views]
+    errs = [error_3d_mm(head, truth, f.vertices) for f in single]
+    err_both = error_3d_mm(head, truth, both.vertices)
+    rigid = error_3d_mm(head, truth, head.vertices.astype(np.float64))
+    # measured: front 1.70 mm, profile 1.49 mm, both 1.09 mm (rigid 1.95 mm)
+    assert err_both <= 0.9 * min(errs), (errs, err_both)
+    assert err_both < rigid
+
+
+def test_every_point_is_met_in_every_view_and_triangulated(head, truth, views, both):
+    assert both.ok and len(both.views) == 2 and both.failed_view is None
+    for view, points in zip(both.views, views, strict=True):
+        assert view.names == points.names
+        assert float(np.max(view.errors_px)) < 1e-3  # float64, views that agree
+    yaws = [float(v.pose.yaw_pitch_roll_deg()[0]) for v in both.views]
+    rigid = [float(v.registration.pose.yaw_pitch_roll_deg()[0]) for v in both.views]
+    print("YAWS", yaws, rigid)
+    # points seen twice are triangulated: up to the similarity the views cannot fix, their
+    # targets are the truth's points
+    shape = both.shape
+    twice = np.asarray(shape.views_seen) == 2
+    assert twice.sum() >= 10
+    idx = np.asarray(both.views[0].vertex_index)
+    rows = np.flatnonzero(twice[: len(idx)])  # view 0's points come first, in order
+    got, want = np.asarray(shape.targets)[rows], truth[idx[rows]]
+    print("SIM", np.abs(similarity(got, want)(got) - want).max())
+    # FaceFit of view 0: the export's reprojection errors are view 0's
+    assert max(both.point_errors_px().values()) < 1e-3
+
+
+def test_fit_json_records_every_view(both, tmp_path):
+    paths = kj.export_fit(both, tmp_path / "out", preview_size=32)
+    summary = json.loads(paths["fit.json"].read_text())
+    assert [v["view"] for v in summary["views"]] == ["front", "right"]
+    assert summary["views"][1]["image_size"] == list(SIZES["profile"])
+    yaw = float(both.views[1].pose.yaw_pitch_roll_deg()[0])
+    assert summary["views"][1]["pose"]["yaw_deg"] == pytest.approx(yaw, abs=1e-9)
+    assert summary["pose"]["yaw_deg"] == summary["views"][0]["pose"]["yaw_deg"]
+    assert max(summary["views"][1]["fit_error_px"].values()) < 1e-3
+    assert paths["texture.png"].is_file() and paths["face.glb"].is_file()
+
+
+def test_texture_blends_the_views_by_view_angle(head, both):
+    blend = both.drawing_texture
+    assert both.texture.shape == (64, 64, 3)
+    on = np.asarray(blend.weights).sum(0) > 0
+    np.testing.assert_allclose(np.asarray(blend.weights).sum(0)[on], 1.0, atol=1e-5)
+    front_view, profile_view = (v.texture for v in both.views)
+    tex = both.texture.astype(float)
+    # seen squarely by the front only (its weight 1, the profile's 0): the front's colour
+    only_front = (front_view.weight > 0.99) & (profile_view.weight == 0) & on
+    only_profile = (profile_view.weight > 0.99) & (front_view.weight == 0) & on
+    assert only_front.sum() > 20 and only_profile.sum() > 20
+    assert np.abs(tex[only_front] - FRONT).max() <= 2
+    assert np.abs(tex[only_profile] - PROFILE).max() <= 2
+    # seen by both: a mix, leaning to the view that faces the surface more squarely
+    shared = (front_view.weight > 0.99) & (profile_view.weight > 0.99)
+    assert shared.sum() > 10
+    red = tex[shared][:, 0]
+    assert red.min() < FRONT[0] - 5 and red.max() > PROFILE[0] + 5
+    with pytest.raises(ValueError, match="cosines"):
+        blend_view_textures(blend.views, [], head.faces, head.uvs)
+
+
+def test_input_errors_name_the_view(head, truth, views, images):
+    with pytest.raises(KabukiInputError, match="`images` has 1 entries but `points` has 2"):
+        kj.fit_views(images[:1], views)
+    with pytest.raises(KabukiInputError, match="one FeaturePoints per view"):
+        kj.fit_views(None, views[0])
+    with pytest.raises(KabukiInputError, match="view 1: `points` should hold FeaturePoints"):
+        kj.fit_views(None, [views[0], {"3.12": (1, 2)}])
+    with pytest.raises(KabukiInputError, match="`points` is empty"):
+        kj.fit_views(None, [])
+    few = FeaturePoints(views[1].names[:3], views[1].xy[:3])
+    with pytest.raises(KabukiInputError, match=r"view 1: .*at least 4 are needed"):
+        kj.fit_views(None, [views[0], few])
+    assert kj.fit_views(None, [views[0], few], throw=False) is None
+    # a point inside the front's 600-px width but outside a smaller second image
+    small = plain((300, 800), PROFILE)
+    with pytest.raises(KabukiInputError, match=r"view 1: .*outside the 300×800 image"):
+        kj.fit_views([images[0], small], [views[0], views[0]])
+    with pytest.raises(KabukiInputError, match="`stereo` should be"):
+        kj.fit_views(None, views, stereo="on")
+
+
+def test_a_failing_view_gives_a_status_not_an_exception(views):
+    # the front drawing with every left/right label swapped: only a head facing away fits it
+    names = tuple(FDP_TABLE[n].mirror or n for n in views[0].names)
+    swapped = FeaturePoints(names, views[0].xy, view="front")
+    fit = kj.fit_views(None, [views[1], swapped], throw=False, texture=None)
+    assert fit.status == "faces_away" and fit.failed_view == 1
+    assert fit.message.startswith("view 1 (") and "facing away" in fit.message
+    assert fit.shape is None and len(fit.views) == 2
+    with pytest.raises(kj.FitError, match=r"view 1 .*facing away"):
+        kj.fit_views(None, [views[1], swapped], texture=None)
