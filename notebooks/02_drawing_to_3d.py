@@ -253,6 +253,119 @@ key("demo_levels", n_levels)
 key("demo_yaw_error_deg", float(abs(ypr[0] - true_ypr[0])))
 
 # %% [markdown]
+# ## Beyond the paper: a prior, symmetry stereo and several views (issue 9)
+#
+# The deformation meets every point exactly, but between the points and in depth the head is
+# still the generic one. The demo actor's true 3D face is known (`demo.demo_face()`: the generic
+# head morphed by its shape targets), so each addition can be scored in 3D: the mean distance
+# of the face's vertices to the truth after a similarity alignment on the 19 iBUG feature
+# points (the issue's protocol), in mm.
+
+# %%
+from kabuki_jax.face import IBUG68_TO_MPEG4
+
+TRUTH = demo.demo_face().astype(np.float64)
+HEAD = fit.head
+ALIGN = [HEAD.fdp[n] for n in IBUG68_TO_MPEG4.values()]
+FACE = HEAD.regions["face_part"]
+
+
+def error_3d_mm(vertices):
+    """Mean face-vertex distance (mm) to the truth after similarity alignment on 19 FDPs."""
+    src, dst = np.asarray(vertices, np.float64)[ALIGN], TRUTH[ALIGN]
+    ms, md = src.mean(0), dst.mean(0)
+    u, sv, vt = np.linalg.svd((dst - md).T @ (src - ms))
+    d = np.diag([1.0, 1.0, np.sign(np.linalg.det(u @ vt))])
+    k = np.trace(np.diag(sv) @ d) / np.sum((src - ms) ** 2)
+    aligned = k * (np.asarray(vertices, np.float64) - ms) @ (u @ d @ vt).T + md
+    return 1e3 * float(np.linalg.norm(aligned[FACE] - TRUTH[FACE], axis=1).mean())
+
+
+errors_3d = {"rigid head": error_3d_mm(HEAD.vertices), "front, MRBF": error_3d_mm(fit.vertices)}
+
+# %% [markdown]
+# ### The identity prior
+#
+# Pose and identity coefficients of the head's statistical model (the ICT Face Model's modes,
+# carried onto this head) fitted together by MAP least squares, the point noise chosen by the
+# evidence; the multilevel RBF then takes the residual to exactness as before
+# (`identity=kabuki_jax.IdentitySettings()`).
+
+# %%
+prior = kabuki_jax.fit_drawing(
+    drawing.image, drawing.points, texture=None, identity=kabuki_jax.IdentitySettings()
+)
+errors_3d["front, prior + MRBF"] = error_3d_mm(prior.vertices)
+key("prior_max_point_error_px", max(prior.point_errors_px().values()))
+key("prior_point_noise_px", float(prior.identity.noise_px))
+
+# %% [markdown]
+# ### Symmetry stereo
+#
+# In a three-quarter view a visible left/right pair carries depth: their 3D displacements must
+# mirror each other (four equations, three unknowns). `DeformationSettings(stereo=True)` solves
+# all points' displacements under that constraint instead of moving them at constant depth.
+
+# %%
+three_q = demo.draw_kabuki("three_quarter", size=(360, 480))
+flat = kabuki_jax.fit_drawing(three_q.image, three_q.points, texture=None)
+stereo = kabuki_jax.fit_drawing(
+    three_q.image,
+    three_q.points,
+    texture=None,
+    deformation=kabuki_jax.DeformationSettings(stereo=True),
+)
+errors_3d["three-quarter, constant depth"] = error_3d_mm(flat.vertices)
+errors_3d["three-quarter, stereo"] = error_3d_mm(stereo.vertices)
+key("stereo_max_point_error_px", max(stereo.point_errors_px().values()))
+
+# %% [markdown]
+# ### Several views of one face
+#
+# The demo draws its actor from the front and in profile. `kabuki_jax.fit_views` fits both as
+# one head: a pose per view, the poses refined together, each point seen in both drawings
+# triangulated (the two views' normal equations summed, then a bundle adjustment), one
+# multilevel RBF through the 3D targets, and one texture blended from both drawings by view
+# angle. (On the command line: `kabuki-jax fit front.png --points front.json --view
+# profile.png profile.json --out OUT`.)
+
+# %%
+side = demo.draw_kabuki("profile", size=(360, 480))
+side_fit = kabuki_jax.fit_drawing(side.image, side.points, texture=None)
+t0 = time.perf_counter()
+both = kabuki_jax.fit_views(
+    [drawing.image, side.image],
+    [drawing.points, side.points],
+    texture=kabuki_jax.TextureSettings(size=TEXTURE_SIZE),
+)
+print(f"two views fitted in {time.perf_counter() - t0:.1f} s")
+for i, v in enumerate(both.views):
+    print(f"view {i}: yaw {float(v.pose.yaw_pitch_roll_deg()[0]):.1f}°, {len(v.names)} points")
+errors_3d["profile, MRBF"] = error_3d_mm(side_fit.vertices)
+errors_3d["front + profile, one head"] = error_3d_mm(both.vertices)
+seen_twice = int(np.sum(np.asarray(both.shape.views_seen) == 2))
+key("multiview_points_seen_twice", seen_twice)
+key("multiview_max_point_error_px", max(max(e.values()) for e in both.view_errors_px()))
+
+fig, ax = plt.subplots(figsize=(8, 3.6))
+names = list(errors_3d)
+ax.barh(names, [errors_3d[n] for n in names], color="tab:blue")
+ax.invert_yaxis()
+ax.set_xlabel("3D error against the true face (mm)")
+ax.set_title("demo actor: what each addition does in 3D")
+save(fig, "demo_3d_errors")
+three_views(both, "multiview", "front + profile → one 3D face")
+for name, value in errors_3d.items():
+    print(f"{name:32s} {value:.3f} mm")
+key("err3d_rigid_mm", errors_3d["rigid head"])
+key("err3d_front_mm", errors_3d["front, MRBF"])
+key("err3d_front_prior_mm", errors_3d["front, prior + MRBF"])
+key("err3d_three_quarter_flat_mm", errors_3d["three-quarter, constant depth"])
+key("err3d_three_quarter_stereo_mm", errors_3d["three-quarter, stereo"])
+key("err3d_profile_mm", errors_3d["profile, MRBF"])
+key("err3d_multiview_mm", errors_3d["front + profile, one head"])
+
+# %% [markdown]
 # ## A real print: Sharaku, *Ōtani Oniji III as Yakko Edobei*
 #
 # A three-quarter view of the actor's right side (the view hint `"right"`: yaw < 0), with 28

@@ -58,6 +58,11 @@ def _check_01(v):
 def _check_02(v):
     assert v["demo_max_point_error_px"] < 1e-3
     assert v["demo_levels"] >= 2
+    # issue 9: prior and stereo keep the points exact; front + profile as one head (float32)
+    assert v["prior_max_point_error_px"] < 1e-3 and v["stereo_max_point_error_px"] < 1e-3
+    assert v["multiview_points_seen_twice"] >= 10 and v["multiview_max_point_error_px"] < 1e-2
+    assert v["err3d_front_mm"] < v["err3d_rigid_mm"]
+    assert v["err3d_multiview_mm"] <= 0.9 * min(v["err3d_front_mm"], v["err3d_profile_mm"])
 
 
 def _check_03(v):

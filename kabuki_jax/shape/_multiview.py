@@ -40,6 +40,8 @@ from __future__ import annotations
 import equinox as eqx
 import jax
 import jax.numpy as jnp
+import lineax as lx
+import numpy as np
 import optimistix as optx
 from jaxtyping import Array, Bool, Float, Int
 
@@ -74,7 +76,8 @@ class ViewsShape(eqx.Module):
     errors_px : (V, n) reprojection error of each target in each view (0 where not seen).
     identity_errors_px : (V, n) the same for the fitted identity before any displacement.
     noise_px : () the chosen point noise ``s``.
-    result : ``optimistix.RESULTS`` of the joint solves (the first failure).
+    result : ``optimistix.RESULTS`` of the joint pose-and-identity solve (its first failing
+        round); the bundle adjustment's step limit is not a failure.
     num_steps : () solver steps, all solves.
     """
 
@@ -317,21 +320,26 @@ def fit_views_shape(
     # Step 3: bundle adjustment of the poses and displacements, τ widening.
     rounds = _BA_ROUNDS.get(jnp.dtype(dtype).itemsize, 2)
 
+    # The adjustment refines what the exactness step then completes, so its stopping test is
+    # that of the working precision (float32 rounding of the pixel rows stalls a 1e-6 test),
+    # and running out of steps is no failure (non-finite numbers are, on the host).
+    tol = max(1e-6, float(np.sqrt(np.finfo(dtype).eps)))
+    ba_solver = optx.LevenbergMarquardt(rtol=tol, atol=tol, linear_solver=lx.Normal(lx.Cholesky()))
+
     def ba_round(carry, tau):
-        xb, steps, result = carry
+        xb, steps = carry
         args = _BAArgs(points, d0, y, w, fitted, radius, fit_pose, noise, tau, seen, size)
         sol = optx.least_squares(
-            _ba_residuals, identity.solver, xb, args, max_steps=identity.max_steps, throw=False
+            _ba_residuals, ba_solver, xb, args, max_steps=identity.max_steps, throw=False
         )
-        result = optx.RESULTS.where(result == optx.RESULTS.successful, sol.result, result)
-        return (sol.value, steps + sol.stats["num_steps"], result), None
+        return (sol.value, steps + sol.stats["num_steps"]), None
 
     wseen = seen.astype(dtype)
     middle = wseen @ points / jnp.maximum(jnp.sum(wseen), 1.0)
     size = jnp.sqrt(wseen @ jnp.sum((points - middle) ** 2, 1) / jnp.maximum(jnp.sum(wseen), 1.0))
     taus = stereo.prior_std.astype(dtype) * 10.0 ** jnp.arange(1, rounds + 1, dtype=dtype)
     xb0 = jnp.concatenate([jnp.zeros(6 * nv, dtype), d0.reshape(-1)])
-    (xb, steps, result), _ = jax.lax.scan(ba_round, (xb0, steps, result), taus)
+    (xb, steps), _ = jax.lax.scan(ba_round, (xb0, steps), taus)
     xb6 = xb[: 6 * nv].reshape(nv, 6)
     final = jax.vmap(lambda xv, pv, rv: _to_pose(xv, pv, rv, fit_pose))(xb6, fitted, radius)
     d = xb[6 * nv :].reshape(n, 3)
