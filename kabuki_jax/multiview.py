@@ -61,7 +61,7 @@ class ViewFit:
 
     Attributes
     ----------
-    image : (H, W, 3) the drawing, or ``None`` (geometry only).
+    image : (H, W, 3) the drawing, or ``None`` (no image: it adds nothing to the texture).
     points : its feature points.
     names, vertex_index, image_points : the usable points (as :func:`~kabuki_jax.pipeline.
         resolve_points` gives them).
@@ -333,6 +333,9 @@ def fit_views(
         throw=False,
         dtype=dtype,
     )
+    for i, it in enumerate(items):
+        if it.fit is None:  # the checks above already passed, so this is not expected
+            raise KabukiInputError(f"view {i}: {it.message}")
     regs = [it.fit.registration for it in items]
     view_warnings = [it.fit.warnings for it in items]
     timings["registration"] = time.perf_counter() - t0
@@ -468,7 +471,7 @@ def fit_views(
         if throw:
             raise FitError(fit.message, fit.result)
         return fit
-    if texture is not None and all(v.image is not None for v in views):
+    if texture is not None and any(v.image is not None for v in views):
         fit = _bake(fit, texture, say)
     return fit
 
@@ -560,14 +563,15 @@ def _face_fit(
 
 
 def _bake(fit: MultiViewFit, texture: TextureSettings, say: Progress) -> MultiViewFit:
-    """Every view's bake (§4), blended by view angle."""
+    """Every drawing's bake (§4), blended by view angle (views without an image add none)."""
     from . import texture as tex
 
     head = fit.head
-    say(f"baking {len(fit.views)} drawings into one {texture.size}² texture")
+    drawn = [v for v in fit.views if v.image is not None]
+    say(f"baking {len(drawn)} drawings into one {texture.size}² texture")
     t0 = time.perf_counter()
     bakes, cosines = [], []
-    for view in fit.views:
+    for view in drawn:
         bake = tex.bake_drawing_texture(
             fit.vertices,
             head.faces,
@@ -588,7 +592,8 @@ def _bake(fit: MultiViewFit, texture: TextureSettings, say: Progress) -> MultiVi
             tex.view_cosines(fit.vertices, head.faces, head.uvs, view.pose, size, texture.size)
         )
     blended = tex.blend_view_textures(bakes, cosines, head.faces, head.uvs)
-    views = tuple(dataclasses.replace(v, texture=b) for v, b in zip(fit.views, bakes, strict=True))
+    by_view = {id(v): b for v, b in zip(drawn, bakes, strict=True)}
+    views = tuple(dataclasses.replace(v, texture=by_view.get(id(v))) for v in fit.views)
     timings = dict(fit.timings)
     timings["texture"] = time.perf_counter() - t0
     return dataclasses.replace(

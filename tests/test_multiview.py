@@ -119,7 +119,7 @@ def test_every_point_is_met_in_every_view_and_triangulated(head, truth, views, b
     # targets are the truth's points
     shape = both.shape
     twice = np.asarray(shape.views_seen) == 2
-    assert twice.sum() >= 10
+    assert twice.sum() >= 12 and bool(shape.adjusted)  # enough for the bundle adjustment
     idx = np.asarray(both.views[0].vertex_index)
     rows = np.flatnonzero(twice[: len(idx)])  # view 0's points come first, in order
     got, want = np.asarray(shape.targets)[rows], truth[idx[rows]]
@@ -193,3 +193,43 @@ def test_a_failing_view_gives_a_status_not_an_exception(views):
     assert fit.shape is None and len(fit.views) == 2
     with pytest.raises(kj.FitError, match=r"view 1 .*facing away"):
         kj.fit_views(None, [views[1], swapped], texture=None)
+
+
+def _cli(argv):
+    import contextlib
+    import io
+
+    from kabuki_jax.cli import main
+
+    out, err = io.StringIO(), io.StringIO()
+    with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
+        rc = main(argv)
+    return rc, out.getvalue(), err.getvalue()
+
+
+def test_cli_fits_the_views_as_one_head(views, images, both, tmp_path):
+    from kabuki_jax.io import write_image, write_points
+
+    files = []
+    for name, image, points in zip(("front", "profile"), images, views, strict=True):
+        files += [
+            str(write_image(tmp_path / f"{name}.png", image)),
+            str(write_points(tmp_path / f"{name}.json", points)),
+        ]
+    out = tmp_path / "out"
+    argv = ["fit", files[0], "--points", files[1], "--view", files[2], files[3]]
+    rc, stdout, stderr = _cli([*argv, "--out", str(out), "--no-texture", "--quiet"])
+    assert rc == 0, stderr
+    assert "one head, 2 views" in stdout and "view 1 (" in stdout
+    summary = json.loads((out / "fit.json").read_text())
+    assert len(summary["views"]) == 2
+    np.testing.assert_allclose(
+        summary["views"][1]["pose"]["rotvec"],
+        np.asarray(both.views[1].pose.rotvec),
+        atol=1e-6,
+    )
+    # the Kumadori make-up is one drawing's: refused with --view, before anything is written
+    kumadori = ["--kumadori", files[0], "--kumadori-points", files[1]]
+    rc, _, stderr = _cli([*argv, *kumadori, "--out", str(tmp_path / "k")])
+    assert rc == 2 and "--kumadori is not supported with --view" in stderr
+    assert not (tmp_path / "k").exists()

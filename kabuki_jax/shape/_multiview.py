@@ -22,11 +22,15 @@ targets of the given points for one multilevel RBF deformation of one head:
 3. **Bundle adjustment.** Poses and displacements are refined together,
    ``Σ_v Σ_i ‖P_{θ_v}(X_i + D_i) − y_vi‖² / s² + Σ_i ‖D_i − D⁰_i‖² / τ²``, with ``τ`` widened
    round by round (×10), so that views that agree on the face are met exactly while the
-   directions no view observes keep the stereo estimate ``D⁰``; ``+ Σ_v (10 L ‖ω_v‖ / τ)²``
-   (``ω_v`` the rotation update, ``L`` the points' RMS radius) holds the rotations where the
-   data leave them open: two affine views determine the structure only up to a
-   one-parameter family of relative rotations (Koenderink & van Doorn 1991), so the
-   relative yaw of a front and a profile stays near that of the registrations.
+   directions no view observes keep the stereo estimate ``D⁰``; ``+ Σ_v (10 L ‖δθ_v‖ / τ)²``
+   (``δθ_v`` the pose update: rotation, log-scale, translation in units of the points' image
+   radius; ``L`` the points' RMS radius in the model) holds the poses where the data leave
+   them open: the similarity shared by all views and the structure, the one-parameter
+   family of relative rotations that two affine views leave (Koenderink & van Doorn 1991;
+   the relative yaw of a front and a profile stays near the registrations'), and the
+   relative pose itself when few points are seen twice. The adjustment runs only where at
+   least 12 points are seen twice (two equations per relative pose parameter); otherwise the
+   joint fit's poses and ``D⁰`` go to step 4 as they are.
 4. **Exactness.** A point seen in one view gets the in-plane correction that puts it on that
    view's drawing (as in the one-view deformation); a point seen in several gets Gauss–Newton
    triangulation steps. What is left there is the views' disagreement on the point (their
@@ -58,7 +62,8 @@ _M = jnp.array([-1.0, 1.0, 1.0])
 # prior's (float64); float32 stops earlier, where 1/τ² would fall below its rounding of the
 # data rows (the normal equations' condition is (s_img τ / s)²).
 _BA_ROUNDS = {4: 2, 8: 4}
-_TURN_WEIGHT = 10.0
+_POSE_WEIGHT = 10.0
+_MIN_SHARED = 12
 
 
 class ViewsShape(eqx.Module):
@@ -70,6 +75,7 @@ class ViewsShape(eqx.Module):
     z : (K,) whitened identity coefficients.
     vertices : (N, 3) the fitted identity (the deformation's base), model space.
     targets : (n, 3) model-space targets of the given points (base + displacement).
+    adjusted : () whether the bundle adjustment ran (enough points seen twice).
     displacement : (n, 3) ``targets − vertices[vertex_index]`` (0 where no view sees the point).
     views_seen : (n,) how many views see each point.
     paired : (n,) points whose mirror partner is given too (in some view).
@@ -85,6 +91,7 @@ class ViewsShape(eqx.Module):
     z: Float[Array, " K"]
     vertices: Float[Array, "N 3"]
     targets: Float[Array, "n 3"]
+    adjusted: Bool[Array, ""]
     displacement: Float[Array, "n 3"]
     views_seen: Int[Array, " n"]
     paired: Bool[Array, " n"]
@@ -155,13 +162,13 @@ def _ba_residuals(x: Array, a: _BAArgs):
     d = x[6 * nv :].reshape(n, 3)
     q = _project_views(x6, a.pose0, a.radius, a.fit_pose, a.base + d)
     r = (q - a.y) * (a.w / a.noise)[..., None]
-    # Two affine views fix the structure only up to a one-parameter family of relative
-    # rotations, each with an exact structure (at 90° apart: a depth scale), and the face's
-    # symmetry does not choose among them (a depth scale keeps pairs mirrored and the plane
-    # on x = 0). The rotations keep the joint fit's unless the data ask otherwise, weighted
-    # ten times a displacement of the same reach (size × angle).
-    turn = x6[:, :3] * (_TURN_WEIGHT * a.size / a.tau)
-    return r, (d - a.d0) * (a.seen[:, None] / a.tau), turn
+    # The data leave directions of the poses open: the similarity every view may share with
+    # the structure, a one-parameter family of relative rotations of two affine views (each
+    # with an exact structure), and more when few points are seen twice. The poses keep the
+    # joint fit's unless the data ask otherwise: each update (radians, log-scale, translation
+    # in units of the points' image radius) weighs ten times a displacement of the same reach.
+    hold = x6 * (_POSE_WEIGHT * a.size / a.tau)
+    return r, (d - a.d0) * (a.seen[:, None] / a.tau), hold
 
 
 def _jacobians(poses: Pose, points: Array) -> Array:
@@ -340,6 +347,12 @@ def fit_views_shape(
     taus = stereo.prior_std.astype(dtype) * 10.0 ** jnp.arange(1, rounds + 1, dtype=dtype)
     xb0 = jnp.concatenate([jnp.zeros(6 * nv, dtype), d0.reshape(-1)])
     (xb, steps), _ = jax.lax.scan(ba_round, (xb0, steps), taus)
+    # Each point seen twice adds one equation on the relative poses (four observations, three
+    # unknowns); with few of them the adjustment fits the noise with the poses (measured on
+    # the 19-point benchmark: 3 points seen twice, 1.5–3× the 3D error), so it is used only
+    # from _MIN_SHARED of them (two equations per relative pose parameter).
+    adjust = jnp.sum(jnp.sum(mask, axis=0) >= 2) >= _MIN_SHARED
+    xb = jnp.where(adjust, xb, xb0)
     xb6 = xb[: 6 * nv].reshape(nv, 6)
     final = jax.vmap(lambda xv, pv, rv: _to_pose(xv, pv, rv, fit_pose))(xb6, fitted, radius)
     d = xb[6 * nv :].reshape(n, 3)
@@ -355,6 +368,7 @@ def fit_views_shape(
         z=z,
         vertices=shaped,
         targets=targets,
+        adjusted=adjust,
         displacement=targets - points,
         views_seen=jnp.sum(mask, axis=0),
         paired=paired,

@@ -1,0 +1,177 @@
+"""Several views of one face (issue 9 §5): front only, profile only, front + profile as one head.
+
+The protocol of ``bench_fidelity.py`` (its ground truths, 19 iBUG-crosswalk points with 0.5 px
+clicking noise at 2000 px/m, the score: mean ground-truth face → fitted surface distance after a
+similarity alignment on the 19 points), on the MakeHuman head:
+
+``mh-targets``
+    MakeHuman artist shape targets on the MakeHuman neutral (cross-model for the prior, whose
+    modes are ICT's).
+``ict-ids``
+    ICT identities (all 100 modes) on the ICT neutral.
+``demo actor``
+    The demo's own drawings (``demo.draw_kabuki``: front and profile, the points the drawing
+    shows) scored against the demo's true face ``demo.demo_face()``.
+
+Each single view is the ordinary fit (:func:`kabuki_jax.fit_drawing`); the views together are
+:func:`kabuki_jax.fit_views`. With and without the identity prior. Also the time of a
+two-view fit against two single fits (compiled, interleaved medians).
+
+Run: ``python benchmarks/bench_multiview.py [--faces 4]``; the section
+``## Several views of one face`` of ``benchmarks/RESULTS_fidelity.md`` is replaced (it is kept
+last in the file, after the fidelity benchmark's notes, which that benchmark preserves).
+"""
+
+from __future__ import annotations
+
+import argparse
+import datetime as dt
+import pathlib
+import platform
+import sys
+import time
+
+import jax
+import numpy as np
+
+sys.path.insert(0, str(pathlib.Path(__file__).resolve().parent))
+from bench_fidelity import (
+    NAMES19,
+    ict_identity_faces,
+    mh_target_faces,
+    observe,
+    score,
+)
+
+import kabuki_jax as kj
+from kabuki_jax import demo
+from kabuki_jax.face import load_head
+from kabuki_jax.io import FeaturePoints
+
+ROOT = pathlib.Path(__file__).resolve().parent.parent
+HEADER = "## Several views of one face (issue 9 §5)"
+VIEWS = {"front": 0.0, "profile": 90.0}
+
+
+def points_at(gt, gt_head, yaw, rng):
+    y, mask = observe(gt, gt_head, yaw, rng)
+    names = tuple(n for n, m in zip(NAMES19, mask, strict=True) if m)
+    return FeaturePoints(names, y[mask], view="front" if yaw < 20 else "left")
+
+
+def fits(points, prior):
+    """3D fits of the single views and of all views together (MakeHuman head)."""
+    identity = kj.IdentitySettings() if prior else None
+    out = {}
+    for name, p in points.items():
+        out[name] = kj.fit_drawing(None, p, texture=None, identity=identity).vertices
+    both = kj.fit_views(None, list(points.values()), texture=None, identity=identity)
+    out["front + profile"] = both.vertices
+    worst = max(max(e.values()) for e in both.view_errors_px())
+    return out, worst
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--faces", type=int, default=4)
+    ap.add_argument("--out", type=pathlib.Path, default=ROOT / "benchmarks" / "RESULTS_fidelity.md")
+    args = ap.parse_args(argv)
+    jax.config.update("jax_enable_x64", True)
+    rng = np.random.default_rng(0)
+    mh, ict = load_head("makehuman"), load_head("ict")
+    sets = {
+        "mh-targets": (mh, mh_target_faces(mh, args.faces, rng)),
+        "ict-ids": (ict, ict_identity_faces(ict, args.faces, rng)),
+    }
+    table: dict[tuple[str, bool, str], list[float]] = {}
+    worst_px = []
+    t0 = time.perf_counter()
+    for set_name, (gt_head, faces) in sets.items():
+        for gt in faces:
+            points = {v: points_at(gt, gt_head, yaw, rng) for v, yaw in VIEWS.items()}
+            for prior in (False, True):
+                out, worst = fits(points, prior)
+                worst_px.append(worst)
+                for method, verts in out.items():
+                    key = (set_name, prior, method)
+                    table.setdefault(key, []).append(score(verts, mh, gt, gt_head))
+        print(f"{set_name} done ({time.perf_counter() - t0:.0f} s)", flush=True)
+
+    truth = demo.demo_face().astype(np.float64)
+    drawings = {v: demo.draw_kabuki(v) for v in VIEWS}
+    for prior in (False, True):
+        out, worst = fits({v: d.points for v, d in drawings.items()}, prior)
+        worst_px.append(worst)
+        for method, verts in out.items():
+            table[("demo actor", prior, method)] = [score(verts, mh, truth, mh)]
+    table[("demo actor", False, "rigid")] = [score(mh.vertices.astype(np.float64), mh, truth, mh)]
+
+    # Time: one two-view fit against the two single fits it replaces (compiled; interleaved
+    # repeats and medians, the machine being shared).
+    pts = [d.points for d in drawings.values()]
+    runs = {
+        "two fit_drawing": lambda: [kj.fit_drawing(None, p, texture=None) for p in pts],
+        "fit_views (2 views)": lambda: kj.fit_views(None, pts, texture=None),
+    }
+    samples = {k: [] for k in runs}
+    for fn in runs.values():
+        fn()
+    for _ in range(5):
+        for label, fn in runs.items():
+            t = time.perf_counter()
+            fn()
+            samples[label].append(time.perf_counter() - t)
+    times = {k: float(np.median(v)) for k, v in samples.items()}
+
+    report = render(table, max(worst_px), times, args.faces)
+    print(report)
+    old = args.out.read_text() if args.out.is_file() else ""
+    keep = old[: old.index(HEADER)].rstrip() if HEADER in old else old.rstrip()
+    args.out.write_text(keep + "\n\n" + report)
+
+
+def render(table, worst_px, times, n_faces):
+    when = dt.datetime.now(dt.UTC).strftime("%Y-%m-%d %H:%M UTC")
+    lines = [
+        HEADER,
+        "",
+        f"Run {when} on {platform.machine()}, JAX {jax.__version__}, float64, on a shared "
+        "2-core machine (timings are ratios of runs side by side). Produced by "
+        "`benchmarks/bench_multiview.py`; the method is in its docstring.",
+        "",
+        f"MakeHuman head; {n_faces} faces per synthetic set, 19 points, 0.5 px noise, front "
+        "(yaw 0°) and profile (yaw 90°); the demo actor from its own drawings (61 and 30 "
+        "points, no noise). Error: mean distance (mm) from the true face to the fitted "
+        "surface after similarity alignment on the 19 points; the last column is front + "
+        "profile against the better single view (target ≤ 0.9×).",
+        "",
+        "| ground truth | prior | front only | profile only | front + profile | vs better view |",
+        "| --- | --- | --- | --- | --- | --- |",
+    ]
+    for set_name in ("mh-targets", "ict-ids", "demo actor"):
+        for prior in (False, True):
+            row = {m: np.mean(table[(set_name, prior, m)]) for m in ("front", "profile")}
+            row["both"] = np.mean(table[(set_name, prior, "front + profile")])
+            ratio = row["both"] / min(row["front"], row["profile"])
+            lines.append(
+                f"| {set_name} | {'yes' if prior else 'no'} | {row['front']:.2f} mm | "
+                f"{row['profile']:.2f} mm | {row['both']:.2f} mm | {ratio:.2f}× |"
+            )
+    rigid = table[("demo actor", False, "rigid")][0]
+    t2, tv = times["two fit_drawing"], times["fit_views (2 views)"]
+    lines += [
+        "",
+        f"Demo actor, rigid generic head: {rigid:.2f} mm. Worst reprojection error of a given "
+        f"point in any view after the multi-view fit: {worst_px:.2e} px (the views' own "
+        "disagreement under 0.5 px noise; noise-free views are met to 1e-9 px in float64, "
+        "`tests/test_multiview.py`).",
+        "",
+        f"Time, geometry only (demo drawings, compiled): two single fits {t2:.2f} s, one "
+        f"two-view fit {tv:.2f} s ({tv / t2:.2f}×).",
+        "",
+    ]
+    return "\n".join(lines)
+
+
+if __name__ == "__main__":
+    main()
