@@ -162,9 +162,10 @@ def render(table, worst_px, times, n_faces):
     lines += [
         "",
         f"Demo actor, rigid generic head: {rigid:.2f} mm. Worst reprojection error of a given "
-        f"point in any view after the multi-view fit: {worst_px:.2e} px (the views' own "
-        "disagreement under 0.5 px noise; noise-free views are met to 1e-9 px in float64, "
-        "`tests/test_multiview.py`).",
+        f"point in any view after the multi-view fit: {worst_px:.2e} px. With fewer than 12 "
+        "points seen in both views (3 here) the bundle adjustment does not run, and a point "
+        "seen twice keeps the two registrations' disagreement; with enough of them "
+        "noise-free views are met to 1e-9 px in float64 (`tests/test_multiview.py`).",
         "",
         f"Time, geometry only (demo drawings, compiled): two single fits {t2:.2f} s, one "
         f"two-view fit {tv:.2f} s ({tv / t2:.2f}×).",

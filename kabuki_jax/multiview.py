@@ -41,6 +41,7 @@ from .pipeline import (
     FitResult,
     Progress,
     TextureSettings,
+    bake_view,
     check_image,
     check_settings,
     resolve_points,
@@ -572,20 +573,7 @@ def _bake(fit: MultiViewFit, texture: TextureSettings, say: Progress) -> MultiVi
     t0 = time.perf_counter()
     bakes, cosines = [], []
     for view in drawn:
-        bake = tex.bake_drawing_texture(
-            fit.vertices,
-            head.faces,
-            head.uvs,
-            view.pose,
-            view.image,
-            size=texture.size,
-            mirror=head.mirror if texture.fill == "mirror" else None,
-            fill=texture.fill,
-            face_region=tex.FaceRegion(outline=view.points.outline)
-            if texture.face_region
-            else None,
-            eyes=texture.eyes,
-        )
+        bake = bake_view(fit.vertices, head, view.pose, view.image, view.points, texture)
         bakes.append(bake)
         size = (view.image.shape[1], view.image.shape[0])
         cosines.append(

@@ -418,6 +418,24 @@ def check_settings(registration, deformation, texture):
     return registration, deformation, texture
 
 
+def bake_view(vertices, head: FaceModel, pose: Pose, image, points: FeaturePoints, texture):
+    """One drawing baked into the head's UV layout with the :class:`TextureSettings` (§4)."""
+    from . import texture as tex
+
+    return tex.bake_drawing_texture(
+        vertices,
+        head.faces,
+        head.uvs,
+        pose,
+        image,
+        size=texture.size,
+        mirror=head.mirror if texture.fill == "mirror" else None,
+        fill=texture.fill,
+        face_region=tex.FaceRegion(outline=points.outline) if texture.face_region else None,
+        eyes=texture.eyes,
+    )
+
+
 def bake_texture(
     fit: FaceFit, texture: TextureSettings | None, kumadori: KumadoriInput | None, say: Progress
 ) -> FaceFit:
@@ -431,18 +449,7 @@ def bake_texture(
     head, timings = fit.head, dict(fit.timings)
     say(f"baking the drawing into a {texture.size}² texture")
     t0 = time.perf_counter()
-    drawing_tex = tex.bake_drawing_texture(
-        fit.vertices,
-        head.faces,
-        head.uvs,
-        fit.pose,
-        fit.image,
-        size=texture.size,
-        mirror=head.mirror if texture.fill == "mirror" else None,
-        fill=texture.fill,
-        face_region=tex.FaceRegion(outline=fit.points.outline) if texture.face_region else None,
-        eyes=texture.eyes,
-    )
+    drawing_tex = bake_view(fit.vertices, head, fit.pose, fit.image, fit.points, texture)
     image = drawing_tex.texture
     timings["texture"] = time.perf_counter() - t0
     kmap = None
