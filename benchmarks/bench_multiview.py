@@ -50,6 +50,7 @@ from kabuki_jax.io import FeaturePoints
 
 ROOT = pathlib.Path(__file__).resolve().parent.parent
 HEADER = "## Several views of one face (issue 9 §5)"
+NOTES = "Notes (multi-view):"
 VIEWS = {"front": 0.0, "profile": 90.0}
 
 
@@ -127,7 +128,9 @@ def main(argv=None):
     print(report)
     old = args.out.read_text() if args.out.is_file() else ""
     keep = old[: old.index(HEADER)].rstrip() if HEADER in old else old.rstrip()
-    args.out.write_text(keep + "\n\n" + report)
+    # Hand-written notes at the end of this section survive a re-run.
+    notes = old[old.index(NOTES) :] if NOTES in old else ""
+    args.out.write_text(keep + "\n\n" + report + ("\n" + notes if notes else ""))
 
 
 def render(table, worst_px, times, n_faces):

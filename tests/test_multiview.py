@@ -102,7 +102,7 @@ def test_front_and_profile_beat_either_view(head, truth, views, both):
     errs = [error_3d_mm(head, truth, f.vertices) for f in single]
     err_both = error_3d_mm(head, truth, both.vertices)
     rigid = error_3d_mm(head, truth, head.vertices.astype(np.float64))
-    # measured: front 1.70 mm, profile 1.49 mm, both 1.09 mm (rigid 1.95 mm)
+    # measured: front 1.71 mm, profile 1.26 mm, both 1.08 mm (0.86×), rigid 1.95 mm
     assert err_both <= 0.9 * min(errs), (errs, err_both)
     assert err_both < rigid
 
