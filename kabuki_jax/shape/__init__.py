@@ -3,8 +3,10 @@
 Issue 9's fidelity stage between registration and the exact multilevel RBF deformation
 (Xu, Akama & Tanaka §3): a statistical identity prior fitted to the points (with the pose),
 the depth that a left/right pair carries in a non-frontal view, and the drawn face outline
-matched to the head's occluding contour. Pure JAX functions over arrays (jit and vmap safe),
-taking settings Modules and returning result Modules with an ``optimistix.RESULTS`` status.
+matched to the head's occluding contour; and one face seen in several views (a pose per
+view, the points triangulated: :func:`fit_views_shape`, §5). Pure JAX functions over arrays
+(jit and vmap safe), taking settings Modules and returning result Modules with an
+``optimistix.RESULTS`` status.
 """
 
 from ._head import ShapeHead as ShapeHead
