@@ -3,8 +3,10 @@
 Issue 9's fidelity stage between registration and the exact multilevel RBF deformation
 (Xu, Akama & Tanaka §3): a statistical identity prior fitted to the points (with the pose),
 the depth that a left/right pair carries in a non-frontal view, and the drawn face outline
-matched to the head's occluding contour. Pure JAX functions over arrays (jit and vmap safe),
-taking settings Modules and returning result Modules with an ``optimistix.RESULTS`` status.
+matched to the head's occluding contour; and one face seen in several views (a pose per
+view, the points triangulated: :func:`fit_views_shape`, §5). Pure JAX functions over arrays
+(jit and vmap safe), taking settings Modules and returning result Modules with an
+``optimistix.RESULTS`` status.
 """
 
 from ._head import ShapeHead as ShapeHead
@@ -18,6 +20,8 @@ from ._landmarks import IBUG68_INNER as IBUG68_INNER
 from ._landmarks import IBUG68_MIRROR as IBUG68_MIRROR
 from ._landmarks import IBUG68_OUTLINE as IBUG68_OUTLINE
 from ._landmarks import IBUG68_PLANE as IBUG68_PLANE
+from ._multiview import ViewsShape as ViewsShape
+from ._multiview import fit_views_shape as fit_views_shape
 from ._outline import OutlineMatch as OutlineMatch
 from ._outline import contour_vertices as contour_vertices
 from ._outline import match_outline as match_outline
