@@ -47,12 +47,13 @@ from __future__ import annotations
 
 import abc
 import math
+from collections.abc import Sequence
 
 import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
-from jaxtyping import Array, ArrayLike, Bool, Float
+from jaxtyping import Array, ArrayLike, Bool, Float, Real
 
 __all__ = [
     "RENDER_AXES",
@@ -99,7 +100,7 @@ def _check_positive(x: Array, name: str, *, allow_inf: bool) -> Array:
 # --- rotations -------------------------------------------------------------------------------
 
 
-def rotvec_to_matrix(rotvec: Float[ArrayLike, "3"]) -> Float[Array, "3 3"]:
+def rotvec_to_matrix(rotvec: Real[ArrayLike, "3"]) -> Float[Array, "3 3"]:
     """Rodrigues' formula ``R = I + A K + B K²``, smooth (and differentiable) at angle 0.
 
     Parameters
@@ -156,7 +157,7 @@ def _euler_angles_rad(yaw: Array, pitch: Array, roll: Array) -> tuple[Array, Arr
 
 
 def euler_to_rotvec(
-    yaw_deg: Float[ArrayLike, ""], pitch_deg: Float[ArrayLike, ""], roll_deg: Float[ArrayLike, ""]
+    yaw_deg: Real[ArrayLike, ""], pitch_deg: Real[ArrayLike, ""], roll_deg: Real[ArrayLike, ""]
 ) -> Float[Array, "3"]:
     """Yaw, pitch, roll in degrees (module convention) → rotation vector."""
     dtype = _float_dtype(yaw_deg, pitch_deg, roll_deg)
@@ -189,7 +190,7 @@ RENDER_AXES = ((1.0, 0.0, 0.0), (0.0, -1.0, 0.0), (0.0, 0.0, -1.0))
 
 
 def euler_to_matrix(
-    yaw_deg: Float[ArrayLike, ""], pitch_deg: Float[ArrayLike, ""], roll_deg: Float[ArrayLike, ""]
+    yaw_deg: Real[ArrayLike, ""], pitch_deg: Real[ArrayLike, ""], roll_deg: Real[ArrayLike, ""]
 ) -> Float[Array, "3 3"]:
     """Yaw, pitch, roll in degrees (module convention) → 3×3 model-to-camera rotation."""
     dtype = _float_dtype(yaw_deg, pitch_deg, roll_deg)
@@ -197,7 +198,7 @@ def euler_to_matrix(
     return _angles_to_matrix(jnp.deg2rad(angles))
 
 
-def matrix_to_euler(matrix: Float[ArrayLike, "3 3"]) -> Float[Array, "3"]:
+def matrix_to_euler(matrix: Real[ArrayLike, "3 3"]) -> Float[Array, "3"]:
     """3×3 rotation → ``[yaw, pitch, roll]`` in degrees (module convention).
 
     From ``R = R_y(a) R_x(b) R_z(c)``: ``R[1, 2] = -sin b``, ``R[0, 2] / R[2, 2] = tan a`` and
@@ -236,11 +237,11 @@ class Pose(eqx.Module):
 
     def __init__(
         self,
-        rotvec: Float[ArrayLike, "3"],
-        t: Float[ArrayLike, "2"],
-        scale: Float[ArrayLike, ""],
-        focal: Float[ArrayLike, ""] = math.inf,
-        principal_point: Float[ArrayLike, "2"] = (0.0, 0.0),
+        rotvec: Real[ArrayLike, "3"],
+        t: Real[ArrayLike, "2"] | Sequence[float],
+        scale: Real[ArrayLike, ""],
+        focal: Real[ArrayLike, ""] = math.inf,
+        principal_point: Real[ArrayLike, "2"] | Sequence[float] = (0.0, 0.0),
     ):
         dtype = _float_dtype(rotvec, t, scale, focal, principal_point)
         self.rotvec = jnp.asarray(rotvec, dtype)
@@ -259,14 +260,14 @@ class Pose(eqx.Module):
     @classmethod
     def from_yaw_pitch_roll(
         cls,
-        yaw_deg: Float[ArrayLike, ""],
-        pitch_deg: Float[ArrayLike, ""] = 0.0,
-        roll_deg: Float[ArrayLike, ""] = 0.0,
+        yaw_deg: Real[ArrayLike, ""],
+        pitch_deg: Real[ArrayLike, ""] = 0.0,
+        roll_deg: Real[ArrayLike, ""] = 0.0,
         *,
-        t: Float[ArrayLike, "2"] = (0.0, 0.0),
-        scale: Float[ArrayLike, ""] = 1.0,
-        focal: Float[ArrayLike, ""] = math.inf,
-        principal_point: Float[ArrayLike, "2"] = (0.0, 0.0),
+        t: Real[ArrayLike, "2"] | Sequence[float] = (0.0, 0.0),
+        scale: Real[ArrayLike, ""] = 1.0,
+        focal: Real[ArrayLike, ""] = math.inf,
+        principal_point: Real[ArrayLike, "2"] | Sequence[float] = (0.0, 0.0),
     ) -> Pose:
         """A pose from yaw, pitch and roll in degrees (see the module's angle convention)."""
         dtype = _float_dtype(yaw_deg, pitch_deg, roll_deg, t, scale, focal, principal_point)

@@ -2,11 +2,17 @@
 
 The library never switches on 64-bit floats; the tests do, so that float64 paths are covered.
 Tests that check float32 behaviour pass float32 arrays explicitly.
+
+Every kabuki_jax signature is checked at run time by jaxtyping with beartype: pyproject's
+pytest ``addopts`` pass ``--jaxtyping-packages``, whose import hook instruments the package
+before this file (or any test) imports it. Tests of the library's own error messages use the
+``unchecked`` fixture, so that they see what a user without the hook sees.
 """
 
 import pathlib
 
 import jax
+import jaxtyping
 import pytest
 
 jax.config.update("jax_enable_x64", True)
@@ -14,6 +20,16 @@ jax.config.update("jax_enable_x64", True)
 ROOT = pathlib.Path(__file__).resolve().parent.parent
 SHARED = ROOT.parent / "shared"
 PRINTS = SHARED / "data" / "prints"
+
+
+@pytest.fixture
+def unchecked():
+    """Switches jaxtyping's runtime checks off for one test (they are read at call time)."""
+    jaxtyping.config.update("jaxtyping_disable", True)
+    try:
+        yield
+    finally:
+        jaxtyping.config.update("jaxtyping_disable", False)
 
 
 @pytest.fixture(scope="session")

@@ -192,6 +192,7 @@ def test_float32_is_kept():
     assert Pose(np.zeros(3, int), np.zeros(2, int), 1).scale.dtype == jnp.float64
 
 
+@pytest.mark.usefixtures("unchecked")  # the library's own messages, as users see them
 def test_pose_errors():
     with pytest.raises(ValueError, match="`rotvec` should have shape"):
         Pose(np.zeros(4), np.zeros(2), 1.0)

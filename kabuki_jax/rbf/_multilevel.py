@@ -624,7 +624,7 @@ def fit_multilevel(
     ridge: RidgeMethod = "gcv",
     mask: Bool[ArrayLike, " n"] | None = None,
     radii: Float[ArrayLike, " n"] | Float[ArrayLike, ""] | str | None = None,
-    lambda_floor: float | None = None,
+    lambda_floor: float | Float[ArrayLike, ""] | None = None,
 ) -> MultilevelRBF:
     """Fit the paper's multilevel RBF network (§3.2, steps 1–8) to data ``y`` at ``x``.
 
@@ -692,7 +692,7 @@ def fit_ridge(
     radii: Float[ArrayLike, " n"] | Float[ArrayLike, ""] | str | None = None,
     ridge: RidgeMethod = "gcv",
     mask: Bool[ArrayLike, " n"] | None = None,
-    lambda_floor: float | None = None,
+    lambda_floor: float | Float[ArrayLike, ""] | None = None,
 ) -> MultilevelRBF:
     """A single-level ridge RBF network (§3.1): centres at the data points, one radius per
     centre (default: the paper's initial radii), λ chosen by ``ridge``.

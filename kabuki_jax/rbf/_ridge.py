@@ -20,7 +20,7 @@ from typing import Literal, NamedTuple
 import equinox as eqx
 import jax
 import jax.numpy as jnp
-from jaxtyping import Array, Bool, Float
+from jaxtyping import Array, ArrayLike, Bool, Float, Real
 
 from ._kernels import AbstractKernel, safe_sqrt
 
@@ -36,7 +36,7 @@ __all__ = [
 ]
 
 RIDGE_METHODS = ("gcv", "global_ridge", "loocv")
-RidgeMethod = Literal["gcv", "global_ridge", "loocv"] | float
+RidgeMethod = Literal["gcv", "global_ridge", "loocv"] | float | Real[ArrayLike, ""]
 
 _GRID_SIZE = 48
 _GOLDEN_STEPS = 48
@@ -248,7 +248,7 @@ def ridge_solve(
     *,
     ridge: RidgeMethod = "gcv",
     valid: Bool[Array, " p"] | None = None,
-    lambda_floor: float | None = None,
+    lambda_floor: float | Float[ArrayLike, ""] | None = None,
     symmetric: bool = False,
 ) -> RidgeSolution:
     """Solve (HᵀH + λI)W = HᵀY through the SVD of H (or, for a symmetric H, its
