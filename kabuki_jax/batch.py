@@ -38,6 +38,7 @@ from .pipeline import (
     KumadoriInput,
     Progress,
     TextureSettings,
+    _Default,
     bake_texture,
     check_image,
     check_settings,
@@ -489,10 +490,10 @@ def iter_fit_drawings(
     points: Sequence[FeaturePoints],
     *,
     head: FaceModel | None = None,
-    registration: RegistrationSettings = DEFAULT,
-    deformation: DeformationSettings | None = DEFAULT,
-    texture: TextureSettings | None = DEFAULT,
-    identity: IdentitySettings | None = DEFAULT,
+    registration: RegistrationSettings | _Default = DEFAULT,
+    deformation: DeformationSettings | _Default | None = DEFAULT,
+    texture: TextureSettings | _Default | None = DEFAULT,
+    identity: IdentitySettings | _Default | None = DEFAULT,
     kumadori: Sequence[KumadoriInput | None] | None = None,
     chunk: int = DEFAULT_CHUNK,
     devices: int | None = None,
@@ -535,7 +536,7 @@ def iter_fit_drawings(
     # The head's identity modes as arrays, built once per call (outside the compiled program).
     shape = None if identity is None else shape_head(head, identity.num_modes, dtype)
 
-    def fit_chunk(ready: list[_Prepared]) -> dict[int, BatchItem]:
+    def fit_chunk(ready: list[_Prepared]) -> dict[int, FaceFit]:
         """Fit one chunk of drawings of one shape bucket; their items by index."""
         if len(ready) == 1:
             n_pts = len(ready[0].names)
@@ -644,10 +645,10 @@ def fit_drawings(
     points: Sequence[FeaturePoints],
     *,
     head: FaceModel | None = None,
-    registration: RegistrationSettings = DEFAULT,
-    deformation: DeformationSettings | None = DEFAULT,
-    texture: TextureSettings | None = DEFAULT,
-    identity: IdentitySettings | None = DEFAULT,
+    registration: RegistrationSettings | _Default = DEFAULT,
+    deformation: DeformationSettings | _Default | None = DEFAULT,
+    texture: TextureSettings | _Default | None = DEFAULT,
+    identity: IdentitySettings | _Default | None = DEFAULT,
     kumadori: Sequence[KumadoriInput | None] | None = None,
     chunk: int = DEFAULT_CHUNK,
     devices: int | None = None,

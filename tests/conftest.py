@@ -32,6 +32,23 @@ def unchecked():
         jaxtyping.config.update("jaxtyping_disable", False)
 
 
+# Tests of the library's own error messages in files whose owners mark them later (the marker
+# is `@pytest.mark.usefixtures("unchecked")`): "file::test" → run unchecked.
+_UNCHECKED = {
+    "test_rbf.py::test_fit_errors",
+    "test_rbf.py::test_tune_kernel_errors",
+    "test_rbf.py::test_kernel_resolution",
+    "test_rbf.py::test_sparse_option_errors",
+    "test_register.py::test_errors",
+}
+
+
+def pytest_collection_modifyitems(items):
+    for item in items:
+        if f"{item.path.name}::{item.originalname}" in _UNCHECKED:
+            item.fixturenames.append("unchecked")
+
+
 @pytest.fixture(scope="session")
 def sharaku_print() -> pathlib.Path:
     """The real Sharaku print from ../shared; tests that need it skip cleanly without it."""

@@ -150,7 +150,7 @@ def bake_drawing_texture(
     raster = rasterize(verts, tris, camera, backface_culling=True)
     front = _front_faces(verts, tris, camera)
     normals = vertex_normals(verts, tris)
-    mesh_mask = raster.mask.astype(np.float32)
+    mesh_mask = raster.mask.astype(np.uint8)  # 0/1: sample_image takes uint8 images
 
     def drawing_sample(points, point_normals, facing):
         seen = facing & points_visible(points, raster.depth, camera, tol=float(occlusion_tol))

@@ -30,12 +30,12 @@ import math
 import os
 import re
 import unicodedata
-from collections.abc import Iterable, Mapping
+from collections.abc import Iterable, Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
 import numpy as np
-from jaxtyping import Float
+from jaxtyping import ArrayLike, Float, Real
 
 from ..face import FDP_TABLE, IBUG68_TO_MPEG4
 from ._atomic import atomic_write_text
@@ -246,13 +246,17 @@ class FeaturePoints:
     geometry.
     """
 
-    names: tuple[str, ...]
-    xy: Float[np.ndarray, "n 2"]
+    # Annotated with what the constructor accepts; __post_init__ stores read-only float64
+    # arrays, tuples and a Path (see Attributes).
+    names: Sequence[str]
+    xy: Real[ArrayLike, "n 2"] | Sequence[Sequence[float]]
     extra: tuple[ExtraPoint, ...] = ()
     view: str = "auto"
-    source: Path = Path("<dict>")
-    outline: Float[np.ndarray, "k 2"] = dataclasses.field(default_factory=lambda: np.zeros((0, 2)))
-    ibug68: Float[np.ndarray, "68 2"] | None = None
+    source: Path | str = Path("<dict>")
+    outline: Real[ArrayLike, "k 2"] | Sequence[Sequence[float]] = dataclasses.field(
+        default_factory=lambda: np.zeros((0, 2))
+    )
+    ibug68: Real[ArrayLike, "68 2"] | Sequence[Sequence[float]] | None = None
 
     def __post_init__(self) -> None:
         names = tuple(self.names)

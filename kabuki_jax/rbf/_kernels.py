@@ -56,13 +56,13 @@ class AbstractKernel(eqx.Module):
 
     @abc.abstractmethod
     def __call__(
-        self, r: Float[Array, "*shape"], radius: Float[Array, "*shape"]
-    ) -> Float[Array, "*shape"]:
+        self, r: Float[ArrayLike, "*#shape"], radius: Float[ArrayLike, "*#shape"]
+    ) -> Float[Array, "*#shape"]:
         raise NotImplementedError
 
     def of_squared(
-        self, r2: Float[Array, "*shape"], radius: Float[Array, "*shape"]
-    ) -> Float[Array, "*shape"]:
+        self, r2: Float[ArrayLike, "*#shape"], radius: Float[ArrayLike, "*#shape"]
+    ) -> Float[Array, "*#shape"]:
         """h from the squared distance r². The engine evaluates kernels through this method:
         kernels that are functions of r² (the Gaussian) override it and skip the square root
         and the division per pair; the default takes the square root, with a zero derivative

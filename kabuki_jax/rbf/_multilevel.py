@@ -364,7 +364,7 @@ def _evaluate_batch(models, xq, group, rows, width=0):
 
 
 def initial_radii(
-    x: Float[Array, "n d"], mask: Bool[Array, " n"] | None = None, *, common: bool = False
+    x: Float[ArrayLike, "n d"], mask: Bool[ArrayLike, " n"] | None = None, *, common: bool = False
 ) -> Float[Array, " n"]:
     """Step 2 of the paper's algorithm: each point's radius is half its largest distance to
     the other (valid) points. With ``common``, every point gets the smallest of these radii
@@ -614,17 +614,17 @@ def _fit_core(kernel, x, y, mask, radii0, common, shrink, tol, max_levels, ridge
 
 
 def fit_multilevel(
-    x: Float[ArrayLike, "n d"],
-    y: Float[ArrayLike, "n k"],
+    x: Float[ArrayLike, "n d"] | Float[ArrayLike, " n"],
+    y: Float[ArrayLike, "n k"] | Float[ArrayLike, " n"],
     *,
     kernel: AbstractKernel | str | Callable = "gaussian",
-    shrink: float | Float[Array, ""] = 0.6,
-    tol: float | Float[Array, ""] | None = None,
+    shrink: Float[ArrayLike, ""] = 0.6,
+    tol: Float[ArrayLike, ""] | None = None,
     max_levels: int = 16,
     ridge: RidgeMethod = "gcv",
     mask: Bool[ArrayLike, " n"] | None = None,
     radii: Float[ArrayLike, " n"] | Float[ArrayLike, ""] | str | None = None,
-    lambda_floor: float | Float[ArrayLike, ""] | None = None,
+    lambda_floor: Float[ArrayLike, ""] | None = None,
 ) -> MultilevelRBF:
     """Fit the paper's multilevel RBF network (§3.2, steps 1–8) to data ``y`` at ``x``.
 
@@ -685,14 +685,14 @@ def fit_multilevel(
 
 
 def fit_ridge(
-    x: Float[ArrayLike, "n d"],
-    y: Float[ArrayLike, "n k"],
+    x: Float[ArrayLike, "n d"] | Float[ArrayLike, " n"],
+    y: Float[ArrayLike, "n k"] | Float[ArrayLike, " n"],
     *,
     kernel: AbstractKernel | str | Callable = "gaussian",
     radii: Float[ArrayLike, " n"] | Float[ArrayLike, ""] | str | None = None,
     ridge: RidgeMethod = "gcv",
     mask: Bool[ArrayLike, " n"] | None = None,
-    lambda_floor: float | Float[ArrayLike, ""] | None = None,
+    lambda_floor: Float[ArrayLike, ""] | None = None,
 ) -> MultilevelRBF:
     """A single-level ridge RBF network (§3.1): centres at the data points, one radius per
     centre (default: the paper's initial radii), λ chosen by ``ridge``.

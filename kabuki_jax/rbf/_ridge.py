@@ -57,7 +57,9 @@ def lambda_floor_rel(dtype) -> float:
     return float(jnp.finfo(dtype).eps) ** 0.75
 
 
-def squared_distances(a: Float[Array, "m d"], b: Float[Array, "n d"]) -> Float[Array, "m n"]:
+def squared_distances(
+    a: Float[ArrayLike, "m d"], b: Float[ArrayLike, "n d"]
+) -> Float[Array, "m n"]:
     """Squared Euclidean distances between the rows of ``a`` and ``b``.
 
     Differences are formed explicitly rather than as |a|² + |b|² − 2a·b: d is at most a few,
@@ -68,7 +70,9 @@ def squared_distances(a: Float[Array, "m d"], b: Float[Array, "n d"]) -> Float[A
     return jnp.sum(diff * diff, axis=-1)
 
 
-def pairwise_distances(a: Float[Array, "m d"], b: Float[Array, "n d"]) -> Float[Array, "m n"]:
+def pairwise_distances(
+    a: Float[ArrayLike, "m d"], b: Float[ArrayLike, "n d"]
+) -> Float[Array, "m n"]:
     """Euclidean distances between the rows of ``a`` and ``b`` (see ``squared_distances``).
     The square root has a zero derivative at 0 instead of a NaN, so gradients pass through
     centres."""
@@ -77,9 +81,9 @@ def pairwise_distances(a: Float[Array, "m d"], b: Float[Array, "n d"]) -> Float[
 
 def design_matrix(
     kernel: AbstractKernel,
-    x: Float[Array, "p d"],
-    centres: Float[Array, "m d"],
-    radii: Float[Array, " m"],
+    x: Float[ArrayLike, "p d"],
+    centres: Float[ArrayLike, "m d"],
+    radii: Float[ArrayLike, " m"],
 ) -> Float[Array, "p m"]:
     """H_ij = h(‖x_i − c_j‖; ρ_j): one column per centre, each with its own radius (§3.1)."""
     return kernel.of_squared(squared_distances(x, centres), radii[None, :])
@@ -243,12 +247,12 @@ def _svd_form_eigh(H):
 
 
 def ridge_solve(
-    H: Float[Array, "p m"],
-    Y: Float[Array, "p k"],
+    H: Float[ArrayLike, "p m"],
+    Y: Float[ArrayLike, "p k"],
     *,
     ridge: RidgeMethod = "gcv",
-    valid: Bool[Array, " p"] | None = None,
-    lambda_floor: float | Float[ArrayLike, ""] | None = None,
+    valid: Bool[ArrayLike, " p"] | None = None,
+    lambda_floor: Float[ArrayLike, ""] | None = None,
     symmetric: bool = False,
 ) -> RidgeSolution:
     """Solve (HᵀH + λI)W = HᵀY through the SVD of H (or, for a symmetric H, its
@@ -350,14 +354,14 @@ def ridge_solve(
 
 
 def gcv_score(
-    H: Float[Array, "p m"], Y: Float[Array, "p k"], lam: float | Float[Array, ""]
+    H: Float[ArrayLike, "p m"], Y: Float[ArrayLike, "p k"], lam: Float[ArrayLike, ""]
 ) -> Float[Array, ""]:
     """GCV(λ) = p · ‖PY‖² / (tr P)² for the ridge fit of Y on H at a given λ (no floor)."""
     return ridge_solve(H, Y, ridge=lam, lambda_floor=0.0).gcv
 
 
 def loocv_score(
-    H: Float[Array, "p m"], Y: Float[Array, "p k"], lam: float | Float[Array, ""]
+    H: Float[ArrayLike, "p m"], Y: Float[ArrayLike, "p k"], lam: Float[ArrayLike, ""]
 ) -> Float[Array, ""]:
     """LOOCV(λ) = (1/p) Σ_i ‖(PY)_i / P_ii‖² at a given λ (Orr 1996, eq. 5.1)."""
     return ridge_solve(H, Y, ridge=lam, lambda_floor=0.0).loocv
