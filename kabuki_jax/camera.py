@@ -151,7 +151,9 @@ def _quat_to_rotvec(q: Array) -> Array:
     return factor * v
 
 
-def _euler_angles_rad(yaw: Array, pitch: Array, roll: Array) -> tuple[Array, Array, Array]:
+def _euler_angles_rad(
+    yaw: ArrayLike, pitch: ArrayLike, roll: ArrayLike
+) -> tuple[ArrayLike, ArrayLike, ArrayLike]:
     """The right-handed elementary angles about y, x, z that the module's convention names."""
     return -yaw, -pitch, roll
 
@@ -306,8 +308,13 @@ def _check_points(points: ArrayLike) -> Array:
 
 
 def _project_rt(
-    matrix: Array, t: Array, scale: Array, inv_focal: Array, principal_point: Array, points: Array
-) -> Array:
+    matrix: ArrayLike,
+    t: ArrayLike,
+    scale: ArrayLike,
+    inv_focal: ArrayLike,
+    principal_point: ArrayLike,
+    points: ArrayLike,
+) -> ArrayLike:
     """The projection formula of the module docstring, on raw parameters.
 
     Takes ``1 / f``: it is exactly 0 for the orthographic camera, and unlike ``f = inf`` it

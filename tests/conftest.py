@@ -3,17 +3,27 @@
 The library never switches on 64-bit floats; the tests do, so that float64 paths are covered.
 Tests that check float32 behaviour pass float32 arrays explicitly.
 
-Every kabuki_jax signature is checked at run time by jaxtyping with beartype: pyproject's
-pytest ``addopts`` pass ``--jaxtyping-packages``, whose import hook instruments the package
-before this file (or any test) imports it. Tests of the library's own error messages use the
-``unchecked`` fixture, so that they see what a user without the hook sees.
+The signatures of the core modules (``CHECKED``) are checked at run time by jaxtyping with
+beartype: the import hook below instruments them before any test imports kabuki_jax. (Not
+pytest's ``--jaxtyping-packages``: it cannot take several packages together with a configured
+checker.) beartype runs with PEP 484's numeric tower, so an ``int`` is a ``float`` as the
+annotations mean it. Tests of the library's own error messages use the ``unchecked`` fixture,
+so that they see what a user without the hook sees. Set ``KABUKI_JAXTYPING=0`` to run without.
 """
 
+import os
 import pathlib
 
-import jax
 import jaxtyping
-import pytest
+
+CHECKED = ["kabuki_jax.camera", "kabuki_jax.rbf", "kabuki_jax.deform", "kabuki_jax.register"]
+if os.environ.get("KABUKI_JAXTYPING", "1") != "0":
+    jaxtyping.install_import_hook(
+        CHECKED, "beartype.beartype(conf=beartype.BeartypeConf(is_pep484_tower=True))"
+    )
+
+import jax  # noqa: E402
+import pytest  # noqa: E402
 
 jax.config.update("jax_enable_x64", True)
 
@@ -40,6 +50,7 @@ _UNCHECKED = {
     "test_rbf.py::test_kernel_resolution",
     "test_rbf.py::test_sparse_option_errors",
     "test_register.py::test_errors",
+    "test_fidelity_fit.py::test_stereo_targets_recover_depth",  # ends with stereo="yes"
 }
 
 

@@ -1,4 +1,4 @@
-"""The suite runs with jaxtyping's runtime checks on (pyproject's pytest addopts)."""
+"""The suite runs with jaxtyping's runtime checks on (tests/conftest.py's import hook)."""
 
 import jaxtyping
 import numpy as np
@@ -7,9 +7,7 @@ import pytest
 from kabuki_jax import camera
 
 
-def test_the_suite_checks_kabuki_jax_signatures(request):
-    packages = request.config.getoption("jaxtyping_packages") or ""
-    assert packages.split(",")[0] == "kabuki_jax", packages
+def test_the_suite_checks_kabuki_jax_signatures():
     # rotvec_to_matrix reads r[0], r[1], r[2] and does no shape check of its own: only the
     # `Real[ArrayLike, "3"]` annotation rejects a 4-vector, and only when checks are on.
     with pytest.raises(jaxtyping.TypeCheckError, match="rotvec"):
