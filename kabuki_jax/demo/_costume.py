@@ -23,7 +23,7 @@ _AROUND = 96
 _ROWS = 18
 
 
-def _neck_cut(vertices: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def _neck_cut(vertices: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, float]:
     """The open boundary round the neck: height and horizontal radius at ``_AROUND`` angles."""
     faces = load_head().faces
     # Weld by position: the mesh's UV seams duplicate vertices, and a seam is not a boundary.

@@ -73,7 +73,7 @@ class DemoMakeup:
     image: UInt8[np.ndarray, "H W 3"]
     points: FeaturePoints
     style: str
-    center: tuple[float, float]
+    center: tuple[float | np.floating, float | np.floating]
     scale: float
     radius: float | None
 

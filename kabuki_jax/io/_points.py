@@ -533,7 +533,7 @@ def _checked(
 class _OutlineLabels:
     """``labels[i]`` is ``"outline[i]"``, without building k strings for k vertices."""
 
-    def __getitem__(self, i: int) -> str:
+    def __getitem__(self, i: int | np.integer) -> str:
         return f"outline[{i}]"
 
 

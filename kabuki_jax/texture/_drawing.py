@@ -711,7 +711,7 @@ class _DrawingView:
         return np.concatenate([cam, normals], axis=1)
 
     def sample(
-        self, layout, look: _Pass, lo: int, select: Bool[np.ndarray, " n"]
+        self, layout, look: _Pass, lo: int | np.integer, select: Bool[np.ndarray, " n"]
     ) -> tuple[Float[np.ndarray, " n"], Int[np.ndarray, " k"], Float[np.ndarray, "3 k"]]:
         """For the texels ``lo + i`` (triangle order) with ``select[i]``: the drawing's weight
         (0 where it does not see the point, and for the others), which texels (``i``) have a
