@@ -50,6 +50,7 @@ _UNCHECKED = {
     "test_rbf.py::test_kernel_resolution",
     "test_rbf.py::test_sparse_option_errors",
     "test_register.py::test_errors",
+    "test_pipeline.py::test_settings_are_checked_when_made",
     "test_fidelity_fit.py::test_stereo_targets_recover_depth",  # ends with stereo="yes"
 }
 
