@@ -43,6 +43,7 @@ __all__ = [
     "DeformationSettings",
     "constraint_count",
     "deform_arrays",
+    "fit_constraints",
     "unproject_at_depth",
 ]
 
@@ -367,10 +368,16 @@ def _in_plane_displacements(p, q, mask, on_plane, pose, symmetric):
     return jnp.where((symmetric & on_plane & mask)[:, None], D + alpha[:, None] * view, D)
 
 
-def _fit_and_apply(vertices, vertex_index, q, mask, pose, settings, centres, targets, cmask):
-    """Step 3: the multilevel RBF through the constraints, applied to every vertex."""
-    dtype = vertices.dtype
-    rbf = fit_multilevel(
+def fit_constraints(
+    centres: Float[Array, "m 3"],
+    targets: Float[Array, "m 3"],
+    cmask: Bool[Array, " m"],
+    settings: DeformationSettings,
+) -> MultilevelRBF:
+    """The multilevel RBF of ``settings`` (§3.2) through constraint displacements ``targets``
+    at ``centres`` (rows where ``cmask`` is False are ignored), in the dtype of ``centres``."""
+    dtype = centres.dtype
+    return fit_multilevel(
         centres,
         targets,
         kernel=settings.kernel,
@@ -381,6 +388,11 @@ def _fit_and_apply(vertices, vertex_index, q, mask, pose, settings, centres, tar
         mask=cmask,
         lambda_floor=settings.lambda_floor.astype(dtype),
     )
+
+
+def _fit_and_apply(vertices, vertex_index, q, mask, pose, settings, centres, targets, cmask):
+    """Step 3: the multilevel RBF through the constraints, applied to every vertex."""
+    rbf = fit_constraints(centres, targets, cmask, settings)
     displacement = rbf(vertices)
     new_vertices = vertices + displacement
     projected = project(pose, new_vertices[vertex_index])

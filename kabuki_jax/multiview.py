@@ -31,7 +31,7 @@ import numpy as np
 import optimistix as optx
 
 from .camera import Pose, project
-from .deform import Deformation, DeformationSettings
+from .deform import Deformation, DeformationSettings, fit_constraints
 from .face import FaceModel, load_head
 from .io import FeaturePoints, KabukiInputError
 from .pipeline import (
@@ -181,8 +181,6 @@ def _union(head: FaceModel, views: Sequence[_View], dtype):
 @eqx.filter_jit
 def _deform(vertices, vertex_index, displacement, seen, mirror, settings: DeformationSettings):
     """The multilevel RBF through the targets (§3.2), mirrored onto partners no view gives."""
-    from .rbf import fit_multilevel
-
     dtype = vertices.dtype
     p = vertices[vertex_index]
     pm = vertices[mirror[vertex_index]]
@@ -192,17 +190,7 @@ def _deform(vertices, vertex_index, displacement, seen, mirror, settings: Deform
     centres = jnp.concatenate([p, pm])
     targets = jnp.concatenate([displacement, displacement * jnp.asarray(_M, dtype)])
     cmask = jnp.concatenate([seen, hidden])
-    rbf = fit_multilevel(
-        centres,
-        targets,
-        kernel=settings.kernel,
-        shrink=settings.shrink.astype(dtype),
-        tol=None if settings.tol is None else settings.tol.astype(dtype),
-        max_levels=settings.max_levels,
-        ridge=settings.ridge if isinstance(settings.ridge, str) else settings.ridge.astype(dtype),
-        mask=cmask,
-        lambda_floor=settings.lambda_floor.astype(dtype),
-    )
+    rbf = fit_constraints(centres, targets, cmask, settings)
     moved = rbf(vertices)
     return vertices + moved, moved, rbf, centres, targets, cmask
 
