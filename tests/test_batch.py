@@ -237,7 +237,12 @@ def test_sharded_over_two_host_devices(collection, batch_items):
     assert out["status"] == ["successful"] * 3
     # One chunk per shape bucket, each split two and two over the devices.
     assert out["shards"] and all(sh == [2, 2] for sh in out["shards"])
+    # Split over devices, each device's rows run vmapped together (one row of each device
+    # per step), not one at a time as on one CPU device, so float32 rounds differently and
+    # the solver may stop a step apart within its sqrt(eps) tolerance: 1.9e-3 px seen in the
+    # registration errors (of 0.3–5 px). The deformation then meets each drawing's points.
     for k, i in enumerate(good):
         fit = batch_items[i].fit
-        np.testing.assert_allclose(out["errors"][k], fit.registration.errors, atol=1e-3)
-        np.testing.assert_allclose(out["given"][k], fit.deformation.projected, atol=1e-3)
+        np.testing.assert_allclose(out["errors"][k], fit.registration.errors, atol=5e-3)
+        np.testing.assert_allclose(out["given"][k], fit.deformation.projected, atol=5e-3)
+        np.testing.assert_allclose(out["given"][k], collection[i].xy, atol=1e-2)
