@@ -245,4 +245,4 @@ def test_sharded_over_two_host_devices(collection, batch_items):
         fit = batch_items[i].fit
         np.testing.assert_allclose(out["errors"][k], fit.registration.errors, atol=5e-3)
         np.testing.assert_allclose(out["given"][k], fit.deformation.projected, atol=5e-3)
-        np.testing.assert_allclose(out["given"][k], collection[i].xy, atol=1e-2)
+        np.testing.assert_allclose(out["given"][k], fit.image_points, atol=1e-2)
