@@ -164,7 +164,9 @@ t0 = time.perf_counter()
 ok = 0
 for item in kj.iter_fit_drawings(None, points, texture=None, chunk=chunk):
     ok += item.ok
-print(time.perf_counter() - t0, ok, resource.getrusage(resource.RUSAGE_SELF).ru_maxrss)
+# VmHWM, not ru_maxrss: Linux carries ru_maxrss over from the parent across exec.
+hwm = [l for l in open("/proc/self/status") if l.startswith("VmHWM:")][0].split()[1]
+print(time.perf_counter() - t0, ok, hwm)
 """
 
 
@@ -190,6 +192,10 @@ def main() -> None:
     quick = args.quick
     chunk = 32 if quick else 64
     sizes = (chunk, 2 * chunk) if quick else (64, 256)
+    only = os.environ.get("KJ_BENCH_SCALING_ONLY")  # e.g. "100,1000": just those rows
+    if only:
+        print(json.dumps(_scaling(tuple(int(b) for b in only.split(",")), chunk)))
+        return
     import jax
 
     device = f"{jax.devices()[0].platform} × {jax.local_device_count()}"
