@@ -8,15 +8,27 @@ XLA's, and one fit of a drawing took 1.4 s instead of 60 ms (measured on the 2-c
 development machine at load 4; benchmarks/RESULTS_batch.md). The matrices are small (the
 constraints of one drawing), so one BLAS thread loses nothing, and XLA keeps every core busy
 with its own threads.
+
+Every compiled fit of the pipeline (the batch core, the multi-view joint fit and deformation,
+``register``, ``deform_arrays``, ``fit_identity``) runs under :func:`blas_limited`, which also
+waits for the result: JAX dispatches asynchronously, so a limit lifted when the call returns
+would be lifted before the SVDs run. The RBF engine's own entry points are not limited: a
+single large problem (Franke N = 1089 and up) is where OpenBLAS's threads pay.
 """
 
 from __future__ import annotations
 
 import contextlib
 import functools
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
+from typing import ParamSpec, TypeVar
 
-__all__ = ["one_blas_thread"]
+import jax
+
+__all__ = ["blas_limited", "one_blas_thread"]
+
+_P = ParamSpec("_P")
+_R = TypeVar("_R")
 
 
 @functools.cache
@@ -34,3 +46,14 @@ def one_blas_thread() -> Iterator[None]:
     """Limit every loaded BLAS library to one thread inside the block, then restore it."""
     with _controller().limit(limits=1, user_api="blas"):
         yield
+
+
+def blas_limited(fn: Callable[_P, _R]) -> Callable[_P, _R]:
+    """Run ``fn`` (a compiled fit) with one BLAS thread, and wait for its result inside."""
+
+    @functools.wraps(fn)
+    def run(*args: _P.args, **kwargs: _P.kwargs) -> _R:
+        with one_blas_thread():
+            return jax.block_until_ready(fn(*args, **kwargs))
+
+    return run

@@ -26,7 +26,7 @@ import numpy as np
 import optimistix as optx
 from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
-from ._blas import one_blas_thread
+from ._blas import blas_limited
 from .deform import Deformation, DeformationSettings, constraint_count, deform_arrays
 from .face import FaceModel, load_head
 from .io import FeaturePoints, KabukiInputError
@@ -233,6 +233,7 @@ def _frontal_pose(pose, xy, mask):
     )
 
 
+@blas_limited
 @eqx.filter_jit
 def _geometry_chunk(
     head_arrays,
@@ -273,9 +274,13 @@ def _geometry_chunk(
 
     def one(row):
         *inputs, is_live = row[:5]
-        out = jax.eval_shape(fit, *inputs, *row[5:])
+        args = (*inputs, *row[5:])
+        # Trace the drawing's fit once (as a jaxpr): its output shapes for the skipped rows'
+        # zeros come from that, not from a second trace of the whole fit.
+        traced, consts = jax.closure_convert(fit, *args)
+        out = jax.eval_shape(traced, *args, *consts)
         skipped = jax.tree.map(lambda a: jnp.zeros(a.shape, a.dtype), out)
-        return jax.lax.cond(is_live, fit, lambda *_: skipped, *inputs, *row[5:])
+        return jax.lax.cond(is_live, traced, lambda *_: skipped, *args, *consts)
 
     def fit(vidx, xy, mask, view, *outline):
         drawing_prior = None if shared is None else (*shared, *outline)
@@ -330,16 +335,18 @@ class _Prepared(NamedTuple):
     xy: np.ndarray
     kumadori: KumadoriInput | None
     constraints: int
+    outline: int  # the outline points the fit uses: 0 without the identity prior
 
     @property
     def key(self) -> tuple[int, int, int]:
-        """The shape bucket: padded point, constraint and outline-point counts."""
-        k = len(self.points.outline)
-        return _bucket(len(self.names)), _bucket(self.constraints), k and _bucket(k)
+        """The shape bucket: padded point, constraint and used outline-point counts."""
+        outline = self.outline and _bucket(self.outline)
+        return _bucket(len(self.names)), _bucket(self.constraints), outline
 
 
-def _prepare(index, image, points, head, kumadori) -> _Prepared:
-    """Host-side checks of one drawing (raise ``KabukiInputError``)."""
+def _prepare(index, image, points, head, kumadori, prior: bool) -> _Prepared:
+    """Host-side checks of one drawing (raise ``KabukiInputError``). Only the identity prior
+    (``prior``) fits the drawn outline, so only then does it count in the shape bucket."""
     if not isinstance(points, FeaturePoints):
         raise KabukiInputError(f"`points` should be FeaturePoints, not {type(points).__name__}")
     size = None
@@ -352,7 +359,8 @@ def _prepare(index, image, points, head, kumadori) -> _Prepared:
         )
     names, vidx, xy = resolve_points(head, points, size)
     constraints = constraint_count(head.vertices, head.mirror, vidx)
-    return _Prepared(index, image, points, names, vidx, xy, kumadori, constraints)
+    outline = len(points.outline) if prior else 0
+    return _Prepared(index, image, points, names, vidx, xy, kumadori, constraints, outline)
 
 
 def _n_devices(chunk: int, devices: int | None) -> int:
@@ -389,7 +397,7 @@ def _stack_outlines(items: Sequence[_Prepared], rows: int, dtype) -> tuple[np.nd
     mask = np.zeros((rows, m), bool)
     for r in range(rows):
         it = items[r] if r < len(items) else items[0]
-        k = len(it.points.outline)
+        k = it.outline
         outline[r, :k] = it.points.outline
         mask[r, :k] = True
     return outline, mask
@@ -444,7 +452,7 @@ def _item_fit(
     reg = one.registration
     idfit = one.identity
     if idfit is not None:
-        k = len(it.points.outline)
+        k = it.outline
         idfit = eqx.tree_at(
             lambda f: (f.errors_px, f.outline_errors_px, f.outline_index),
             idfit,
@@ -482,16 +490,11 @@ def _item_fit(
         registration=reg,
         deformation=defm,
         vertices=vertices,
-        texture=None,
-        drawing_texture=None,
-        kumadori=None,
         result=one.result,
         message=message,
         warnings=_warnings(yaw, it.points.view, bool(reg.view_agrees)),
         registration_settings=registration,
         deformation_settings=deformation,
-        texture_settings=None,
-        kumadori_input=None,
         timings={"geometry": seconds},
         identity=idfit,
         identity_settings=None if idfit is None else identity,
@@ -571,20 +574,19 @@ def iter_fit_drawings(
         if identity is not None:
             ol, om = _stack_outlines(ready, rows, dtype)
             prior = (shape, identity, jnp.asarray(ol), jnp.asarray(om))
-        with one_blas_thread():
-            geometry = _geometry_chunk(
-                head_arrays,
-                (jnp.asarray(vidx), jnp.asarray(xy), jnp.asarray(mask), jnp.asarray(view)),
-                reg_arrays,
-                deformation,
-                solver,
-                steps,
-                n_dev,
-                prior,
-                ready[0].key[1],
-                default_group(),
-            )
-            geometry = jax.device_get(geometry)
+        geometry = _geometry_chunk(
+            head_arrays,
+            (jnp.asarray(vidx), jnp.asarray(xy), jnp.asarray(mask), jnp.asarray(view)),
+            reg_arrays,
+            deformation,
+            solver,
+            steps,
+            n_dev,
+            prior,
+            ready[0].key[1],
+            default_group(),
+        )
+        geometry = jax.device_get(geometry)
         seconds = (time.perf_counter() - t0) / len(ready)
         out = {}
         for row, it in enumerate(ready):
@@ -599,7 +601,7 @@ def iter_fit_drawings(
     # bucket's chunk runs when it is full, or early when the drawing it holds is the next to
     # be yielded and `window` drawings wait: memory stays that of a few chunks.
     window = 4 * chunk
-    pending: dict[tuple[int, int], list[_Prepared]] = {}
+    pending: dict[tuple[int, int, int], list[_Prepared]] = {}
     done: dict[int, FaceFit | str] = {}
     waiting = 0
     next_out = 0
@@ -630,6 +632,7 @@ def iter_fit_drawings(
                     points[i],
                     head,
                     None if kumadori is None else kumadori[i],
+                    identity is not None,
                 )
             except KabukiInputError as err:
                 if throw:

@@ -207,6 +207,13 @@ def _add_batch_parsers(sub) -> None:
         help="fit only the drawings of shard I of N (a stable split by name; each shard "
         "writes summary-I-of-N.json, joined by merge-summaries)",
     )
+    batch.add_argument(
+        "--workers",
+        type=int,
+        default=None,
+        help="threads that read, bake and write the drawings beside the fit (default: the "
+        "usable cores)",
+    )
     _add_fit_options(batch)
     merge = sub.add_parser(
         "merge-summaries",
@@ -379,8 +386,6 @@ def _run_fit(args: argparse.Namespace, say: _Progress) -> None:
         kumadori = KumadoriInput(kimg, kpts, parameterisation=args.kumadori_projection)
     t0 = time.perf_counter()
     if args.view:
-        if kumadori is not None:
-            raise KabukiInputError("--kumadori is not supported with --view (one drawing only)")
         images, points_list = [image], [points]
         for image_path, points_path in args.view:
             extra = read_image(image_path, max_pixels=max_pixels)
@@ -390,7 +395,7 @@ def _run_fit(args: argparse.Namespace, say: _Progress) -> None:
             )
         from .multiview import fit_views
 
-        fit = fit_views(images, points_list, progress=say, **kwargs)
+        fit = fit_views(images, points_list, kumadori=kumadori, progress=say, **kwargs)
         export_fit(fit, args.out, overwrite=args.overwrite, progress=say)
         _report_views(fit, args.out, time.perf_counter() - t0)
         return
@@ -452,13 +457,8 @@ def _run_demo(args: argparse.Namespace, say: _Progress) -> None:
             write_points(st.path(f"input_{name}.points.json"), d.points)
     t0 = time.perf_counter()
     say("fitting the front drawing with its Kumadori")
-    fit = fit_drawing(
-        front.image,
-        front.points,
-        kumadori=KumadoriInput(makeup.image, makeup.points),
-        progress=say,
-        **kwargs,
-    )
+    kumadori = KumadoriInput(makeup.image, makeup.points)
+    fit = fit_drawing(front.image, front.points, kumadori=kumadori, progress=say, **kwargs)
     export_fit(fit, out, overwrite=args.overwrite, progress=say)
     _report(fit, out, time.perf_counter() - t0)
     say("animating the front fit: the embedded mie")
@@ -471,9 +471,13 @@ def _run_demo(args: argparse.Namespace, say: _Progress) -> None:
     from .multiview import fit_views
 
     t0 = time.perf_counter()
-    say("fitting the front and profile drawings as one head")
+    say("fitting the front and profile drawings as one head, with the Kumadori")
     fit_m = fit_views(
-        [front.image, profile.image], [front.points, profile.points], progress=say, **kwargs
+        [front.image, profile.image],
+        [front.points, profile.points],
+        kumadori=kumadori,
+        progress=say,
+        **kwargs,
     )
     export_fit(fit_m, out / "multiview", overwrite=args.overwrite, progress=say)
     _report_views(fit_m, out / "multiview", time.perf_counter() - t0)
@@ -496,6 +500,8 @@ def _run_fit_batch(args: argparse.Namespace, say: _Progress) -> int:
 
     if args.chunk < 1 or args.chunk > 4096:
         raise KabukiInputError(f"--chunk should lie in [1, 4096], got {args.chunk}")
+    if args.workers is not None and not 1 <= args.workers <= 256:
+        raise KabukiInputError(f"--workers should lie in [1, 256], got {args.workers}")
     shard = parse_shard(args.shard)
     if not args.dir.is_dir():
         raise KabukiInputError(f"{args.dir}: not a directory of points files")
@@ -510,6 +516,7 @@ def _run_fit_batch(args: argparse.Namespace, say: _Progress) -> int:
         overwrite=args.overwrite,
         progress_bar=progress_bar(args.quiet),
         log=say,
+        workers=args.workers,
     )
     counts_text = ", ".join(f"{v} {k}" for k, v in counts.items()) or "no drawings"
     print(

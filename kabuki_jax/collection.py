@@ -26,7 +26,9 @@ import shutil
 import signal
 import sys
 import zlib
+from collections import deque
 from collections.abc import Callable, Sequence
+from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 from typing import Any, NamedTuple
 
@@ -39,6 +41,7 @@ __all__ = [
     "IMAGE_SUFFIXES",
     "POINTS_SUFFIXES",
     "Drawing",
+    "default_workers",
     "discover",
     "fit_collection",
     "merge_summaries",
@@ -232,6 +235,42 @@ def _export_atomically(fit, out: Path, name: str, geometry_only: bool, overwrite
             shutil.rmtree(staging, ignore_errors=True)
 
 
+def default_workers() -> int:
+    """Threads that read, bake and write (``fit-batch --workers``): the usable cores."""
+    try:
+        return max(1, len(os.sched_getaffinity(0)))
+    except AttributeError:  # not on Linux
+        return max(1, os.cpu_count() or 1)
+
+
+def _load(d: Drawing, texture: bool):
+    """One drawing's image (or ``None``) and points, or the one-line reason they are refused."""
+    from .io import read_image, read_points
+
+    try:
+        image = read_image(d.image) if (texture and d.image is not None) else None
+        size = None if image is None else (image.shape[1], image.shape[0])
+        return image, read_points(d.points, image_size=size)
+    except KabukiInputError as err:
+        return _short(err)
+
+
+def _finish(item, d: Drawing, out: Path, texture, overwrite: bool) -> dict[str, Any]:
+    """Bake one fitted drawing's texture and write its directory; its summary entry."""
+    from .pipeline import bake_texture
+
+    if item.fit is None or not item.ok:
+        summary = None if item.fit is None else item.fit.summary()
+        return _entry(summary, d, None, status=item.status, message=_short(item.message))
+    fit = bake_texture(item.fit, texture, None, lambda _msg: None)
+    try:
+        _export_atomically(fit, out, d.name, fit.texture is None, overwrite)
+    except (OSError, ValueError) as err:
+        message = _short(f"{out / d.name}: {err}")
+        return _entry(fit.summary(), d, None, status="export_failed", message=message)
+    return _entry(fit.summary(), d, d.name)
+
+
 def fit_collection(
     directory: str | os.PathLike[str],
     out: str | os.PathLike[str],
@@ -243,15 +282,18 @@ def fit_collection(
     overwrite: bool = False,
     progress_bar: Callable[..., Any] | None = None,
     log: Callable[[str], None] | None = None,
+    workers: int | None = None,
 ) -> tuple[int, dict[str, int]]:
     """Fit every drawing of ``directory`` (of this shard) into ``out``; see the module notes.
 
     ``settings`` holds the ``registration``, ``deformation`` and ``texture`` settings of
-    :func:`~kabuki_jax.fit_drawing`. Returns the exit status (``EXIT_OK``, ``EXIT_FAILURES``
+    :func:`~kabuki_jax.fit_drawing`. ``workers`` threads (default :func:`default_workers`)
+    read the drawings and bake and write each fitted one while the next chunk's geometry is
+    computed. Returns the exit status (``EXIT_OK``, ``EXIT_FAILURES``
     or ``EXIT_INTERRUPTED``) and the counts of each status.
     """
     from .batch import iter_fit_drawings
-    from .io import read_image, read_points
+    from .pipeline import DEFAULT, check_settings
 
     say = log or (lambda _m: None)
     source, out = Path(directory), Path(out)
@@ -283,55 +325,56 @@ def fit_collection(
     )
     _write_summary(summary_path, source, shard, entries, selected)
     bar = progress_bar(total=len(todo)) if progress_bar is not None else None
+    registration, deformation, texture_settings = check_settings(
+        settings.get("registration", DEFAULT),
+        settings.get("deformation", DEFAULT),
+        settings.get("texture", DEFAULT) if texture else None,
+    )
+    # The geometry runs here; the workers bake the texture.
+    geometry = {**settings, "registration": registration, "deformation": deformation}
+    geometry["texture"] = None
+    workers = default_workers() if workers is None else workers
+    if isinstance(workers, bool) or not isinstance(workers, int) or workers < 1:
+        raise KabukiInputError(f"`workers` should be an int ≥ 1, not {workers!r}")
     interrupted = False
-    with _Interrupt() as stop:
+    # Reading, baking and writing run in `workers` threads (OpenCV, NumPy and the PNG encoders
+    # release the GIL), beside the compiled geometry of the next chunk in this thread.
+    # Results are recorded in order; at most two chunks of drawings wait to be written.
+    pending: deque = deque()
+
+    def record(waiting: int) -> None:
+        """Record the written drawings in order, until at most ``waiting`` are outstanding."""
+        while pending and (len(pending) > waiting or pending[0][1].done()):
+            d, future = pending.popleft()
+            entries[d.name] = future.result()
+            if bar is not None:
+                bar.update(1)
+
+    with _Interrupt() as stop, ThreadPoolExecutor(workers, "kabuki-fit-batch") as pool:
         for start in range(0, len(todo), chunk):
             if stop.requested:
                 interrupted = True
                 break
             part = todo[start : start + chunk]
             images, points, ready = [], [], []
-            for d in part:
-                try:
-                    image = read_image(d.image) if (texture and d.image is not None) else None
-                    size = None if image is None else (image.shape[1], image.shape[0])
-                    pts = read_points(d.points, image_size=size)
-                except KabukiInputError as err:
-                    entries[d.name] = _entry(
-                        None, d, None, status="invalid_input", message=_short(err)
-                    )
+            for d, loaded in zip(part, pool.map(lambda d: _load(d, texture), part), strict=True):
+                if isinstance(loaded, str):
+                    entries[d.name] = _entry(None, d, None, status="invalid_input", message=loaded)
                     if bar is not None:
                         bar.update(1)
                     continue
-                images.append(image)
-                points.append(pts)
+                images.append(loaded[0])
+                points.append(loaded[1])
                 ready.append(d)
-            items = iter_fit_drawings(images, points, chunk=chunk, **settings) if ready else ()
+            items = iter_fit_drawings(images, points, chunk=chunk, **geometry) if ready else ()
             for d, item in zip(ready, items, strict=True):
-                if item.fit is None or not item.ok:
-                    entries[d.name] = _entry(
-                        None if item.fit is None else item.fit.summary(),
-                        d,
-                        None,
-                        status=item.status,
-                        message=_short(item.message),
-                    )
-                else:
-                    geometry_only = item.fit.texture is None
-                    try:
-                        _export_atomically(item.fit, out, d.name, geometry_only, overwrite)
-                        entries[d.name] = _entry(item.fit.summary(), d, d.name)
-                    except (OSError, ValueError) as err:
-                        entries[d.name] = _entry(
-                            item.fit.summary(),
-                            d,
-                            None,
-                            status="export_failed",
-                            message=_short(f"{out / d.name}: {err}"),
-                        )
-                if bar is not None:
-                    bar.update(1)
+                if stop.requested:  # what is fitted but not yet written is refitted on a rerun
+                    break
+                pending.append((d, pool.submit(_finish, item, d, out, texture_settings, overwrite)))
+                record(2 * chunk)
+            record(chunk)  # the next chunk's geometry runs while these are written
             _write_summary(summary_path, source, shard, entries, selected)
+        record(0)
         interrupted = interrupted or stop.requested
     if bar is not None:
         bar.close()

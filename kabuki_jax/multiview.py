@@ -30,6 +30,7 @@ import jax.numpy as jnp
 import numpy as np
 import optimistix as optx
 
+from ._blas import blas_limited
 from .camera import Pose, project
 from .deform import Deformation, DeformationSettings, fit_constraints
 from .face import FaceModel, load_head
@@ -39,8 +40,10 @@ from .pipeline import (
     FaceFit,
     FitError,
     FitResult,
+    KumadoriInput,
     Progress,
     TextureSettings,
+    apply_kumadori,
     bake_view,
     check_image,
     check_settings,
@@ -178,6 +181,7 @@ def _union(head: FaceModel, views: Sequence[_View], dtype):
     return np.asarray(vidx + [0] * (n_pad - n), np.int32), y, mask, n
 
 
+@blas_limited
 @eqx.filter_jit
 def _deform(vertices, vertex_index, displacement, seen, mirror, settings: DeformationSettings):
     """The multilevel RBF through the targets (§3.2), mirrored onto partners no view gives."""
@@ -219,6 +223,7 @@ def fit_views(
     texture: TextureSettings | None = DEFAULT,
     identity: IdentitySettings | None = DEFAULT,
     stereo: StereoSettings | None = None,
+    kumadori: KumadoriInput | None = None,
     progress: Progress | None = None,
     throw: bool = True,
     dtype=None,
@@ -242,6 +247,8 @@ def fit_views(
         measurements are in ``benchmarks/RESULTS_fidelity.md``).
     stereo : :class:`~kabuki_jax.shape.StereoSettings` of the targets (default
         ``StereoSettings()``; the noise is the joint fit's).
+    kumadori : optionally a :class:`~kabuki_jax.KumadoriInput`: the make-up painted over the
+        blended texture, mapped onto the joint head as for one drawing (paper §4.2).
     progress : called with a short message as each stage starts.
     throw : raise :class:`~kabuki_jax.FitError` when a view's registration or the joint fit
         fails; with ``throw=False`` the failure is in ``result``, ``message`` (naming the
@@ -291,6 +298,10 @@ def fit_views(
         raise KabukiInputError(
             f"`stereo` should be a kabuki_jax.shape.StereoSettings or None, "
             f"not {type(stereo).__name__}"
+        )
+    if kumadori is not None and not isinstance(kumadori, KumadoriInput):
+        raise KabukiInputError(
+            f"`kumadori` should be a KumadoriInput or None, not {type(kumadori).__name__}"
         )
     dtype = jnp.dtype(jnp.result_type(float) if dtype is None else dtype)
     if not jnp.issubdtype(dtype, jnp.floating):
@@ -387,7 +398,7 @@ def fit_views(
     stereo = StereoSettings() if stereo is None else stereo
     if not symmetric:
         stereo = eqx.tree_at(lambda s: s.plane_weight, stereo, jnp.zeros_like(stereo.plane_weight))
-    shape = fit_views_shape(
+    shape = blas_limited(fit_views_shape)(
         sh,
         jnp.asarray(vidx),
         jnp.asarray(y),
@@ -461,7 +472,7 @@ def fit_views(
             raise FitError(fit.message, fit.result)
         return fit
     if texture is not None and any(v.image is not None for v in views):
-        fit = _bake(fit, texture, say)
+        fit = _bake(fit, texture, kumadori, say)
     return fit
 
 
@@ -532,16 +543,11 @@ def _face_fit(
         registration=reg,
         deformation=deformation_result,
         vertices=np.asarray(vertices, np.float64),
-        texture=None,
-        drawing_texture=None,
-        kumadori=None,
         result=result,
         message=message,
         warnings=warnings,
         registration_settings=registration,
         deformation_settings=deformation,
-        texture_settings=None,
-        kumadori_input=None,
         timings=timings,
         identity=idfit,
         identity_settings=identity if idfit is not None else None,
@@ -551,8 +557,11 @@ def _face_fit(
     )
 
 
-def _bake(fit: MultiViewFit, texture: TextureSettings, say: Progress) -> MultiViewFit:
-    """Every drawing's bake (§4), blended by view angle (views without an image add none)."""
+def _bake(
+    fit: MultiViewFit, texture: TextureSettings, kumadori: KumadoriInput | None, say: Progress
+) -> MultiViewFit:
+    """Every drawing's bake (§4), blended by view angle (views without an image add none),
+    then the Kumadori make-up over it."""
     from . import texture as tex
 
     head = fit.head
@@ -572,10 +581,15 @@ def _bake(fit: MultiViewFit, texture: TextureSettings, say: Progress) -> MultiVi
     views = tuple(dataclasses.replace(v, texture=by_view.get(id(v))) for v in fit.views)
     timings = dict(fit.timings)
     timings["texture"] = time.perf_counter() - t0
+    image, kmap, seconds = apply_kumadori(fit, blended.texture, kumadori, say)
+    if kmap is not None:
+        timings["kumadori"] = seconds
     return dataclasses.replace(
         fit,
-        texture=blended.texture,
+        texture=image,
         drawing_texture=blended,
+        kumadori=kmap,
+        kumadori_input=kumadori,
         texture_settings=texture,
         timings=timings,
         views=views,

@@ -213,19 +213,20 @@ class FaceFit:
     registration: Registration
     deformation: Deformation | None
     vertices: np.ndarray
-    texture: np.ndarray | None
-    drawing_texture: Any
-    kumadori: Any
     result: Any
     message: str
     warnings: tuple[str, ...]
     registration_settings: RegistrationSettings
     deformation_settings: DeformationSettings | None
-    texture_settings: TextureSettings | None
-    kumadori_input: KumadoriInput | None
     timings: Mapping[str, float]
     identity: Any = None
     identity_settings: Any = None
+    # The texture stage's (``bake_texture`` fills them in; a geometry-only fit has none).
+    texture: np.ndarray | None = None
+    drawing_texture: Any = None
+    kumadori: Any = None
+    texture_settings: TextureSettings | None = None
+    kumadori_input: KumadoriInput | None = None
 
     @property
     def pose(self) -> Pose:
@@ -444,43 +445,15 @@ def bake_texture(
         return fit
     import time
 
-    from . import texture as tex
-
     head, timings = fit.head, dict(fit.timings)
     say(f"baking the drawing into a {texture.size}² texture")
     t0 = time.perf_counter()
     drawing_tex = bake_view(fit.vertices, head, fit.pose, fit.image, fit.points, texture)
     image = drawing_tex.texture
     timings["texture"] = time.perf_counter() - t0
-    kmap = None
-    if kumadori is not None:
-        say("mapping the Kumadori make-up")
-        t0 = time.perf_counter()
-        deformation = fit.deformation_settings or DeformationSettings()
-        dtype = np.asarray(fit.registration.rms).dtype
-        kmap = tex.map_kumadori(
-            fit.vertices.astype(dtype),  # the engine runs in the dtype of the fit
-            head.fdp,
-            kumadori.points,
-            region=head.regions["face_part"],
-            parameterisation=kumadori.parameterisation,
-            kernel=deformation.kernel,
-            shrink=deformation.shrink,
-            max_levels=deformation.max_levels,
-            tol=deformation.tol,
-            ridge=deformation.ridge,
-        )
-        image = tex.bake_kumadori(
-            fit.vertices,
-            head.faces,
-            head.uvs,
-            kmap,
-            check_image(kumadori.image, "kumadori.image"),
-            base=image,
-            white_transparent=kumadori.white_transparent,
-            size=texture.size,
-        )
-        timings["kumadori"] = time.perf_counter() - t0
+    image, kmap, seconds = apply_kumadori(fit, image, kumadori, say)
+    if kmap is not None:
+        timings["kumadori"] = seconds
     return dataclasses.replace(
         fit,
         texture=image,
@@ -490,6 +463,48 @@ def bake_texture(
         kumadori_input=kumadori,
         timings=timings,
     )
+
+
+def apply_kumadori(
+    fit: FaceFit, base: np.ndarray, kumadori: KumadoriInput | None, say: Progress
+) -> tuple[np.ndarray, Any, float]:
+    """The Kumadori make-up (paper §4.2) mapped onto the fitted head by the same MRBF
+    settings as its deformation and painted over the ``base`` texture; ``(texture, map,
+    seconds)``, or ``(base, None, 0)`` without make-up. One drawing's fit or several views'."""
+    if kumadori is None:
+        return base, None, 0.0
+    import time
+
+    from . import texture as tex
+
+    say("mapping the Kumadori make-up")
+    t0 = time.perf_counter()
+    head = fit.head
+    deformation = fit.deformation_settings or DeformationSettings()
+    dtype = np.asarray(fit.registration.rms).dtype
+    kmap = tex.map_kumadori(
+        fit.vertices.astype(dtype),  # the engine runs in the dtype of the fit
+        head.fdp,
+        kumadori.points,
+        region=head.regions["face_part"],
+        parameterisation=kumadori.parameterisation,
+        kernel=deformation.kernel,
+        shrink=deformation.shrink,
+        max_levels=deformation.max_levels,
+        tol=deformation.tol,
+        ridge=deformation.ridge,
+    )
+    image = tex.bake_kumadori(
+        fit.vertices,
+        head.faces,
+        head.uvs,
+        kmap,
+        check_image(kumadori.image, "kumadori.image"),
+        base=base,
+        white_transparent=kumadori.white_transparent,
+        size=base.shape[0],
+    )
+    return image, kmap, time.perf_counter() - t0
 
 
 def fit_drawing(

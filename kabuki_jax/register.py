@@ -40,6 +40,7 @@ import numpy as np
 import optimistix as optx
 from jaxtyping import Array, ArrayLike, Bool, Float, Int
 
+from ._blas import blas_limited
 from .camera import (
     AbstractCamera,
     Orthographic,
@@ -733,6 +734,7 @@ def _view_code(view: str) -> int:
     return VIEW_CODES.index(view)
 
 
+@blas_limited
 @eqx.filter_jit
 def _register_jit(
     model_points, image_points, mask, arrays, view_code, init_values, use_init, solver, max_steps
@@ -784,6 +786,7 @@ def register_arrays(
     )
 
 
+@blas_limited
 @eqx.filter_jit
 def initial_poses(
     model_points: Float[ArrayLike, "n 3"],

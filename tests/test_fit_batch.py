@@ -129,6 +129,7 @@ def test_merge_errors_are_one_line(tmp_path, capsys):
         (["--shard", "2/2"], "--shard 2/2: I should lie in"),
         (["--shard", "x"], "expected I/N"),
         (["--chunk", "0"], "--chunk should lie in"),
+        (["--workers", "0"], "--workers should lie in"),
     ],
 )
 def test_fit_batch_argument_errors(collection, tmp_path, capsys, args, message):
@@ -160,9 +161,38 @@ def test_sigint_stops_within_a_chunk_and_a_rerun_goes_on(collection, tmp_path):
     status, counts = fit_collection(collection, out, settings=settings, chunk=2, progress_bar=Bar)
     assert status == 130
     done = _summary(out)["drawings"]
-    assert 1 <= len(done) <= 3 and sum(counts.values()) == len(done)  # within the chunk
+    # "twice" (refused up front) and at most two chunks of two: the one being written when
+    # the signal came and the one being fitted; not all eight
+    assert 2 <= len(done) <= 5 and sum(counts.values()) == len(done)
     dirs = [p.name for p in out.iterdir() if p.is_dir()]
     assert all((out / d / "fit.json").is_file() for d in dirs)  # whole or absent
     _no_partials(out)
     status, counts = fit_collection(collection, out, settings=settings, chunk=2)
     assert status == 1 and counts == {"invalid_input": 4, "successful": 4}
+
+
+def test_workers_write_the_same_outputs_as_one(collection, tmp_path):
+    """Baking and writing in two threads beside the fit changes nothing in what is written."""
+    from kabuki_jax.cli import _fit_kwargs, build_parser
+    from kabuki_jax.io import KabukiInputError
+
+    args = build_parser().parse_args(["fit-batch", str(collection), "--out", "x", *FAST])
+    settings = _fit_kwargs(args)
+    runs = {}
+    for workers in (1, 2):
+        out = tmp_path / f"w{workers}"
+        status, counts = fit_collection(
+            collection, out, settings=settings, chunk=2, workers=workers
+        )
+        assert status == 1 and counts == {"invalid_input": 4, "successful": 4}
+        runs[workers] = out
+    one, two = (_summary(runs[w])["drawings"] for w in (1, 2))
+    assert list(one) == list(two)
+    for name in GOOD:
+        fit_one, fit_two = (json.loads((runs[w] / name / "fit.json").read_text()) for w in (1, 2))
+        del fit_one["timings_s"], fit_two["timings_s"]
+        assert fit_one == fit_two
+    texture = [(runs[w] / "alpha" / "texture.png").read_bytes() for w in (1, 2)]
+    assert texture[0] == texture[1]
+    with pytest.raises(KabukiInputError, match="`workers` should be an int"):
+        fit_collection(collection, tmp_path / "w0", settings=settings, workers=0)

@@ -228,8 +228,30 @@ def test_cli_fits_the_views_as_one_head(views, images, both, tmp_path):
         np.asarray(both.views[1].pose.rotvec),
         atol=1e-6,
     )
-    # the Kumadori make-up is one drawing's: refused with --view, before anything is written
-    kumadori = ["--kumadori", files[0], "--kumadori-points", files[1]]
-    rc, _, stderr = _cli([*argv, *kumadori, "--out", str(tmp_path / "k")])
-    assert rc == 2 and "--kumadori is not supported with --view" in stderr
+    # --kumadori goes with --view too; half of the pair is refused before anything is written
+    rc, _, stderr = _cli([*argv, "--kumadori", files[0], "--out", str(tmp_path / "k")])
+    assert rc == 2 and "--kumadori and --kumadori-points go together" in stderr
     assert not (tmp_path / "k").exists()
+
+
+def test_kumadori_is_painted_over_the_blended_views(views):
+    """The make-up (paper §4.2) maps onto the joint head and covers the blend where it is
+    drawn; elsewhere the texture is the views' blend unchanged."""
+    from kabuki_jax import demo
+    from kabuki_jax.pipeline import KumadoriInput, TextureSettings
+
+    grey = (128, 128, 128)
+    images = [plain(SIZES["front"], grey), plain(SIZES["profile"], grey)]
+    sheet = demo.draw_kumadori()
+    kumadori = KumadoriInput(np.asarray(sheet.image), sheet.points)
+    fit = kj.fit_views(images, views, texture=TextureSettings(size=256), kumadori=kumadori)
+    assert fit.kumadori is not None and fit.kumadori_input is kumadori
+    assert "kumadori" in fit.timings
+    blend = fit.drawing_texture.texture  # the views' blend, before the make-up
+    changed = np.any(fit.texture != blend, axis=-1)
+    assert 0.005 < changed.mean() < 0.5  # the make-up's strokes, not the whole texture
+    # the strokes are the sheet's red, over the grey of both drawings
+    rgb = fit.texture[changed].astype(int)
+    assert np.median(rgb[:, 0] - rgb[:, 2]) > 40
+    with pytest.raises(KabukiInputError, match="`kumadori` should be a KumadoriInput"):
+        kj.fit_views(images, views, kumadori=sheet)
