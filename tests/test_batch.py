@@ -246,3 +246,18 @@ def test_sharded_over_two_host_devices(collection, batch_items):
         np.testing.assert_allclose(out["errors"][k], fit.registration.errors, atol=5e-3)
         np.testing.assert_allclose(out["given"][k], fit.deformation.projected, atol=5e-3)
         np.testing.assert_allclose(out["given"][k], fit.image_points, atol=1e-2)
+
+
+def test_the_outline_splits_buckets_only_when_the_prior_fits_it(head, collection):
+    """Only the identity prior matches the drawn outline; without it a drawing with an
+    outline shares a bucket (and a compiled program) with one without."""
+    plain = collection[0]
+    outlined = FeaturePoints(
+        plain.names, plain.xy, view=plain.view, outline=[(200.0, 300.0), (210.0, 420.0)] * 5
+    )
+    keys = {
+        prior: [batch._prepare(0, None, p, head, None, prior).key for p in (plain, outlined)]
+        for prior in (False, True)
+    }
+    assert keys[False][0] == keys[False][1] and keys[False][1][2] == 0
+    assert keys[True][0][2] == 0 and keys[True][1][2] == 32  # ten points, bucket of 32
