@@ -764,3 +764,145 @@ def test_sparse_equals_dense_in_other_dimensions(d):
         np.asarray(model(xq, chunk_size=16, sparse=True)), dense, rtol=0, atol=1e-12
     )
     assert model(np.zeros((0, d))).shape == (0, 1)
+
+
+# ----------------------------------------------------------------------------- Cholesky, diagonal
+
+
+@pytest.mark.parametrize("kernel", ["gaussian", "wendland_c4"])
+@pytest.mark.parametrize("lam", [1e-3, 1e-7])
+def test_cholesky_fixed_lambda_matches_svd_and_numpy(noisy, kernel, lam):
+    x, y = noisy
+    radii = np.linspace(0.3, 0.6, len(x))  # per-centre radii: H is not symmetric
+    H = np_design(kernel, x, x, radii)
+    by_chol = rbf.ridge_solve(jnp.asarray(H), jnp.asarray(y), ridge=lam, solver="cholesky")
+    by_svd = rbf.ridge_solve(jnp.asarray(H), jnp.asarray(y), ridge=lam, solver="svd")
+    solve = lambda h, yy: rbf.ridge_solve(h, yy, ridge=lam, solver="cholesky").weights
+    jaxpr = str(jax.make_jaxpr(solve)(H, y))
+    assert "cholesky" in jaxpr and "svd" not in jaxpr
+    np.testing.assert_allclose(float(by_chol.lam), float(by_svd.lam), rtol=1e-12)
+    np.testing.assert_allclose(np.asarray(by_chol.residual), np.asarray(by_svd.residual), atol=1e-9)
+    np.testing.assert_allclose(np.asarray(by_chol.weights), np_ridge(H, y, lam), rtol=1e-5)
+    for field in ("gcv", "loocv", "gamma"):
+        np.testing.assert_allclose(
+            float(getattr(by_chol, field)), float(getattr(by_svd, field)), rtol=1e-7
+        )
+    np.testing.assert_allclose(float(by_chol.loocv), np_loocv_brute(H, y, lam), rtol=1e-6)
+
+
+@pytest.mark.parametrize("dtype, atol", [(np.float32, 2e-4), (np.float64, 1e-6)])
+def test_cholesky_at_the_lambda_floor_agrees_with_svd(noisy, dtype, atol):
+    x, y = noisy
+    # A wide Gaussian: cond(H) far beyond 1/eps, so λ = 0 is floored at eps^¾·s_max².
+    H = jnp.asarray(np_design("gaussian", x, x, np.full(len(x), 0.8)), dtype)
+    Y = jnp.asarray(y, dtype)
+    by_chol = rbf.ridge_solve(H, Y, ridge=0.0, solver="cholesky")
+    by_svd = rbf.ridge_solve(H, Y, ridge=0.0, solver="svd")
+    # The power iteration's s_max² agrees with the SVD's, so both floor λ at the same value.
+    np.testing.assert_allclose(float(by_chol.lam), float(by_svd.lam), rtol=1e-5)
+    assert np.all(np.isfinite(np.asarray(by_chol.weights)))
+    # cond(HᵀH + λI) ≈ 1/floor costs accuracy only in the directions λ barely fits: the
+    # residuals (≈ 0.1 here, noisy data) agree to ≈ eps^¼ · ‖Y‖.
+    np.testing.assert_allclose(
+        np.asarray(by_chol.residual), np.asarray(by_svd.residual), rtol=0, atol=atol
+    )
+    np.testing.assert_allclose(float(by_chol.gamma), float(by_svd.gamma), rtol=1e-3)
+
+
+@pytest.mark.parametrize(
+    "dtype, atol, kernel", [(np.float32, 5e-4, "wendland_c4"), (np.float64, 1e-9, "gaussian")]
+)
+def test_multilevel_cholesky_matches_svd_under_vmap_with_masks(dtype, atol, kernel):
+    rng = np.random.default_rng(5)
+    B, n = 3, 20
+    x = rng.uniform(size=(B, n, 2)).astype(dtype)
+    y = np.stack([np.sin(3 * x[..., 0]) * x[..., 1], np.cos(2 * x[..., 1])], axis=-1).astype(dtype)
+    mask = np.arange(n)[None, :] < np.array([20, 15, 9])[:, None]
+    xq = rng.uniform(size=(50, 2)).astype(dtype)
+
+    def one(solver):
+        def f(xb, yb, mb):
+            model = rbf.fit_multilevel(
+                xb, yb, mask=mb, kernel=kernel, ridge=1e-4, solver=solver, max_levels=6
+            )
+            return model(xq), model.n_levels, model.gamma
+
+        return jax.jit(jax.vmap(f))(x, y, mask)
+
+    out_c, lev_c, gam_c = one("cholesky")
+    out_s, lev_s, gam_s = one("svd")
+    assert out_c.dtype == dtype
+    np.testing.assert_array_equal(np.asarray(lev_c), np.asarray(lev_s))
+    np.testing.assert_allclose(np.asarray(out_c), np.asarray(out_s), rtol=0, atol=atol)
+    np.testing.assert_allclose(np.asarray(gam_c), np.asarray(gam_s), rtol=1e-3, atol=1e-3)
+    # and exact at the data points, like the SVD fit
+    model = rbf.fit_multilevel(x[0], y[0], kernel=kernel, ridge=1e-4, solver="cholesky")
+    assert bool(model.converged)
+
+
+def test_cholesky_gradient_matches_svd_gradient(noisy):
+    x, y = noisy
+    xj, yj = jnp.asarray(x), jnp.asarray(y)
+    radii = jnp.linspace(0.3, 0.6, len(x))
+
+    def loss(scale, solver):
+        H = rbf.design_matrix(rbf.Gaussian(), xj, xj, radii * scale)
+        sol = rbf.ridge_solve(H, yj, ridge=1e-3, solver=solver)
+        return jnp.sum(sol.weights**2) + sol.gcv + sol.gamma
+
+    s0 = jnp.asarray(0.7)
+    grad = eqx.filter_jit(jax.grad(loss))
+    g_chol = grad(s0, "cholesky")
+    g_svd = grad(s0, "svd")  # the custom JVP of the SVD path
+    f = eqx.filter_jit(loss)
+    fd = (f(s0 + 1e-6, "svd") - f(s0 - 1e-6, "svd")) / 2e-6
+    assert np.isfinite(float(g_chol))
+    np.testing.assert_allclose(float(g_chol), float(g_svd), rtol=1e-6)
+    np.testing.assert_allclose(float(g_chol), float(fd), rtol=1e-4)
+
+
+@pytest.mark.parametrize("ridge", ["gcv", 1e-3])
+def test_diagonal_level_skips_lapack_and_matches_svd(ridge):
+    x = grid(8)
+    y = franke(x[:, 0], x[:, 1])[:, None]
+    H = np_design("gaussian", x, x, np.full(len(x), 0.01))  # spacing 1/7: exp(-204) off-diagonal
+    solve = eqx.filter_jit(rbf.ridge_solve)
+    auto = solve(jnp.asarray(H), jnp.asarray(y), ridge=ridge)
+    ref = solve(jnp.asarray(H), jnp.asarray(y), ridge=ridge, solver="svd")
+    # (GCV is flat here, and its value at λ ≈ 1e-12 carries rounding of eps/λ: rtol 1e-3.)
+    np.testing.assert_allclose(float(auto.gcv), float(ref.gcv), rtol=1e-3)
+    lam = float(auto.lam)
+    np.testing.assert_allclose(np.asarray(auto.weights), y / (1.0 + lam), rtol=1e-14)
+    if ridge == "gcv":
+        # GCV is flat for H = I; the exact diagonal breaks the tie at the floor (interpolation).
+        # (golden-section refinement may leave it anywhere in the first grid step, < 2× the floor)
+        floor = rbf._ridge.lambda_floor_rel(np.float64)
+        assert floor * (1 - 1e-9) <= lam <= 2.0 * floor
+    else:
+        np.testing.assert_allclose(np.asarray(auto.weights), np.asarray(ref.weights), rtol=1e-14)
+
+
+def test_nearly_diagonal_design_keeps_the_dense_factorisation():
+    x = grid(8)
+    y = franke(x[:, 0], x[:, 1])[:, None]
+    H = np.eye(len(x))
+    H[0, 1] = 1e-10  # above rounding: the shortcut must not be taken
+    assert not bool(rbf._ridge._is_numerically_diagonal(jnp.asarray(H)))
+    assert bool(rbf._ridge._is_numerically_diagonal(jnp.asarray(np.diag(np.linspace(1, 2, 64)))))
+    auto = rbf.ridge_solve(jnp.asarray(H), jnp.asarray(y), ridge=1e-3)
+    np.testing.assert_allclose(
+        np.asarray(auto.weights), np_ridge(H, y, 1e-3), rtol=1e-12, atol=1e-14
+    )
+
+
+def test_solver_errors(noisy):
+    x, y = noisy
+    with pytest.raises(ValueError, match="unknown `solver='qr'`"):
+        rbf.fit_multilevel(x, y, solver="qr")
+    with pytest.raises(ValueError, match="needs a fixed λ"):
+        rbf.fit_multilevel(x, y, solver="cholesky")
+    H = jnp.asarray(np_design("gaussian", x, x, np.full(len(x), 0.3)))
+    with pytest.raises(ValueError, match="unknown `solver="):
+        rbf.ridge_solve(H, jnp.asarray(y), solver="lu")
+    with pytest.raises(ValueError, match="needs a fixed λ"):
+        rbf.ridge_solve(H, jnp.asarray(y), ridge="loocv", solver="cholesky")

@@ -18,6 +18,7 @@ from ._multilevel import fit_multilevel as fit_multilevel
 from ._multilevel import fit_ridge as fit_ridge
 from ._multilevel import initial_radii as initial_radii
 from ._ridge import RIDGE_METHODS as RIDGE_METHODS
+from ._ridge import RIDGE_SOLVERS as RIDGE_SOLVERS
 from ._ridge import RidgeSolution as RidgeSolution
 from ._ridge import design_matrix as design_matrix
 from ._ridge import gcv_score as gcv_score

@@ -18,10 +18,13 @@ import numpy as np
 from equinox.internal import unvmap_all, unvmap_any
 from jaxtyping import Array, ArrayLike, Bool, Float, Int
 
+from .._blas import one_blas_thread
 from ._kernels import AbstractKernel, resolve_kernel
 from ._ridge import (
     RIDGE_METHODS,
+    RIDGE_SOLVERS,
     RidgeMethod,
+    RidgeSolver,
     design_matrix,
     pairwise_distances,
     ridge_solve,
@@ -402,7 +405,7 @@ def _float_array(a, name):
     return arr
 
 
-def _check_inputs(x, y, mask, shrink, tol, max_levels, ridge, radii):
+def _check_inputs(x, y, mask, shrink, tol, max_levels, ridge, radii, solver="auto"):
     """Trace-time and (when concrete) value checks; each error names the argument."""
     x = _float_array(x, "x")
     y = _float_array(y, "y")
@@ -450,6 +453,12 @@ def _check_inputs(x, y, mask, shrink, tol, max_levels, ridge, radii):
         raise ValueError(f"`ridge` should be a method name or a float λ ≥ 0, got {ridge!r}")
     elif not _is_traced(ridge) and not (np.isfinite(float(ridge)) and float(ridge) >= 0):
         raise ValueError(f"`ridge` as a fixed λ should be finite and ≥ 0, got {float(ridge)}")
+    if not isinstance(solver, str) or solver not in RIDGE_SOLVERS:
+        raise ValueError(f"unknown `solver={solver!r}`; expected one of {RIDGE_SOLVERS}")
+    if solver == "cholesky" and isinstance(ridge, str):
+        raise ValueError(
+            f"`solver='cholesky'` needs a fixed λ (`ridge` a float), got `ridge={ridge!r}`"
+        )
     if not _is_traced(shrink) and not (0.0 < float(shrink) < 1.0):
         raise ValueError(f"`shrink` should lie in (0, 1), got {float(shrink)}")
     if tol is not None and not _is_traced(tol) and not float(tol) >= 0.0:
@@ -533,7 +542,9 @@ def _masked_design(kernel, xc, radii, mask):
 
 
 @eqx.filter_jit
-def _fit_core(kernel, x, y, mask, radii0, common, shrink, tol, max_levels, ridge, lambda_floor):
+def _fit_core(
+    kernel, x, y, mask, radii0, common, shrink, tol, max_levels, ridge, lambda_floor, solver="auto"
+):
     dtype = x.dtype
     n = x.shape[0]
     # Hidden points (mask False) may hold NaN in a batch; they must not reach any arithmetic.
@@ -567,7 +578,13 @@ def _fit_core(kernel, x, y, mask, radii0, common, shrink, tol, max_levels, ridge
     def fit_level(radii, residual):
         H = _masked_design(kernel, xc, radii, mask)
         sol = ridge_solve(
-            H, residual, ridge=ridge, valid=mask, lambda_floor=lambda_floor, symmetric=common
+            H,
+            residual,
+            ridge=ridge,
+            valid=mask,
+            lambda_floor=lambda_floor,
+            symmetric=common,
+            solver=solver,
         )
         return sol.weights, sol.lam, sol.score, sol.gamma, sol.residual
 
@@ -625,6 +642,7 @@ def fit_multilevel(
     mask: Bool[ArrayLike, " n"] | None = None,
     radii: Float[ArrayLike, " n"] | Float[ArrayLike, ""] | str | None = None,
     lambda_floor: Float[ArrayLike, ""] | None = None,
+    solver: RidgeSolver = "auto",
 ) -> MultilevelRBF:
     """Fit the paper's multilevel RBF network (§3.2, steps 1–8) to data ``y`` at ``x``.
 
@@ -648,6 +666,11 @@ def fit_multilevel(
         for every centre the design matrix is symmetric and each level is factorised by
         ``eigh`` instead of an SVD (2–3× faster at large n).
     lambda_floor : smallest λ relative to s_max² (default eps^¾ of the dtype).
+    solver : how each level is factorised (see :func:`ridge_solve`): "auto" (default; the SVD,
+        eigh for one common radius, and no factorisation at all for a level whose design
+        matrix is diagonal to rounding), "svd" (always the dense SVD/eigh: the reference) or
+        "cholesky" (a fixed float ``ridge`` only: Cholesky of HᵀH + λI, several times cheaper
+        per level, especially batched under ``vmap``).
 
     Returns
     -------
@@ -671,7 +694,9 @@ def fit_multilevel(
     their mean. Derivatives treat each level's automatically chosen λ as fixed (see
     :func:`ridge_solve`).
     """
-    x, y, mask, radii, common = _check_inputs(x, y, mask, shrink, tol, max_levels, ridge, radii)
+    x, y, mask, radii, common = _check_inputs(
+        x, y, mask, shrink, tol, max_levels, ridge, radii, solver
+    )
     kernel = resolve_kernel(kernel)
     if not _is_traced(shrink):
         shrink = jnp.asarray(shrink, x.dtype)
@@ -679,9 +704,17 @@ def fit_multilevel(
         tol = jnp.asarray(tol, x.dtype)
     if not isinstance(ridge, str) and not _is_traced(ridge):
         ridge = jnp.asarray(ridge, x.dtype)
-    return _fit_core(
-        kernel, x, y, mask, radii, common, shrink, tol, int(max_levels), ridge, lambda_floor
-    )
+    args = (kernel, x, y, mask, radii, common, shrink, tol, int(max_levels), ridge, lambda_floor)
+    if any(_is_traced(a) for a in jax.tree.leaves((x, y, mask, radii, shrink, tol, ridge))):
+        return _fit_core(*args, solver)
+    # Called eagerly: run the compiled fit with one BLAS thread and wait for it. Each level's
+    # SVD/eigh runs in SciPy's OpenBLAS, whose own threads spin while they wait; on a 2-core
+    # machine with other work running, two of them made one 1089 × 1089 SVD 4–10× slower
+    # (5.4–13 s against 1.35 s at load 7) and a Franke N = 1089 fit took 109 s instead of
+    # 10 s (benchmarks/RESULTS.md). Under a caller's jit or vmap this cannot apply here; wrap
+    # the call in ``threadpoolctl.threadpool_limits(1, "blas")`` there.
+    with one_blas_thread():
+        return jax.block_until_ready(_fit_core(*args, solver))
 
 
 def fit_ridge(
@@ -693,6 +726,7 @@ def fit_ridge(
     ridge: RidgeMethod = "gcv",
     mask: Bool[ArrayLike, " n"] | None = None,
     lambda_floor: Float[ArrayLike, ""] | None = None,
+    solver: RidgeSolver = "auto",
 ) -> MultilevelRBF:
     """A single-level ridge RBF network (§3.1): centres at the data points, one radius per
     centre (default: the paper's initial radii), λ chosen by ``ridge``.
@@ -710,4 +744,5 @@ def fit_ridge(
         radii=radii,
         lambda_floor=lambda_floor,
         tol=0.0,
+        solver=solver,
     )

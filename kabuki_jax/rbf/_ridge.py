@@ -20,12 +20,14 @@ from typing import Literal, NamedTuple
 import equinox as eqx
 import jax
 import jax.numpy as jnp
+from equinox.internal import unvmap_all
 from jaxtyping import Array, ArrayLike, Bool, Float, Real
 
 from ._kernels import AbstractKernel, safe_sqrt
 
 __all__ = [
     "RIDGE_METHODS",
+    "RIDGE_SOLVERS",
     "RidgeSolution",
     "design_matrix",
     "gcv_score",
@@ -37,6 +39,8 @@ __all__ = [
 
 RIDGE_METHODS = ("gcv", "global_ridge", "loocv")
 RidgeMethod = Literal["gcv", "global_ridge", "loocv"] | float | Real[ArrayLike, ""]
+RIDGE_SOLVERS = ("auto", "svd", "cholesky")
+RidgeSolver = Literal["auto", "svd", "cholesky"]
 
 _GRID_SIZE = 48
 _GOLDEN_STEPS = 48
@@ -45,6 +49,7 @@ _LAMBDA_HI = 1e2  # upper end of the λ search, relative to s_max²
 _SVD_SMALL = jax.lax.linalg.SvdAlgorithm.QR
 _SVD_LARGE = jax.lax.linalg.SvdAlgorithm.DEFAULT
 _SVD_SMALL_MAX = 160
+_POWER_STEPS = 32  # power iterations for s_max² in the Cholesky solve
 
 
 def lambda_floor_rel(dtype) -> float:
@@ -246,6 +251,89 @@ def _svd_form_eigh(H):
     return Q * sign[None, :], jnp.abs(lam), Q.T
 
 
+def _is_numerically_diagonal(H):
+    """Whether the off-diagonal part of a square H is below rounding: ‖H − diag(H)‖_F ≤
+    eps · max|H_ii|. LAPACK's own SVD has a backward error of order n·eps·‖H‖₂, so for such an
+    H the exact SVD of its diagonal is as accurate an SVD of H as LAPACK would return."""
+    n = H.shape[0]
+    d = jnp.diagonal(H)
+    off = jnp.where(jnp.eye(n, dtype=bool), 0.0, H)
+    eps = jnp.finfo(H.dtype).eps
+    return jnp.sum(off * off) <= (eps * jnp.max(jnp.abs(d))) ** 2
+
+
+def _svd_form_diagonal(H):
+    """The SVD of a diagonal H: s = |d|, U = sign(d) (as a diagonal matrix), V = I."""
+    n = H.shape[0]
+    d = jnp.diagonal(H)
+    eye = jnp.eye(n, dtype=H.dtype)
+    sign = jnp.where(d < 0, -1.0, 1.0).astype(H.dtype)
+    return eye * sign[None, :], jnp.abs(d), eye
+
+
+def _factorise(Hs, symmetric, solver):
+    """U, s, Vᵀ of H (an SVD, or eigh in SVD form for a symmetric H).
+
+    With ``solver="auto"`` a square H whose off-diagonal part is below rounding (the narrowest
+    levels of a multilevel fit, whose kernels no longer reach the next point) skips LAPACK: its
+    SVD is its diagonal. ``unvmap_all`` keeps the choice a real branch under ``vmap`` (taken
+    only when every problem batched together is diagonal)."""
+    p, m = Hs.shape
+
+    def dense(H):
+        if symmetric and p > _SVD_SMALL_MAX:
+            # eigh (LAPACK syevd) is divide-and-conquer too: measured on the shared 2-core CPU
+            # it beat the SVD 2–3× at N ≥ 289 but lost to gesvd at 68 × 68 (3.5–9 ms against
+            # 2 ms).
+            return _svd_form_eigh(H)
+        # Small matrices (a face's few dozen points) use the QR-iteration SVD (LAPACK gesvd):
+        # on a busy 2-core CPU divide-and-conquer (gesdd) swung between 0.5 and 300 ms at
+        # 68 × 68, while gesvd stayed under 1 ms. Large ones keep gesdd, which is 3–30×
+        # faster from N ≈ 300 on.
+        algorithm = _SVD_SMALL if max(p, m) <= _SVD_SMALL_MAX else _SVD_LARGE
+        return jax.lax.linalg.svd(H, full_matrices=False, algorithm=algorithm)
+
+    if solver == "auto" and p == m:
+        return jax.lax.cond(unvmap_all(_is_numerically_diagonal(Hs)), _svd_form_diagonal, dense, Hs)
+    return dense(Hs)
+
+
+def _top_singular_value_sq(HtH):
+    """s_max² of H by power iteration on HᵀH (it converges from below; the start vector of
+    ones suits positive kernels, whose leading singular vector is positive). The derivative is
+    vᵀ d(HᵀH) v at the converged vector v, as for the exact s_max²."""
+    m = HtH.shape[0]
+    A = jax.lax.stop_gradient(HtH)
+
+    def body(_, v):
+        w = A @ v
+        return w / jnp.maximum(jnp.linalg.norm(w), jnp.finfo(A.dtype).tiny)
+
+    v0 = jnp.full((m,), 1.0 / jnp.sqrt(m), dtype=A.dtype)
+    v = jax.lax.stop_gradient(jax.lax.fori_loop(0, _POWER_STEPS, body, v0))
+    return v @ HtH @ v
+
+
+def _cholesky_fit(H, Y, ridge, rel_floor):
+    """The ridge solve at a fixed λ by Cholesky: L Lᵀ = HᵀH + λI, W = L⁻ᵀL⁻¹HᵀY, and the hat
+    diagonal diag(H A⁻¹ Hᵀ) as the squared column norms of L⁻¹Hᵀ (Orr 1996, eq. 4.5).
+
+    About (1 + 1/3 + 1)·m³ flops against the SVD's ≈ 10 m³, and batched Cholesky vectorises
+    well under vmap. It forms HᵀH, whose condition number is cond(H)²: the λ floor (relative
+    to s_max²) bounds cond(HᵀH + λI) by 1/floor (eps^-¾: 5e11 in float64, 2e5 in float32), so
+    the factorisation cannot break down, but directions with s_i² ≲ λ get weights accurate
+    only to about eps/floor = eps^¼ relative. JAX differentiates this path directly (Cholesky
+    has no trouble with repeated eigenvalues)."""
+    HtH = H.T @ H
+    s_top2 = _top_singular_value_sq(HtH)
+    lam = jnp.maximum(jnp.asarray(ridge, dtype=H.dtype), rel_floor * s_top2)
+    m = HtH.shape[0]
+    L = jnp.linalg.cholesky(HtH + lam * jnp.eye(m, dtype=H.dtype))
+    W = jax.scipy.linalg.cho_solve((L, True), H.T @ Y)
+    B = jax.scipy.linalg.solve_triangular(L, H.T, lower=True)
+    return W, jnp.sum(B * B, axis=0), lam
+
+
 def ridge_solve(
     H: Float[ArrayLike, "p m"],
     Y: Float[ArrayLike, "p k"],
@@ -254,6 +342,7 @@ def ridge_solve(
     valid: Bool[ArrayLike, " p"] | None = None,
     lambda_floor: Float[ArrayLike, ""] | None = None,
     symmetric: bool = False,
+    solver: RidgeSolver = "auto",
 ) -> RidgeSolution:
     """Solve (HᵀH + λI)W = HᵀY through the SVD of H (or, for a symmetric H, its
     eigendecomposition), choosing λ by ``ridge``.
@@ -271,6 +360,10 @@ def ridge_solve(
     symmetric : H is square and symmetric (centres at the data points with one common radius),
         so above 160 rows ``eigh`` replaces the SVD: H = QΛQᵀ is an SVD with s = |Λ|, V = Q,
         U = Q sign(Λ), and every criterion and the weights follow from Λ and QᵀY unchanged.
+    solver : "auto" (default): the SVD, or eigh as above, except that a square H whose
+        off-diagonal part is below rounding is factorised exactly as its diagonal; "svd": always
+        the dense SVD/eigh (the reference); "cholesky": a fixed λ only, solved by Cholesky of
+        HᵀH + λI (≈ 4–8× fewer flops than the SVD; see ``_cholesky_fit`` for its accuracy).
 
     Notes
     -----
@@ -288,20 +381,21 @@ def ridge_solve(
     n_identity = p - n
     rel_floor = lambda_floor_rel(dtype) if lambda_floor is None else lambda_floor
 
-    Hs, Ys = jax.lax.stop_gradient(H), jax.lax.stop_gradient(Y)
+    if solver not in RIDGE_SOLVERS:
+        raise ValueError(f"unknown `solver={solver!r}`; expected one of {RIDGE_SOLVERS}")
     if symmetric and H.shape[0] != H.shape[1]:
         raise ValueError(f"`symmetric=True` needs a square H, got shape {tuple(H.shape)}")
-    if symmetric and H.shape[0] > _SVD_SMALL_MAX:
-        # eigh (LAPACK syevd) is divide-and-conquer too: measured on the shared 2-core CPU it
-        # beat the SVD 2–3× at N ≥ 289 but lost to gesvd at 68 × 68 (3.5–9 ms against 2 ms).
-        U, s, Vt = _svd_form_eigh(Hs)
-    else:
-        # Small matrices (a face's few dozen points) use the QR-iteration SVD (LAPACK gesvd):
-        # on a busy 2-core CPU divide-and-conquer (gesdd) swung between 0.5 and 300 ms at
-        # 68 × 68, while gesvd stayed under 1 ms. Large ones keep gesdd, which is 3–30×
-        # faster from N ≈ 300 on.
-        algorithm = _SVD_SMALL if max(Hs.shape) <= _SVD_SMALL_MAX else _SVD_LARGE
-        U, s, Vt = jax.lax.linalg.svd(Hs, full_matrices=False, algorithm=algorithm)
+    if solver == "cholesky":
+        if isinstance(ridge, str):
+            raise ValueError(
+                f"`solver='cholesky'` needs a fixed λ (`ridge` a float), got `ridge={ridge!r}`: "
+                "GCV, global ridge and LOOCV search λ on the SVD's spectrum"
+            )
+        W, hb_diag, lam = _cholesky_fit(H, Y, ridge, rel_floor)
+        return _solution(H, Y, W, hb_diag, lam, valid, n, n_identity, ridge)
+
+    Hs, Ys = jax.lax.stop_gradient(H), jax.lax.stop_gradient(Y)
+    U, s, Vt = _factorise(Hs, symmetric, solver)
     UtY = U.T @ Ys
     yhat = jnp.sum(UtY * UtY, axis=1)
     yhat_out = jnp.maximum(jnp.sum(Ys * Ys) - jnp.sum(yhat), 0.0)
@@ -340,6 +434,11 @@ def ridge_solve(
         lam = jnp.maximum(jnp.asarray(ridge, dtype=dtype), rel_floor * s_top * s_top)
 
     W, hb_diag = _ridge_fit(H, Y, lam, U, s, Vt)
+    return _solution(H, Y, W, hb_diag, lam, valid, n, n_identity, ridge)
+
+
+def _solution(H, Y, W, hb_diag, lam, valid, n, n_identity, ridge) -> RidgeSolution:
+    """Residual, γ = tr(HB) (less the masked identity rows), GCV and LOOCV at the solved λ."""
     R = Y - H @ W
     gamma = jnp.sum(hb_diag) - n_identity / (1.0 + lam)
     sse = jnp.sum(jnp.where(valid[:, None], R * R, 0.0))
