@@ -44,6 +44,9 @@ from scipy.interpolate import RBFInterpolator
 from scipy.stats import qmc
 
 from kabuki_jax import rbf
+from kabuki_jax._blas import one_blas_thread
+from kabuki_jax.rbf._multilevel import _masked_design
+from kabuki_jax.rbf._ridge import _is_numerically_diagonal
 
 RESULTS = pathlib.Path(__file__).with_name("RESULTS.md")
 BEGIN, END = "<!-- bench_rbf:begin -->", "<!-- bench_rbf:end -->"
@@ -234,7 +237,8 @@ def section_franke(sizes, kernels, big: bool, results: dict) -> str:
             radii_single = "common" if n > 2000 else None
             fit1 = eqx.filter_jit(lambda a, b, r=radii_single: rbf.fit_ridge(a, b, radii=r))
             compiled, t_c = aot(fit1, fx, ff)
-            t, model = timed(lambda c=compiled, a=(fx, ff): c(*a), runs, warmup=False)
+            with one_blas_thread():  # as an eager `fit_ridge` call runs
+                t, model = timed(lambda c=compiled, a=(fx, ff): c(*a), runs, warmup=False)
             ridge_level_time[n] = t
             rms, emax, edata = errors(np.asarray(model(test))[:, 0], np.asarray(model(fx))[:, 0])
             label = "one radius, eigh" if radii_single else "per-point radii, SVD"
@@ -263,22 +267,28 @@ def section_franke(sizes, kernels, big: bool, results: dict) -> str:
                     )
                 )
                 compiled, t_c = aot(fit, fx, ff)
-                t, model = timed(lambda c=compiled, a=(fx, ff): c(*a), runs, warmup=False)
+                with one_blas_thread():  # as an eager `fit_multilevel` call runs
+                    t, model = timed(lambda c=compiled, a=(fx, ff): c(*a), runs, warmup=False)
                 rms, emax, edata = errors(
                     np.asarray(model(test))[:, 0], np.asarray(model(fx))[:, 0]
                 )
                 conv = "" if bool(model.converged) else " (not converged)"
                 rows.append([n, name, rms, emax, edata, f"{int(model.n_levels)}{conv}",
                              fmt_t(t), fmt_t(t_c)])  # fmt: skip
+                t_threads = None
+                if kernel == "gaussian" and 1000 < n < 2000:
+                    # The same compiled fit with OpenBLAS's own thread count, side by side.
+                    t_threads, _ = timed(lambda c=compiled, a=(fx, ff): c(*a), runs,
+                                         warmup=False)  # fmt: skip
+                    rows.append([n, name + ", OpenBLAS's default threads (a compiled call "
+                                 "inside the user's jit)", "same", "", "", "", fmt_t(t_threads),
+                                 ""])  # fmt: skip
                 if kernel == "gaussian":
                     tag = "" if radii is None else "_common"
                     results[f"franke_rms_{n}{tag}"] = float(rms)
                     results[f"franke_time_{n}{tag}"] = t
-                    levels = int(model.n_levels)
-                    results[f"why_franke_time_{n}{tag}"] = (
-                        f"{levels} levels, each a dense {'eigh' if radii else 'SVD'} of "
-                        f"{n} × {n} (one ridge level: {fmt_t(ridge_level_time[n])} "
-                        f"{'with an SVD' if radii_single is None else 'with eigh'})"
+                    results[f"why_franke_time_{n}{tag}"] = why_levels(
+                        model, kernel, fx, radii, n, t_threads
                     )
                     results[f"why_franke_rms_{n}{tag}"] = (
                         "the error between the points is set by the first, wide levels; the "
@@ -304,6 +314,41 @@ def section_franke(sizes, kernels, big: bool, results: dict) -> str:
             table(header, rows),
         ]
     )
+
+
+def why_levels(model, kernel, fx, radii, n, t_threads) -> str:
+    """Where a Franke fit's time went, measured: how many levels needed a factorisation (a
+    level whose design is diagonal to rounding needs none), what one costs in this run (one
+    BLAS thread), and how many levels changed almost nothing (γ < 2 % of N: λ at the top of
+    the GCV range)."""
+    levels = int(model.n_levels)
+    kern = rbf.resolve_kernel(kernel)
+    xc = fx - model.x_shift
+    mask = jnp.ones((n,), bool)
+    diag = [
+        bool(_is_numerically_diagonal(_masked_design(kern, xc, model.radii[lv], mask)))
+        for lv in range(levels)
+    ]
+    gamma = np.asarray(model.gamma)[:levels]
+    idle = int(np.sum((gamma < 0.02 * n) & ~np.asarray(diag)))
+    H0 = _masked_design(kern, xc, model.radii[0], mask)
+    if radii is None:
+        factor, name = jax.jit(lambda h: jax.lax.linalg.svd(h, full_matrices=False)), "SVD"
+    else:
+        factor, name = jax.jit(lambda h: jnp.linalg.eigh(h)), "eigh"
+    with one_blas_thread():
+        t_f, _ = timed(lambda: factor(H0), 2)
+    n_f = levels - sum(diag)
+    text = (
+        f"{levels} levels, {n_f} of them factorised (a dense {name} of {n} × {n}: "
+        f"{fmt_t(t_f)} each in this run with one BLAS thread, so ≥ {fmt_t(n_f * t_f)} in "
+        f"factorisations alone); {idle} of those had γ < 2 % of N (λ at the top of the GCV "
+        "range: they change the fit by almost nothing but cost a factorisation each), and "
+        f"{n_f - idle} did the work, so even without them ≥ {fmt_t((n_f - idle) * t_f)}"
+    )
+    if t_threads is not None:
+        text += f"; with OpenBLAS's default threads the same compiled fit took {fmt_t(t_threads)}"
+    return text
 
 
 # ----------------------------------------------------------------------------- 2. one problem
@@ -703,11 +748,160 @@ def section_first_call(dtypes, results) -> str:
     )
 
 
+# ----------------------------------------------------------------------------- 6. fit solvers
+
+
+def section_fixed(n_problems, n_query, repeats, results) -> str:
+    """The batched Wendland C4 problems of §3 (float32) fitted with λ by GCV (the SVD per
+    level) against a fixed λ (``ridge=0.0``: the floor eps^¾·s_max², where GCV puts λ on
+    noise-free data) solved by the SVD and by Cholesky, fit alone and with `evaluate_batch`,
+    beside the SciPy loops, in one run."""
+    rng = np.random.default_rng(3)
+    probs = [warp_problem(rng) for _ in range(n_problems)]
+    xs = np.stack([p[0] for p in probs])
+    ys = np.stack([p[1] for p in probs])
+    xq = np.random.default_rng(4).uniform(0.0, 1.0, (n_problems, n_query, 2))
+    scipy_t = {}
+    for kernel in ("thin_plate_spline", "gaussian"):
+
+        def loop(k=kernel):
+            return [scipy_fit_eval(xs[i], ys[i], xq[i], k) for i in range(n_problems)]
+
+        t, _ = timed(loop, repeats, warmup=False)
+        scipy_t[kernel] = t
+    scipy_best = min(scipy_t.values())
+    rows = [[f"SciPy loop ({k})", "–", "–", "–", fmt_t(t), "–", "–"] for k, t in scipy_t.items()]
+    configs = [
+        ("λ by GCV, SVD per level (default)", {}),
+        ("fixed λ (`ridge=0.0`, the floor), `solver=\"svd\"`", {"ridge": 0.0, "solver": "svd"}),
+        ("fixed λ (`ridge=0.0`, the floor), `solver=\"cholesky\"`",
+         {"ridge": 0.0, "solver": "cholesky"}),
+    ]  # fmt: skip
+    ref_out, fit_times = None, {}
+    with jax.enable_x64(False):
+        bx, by, bq = (jnp.asarray(a, np.float32) for a in (xs, ys, xq))
+        for label, kw in configs:
+            fit = lambda a, b, kw=kw: rbf.fit_multilevel(a, b, kernel="wendland_c4", **kw)
+            fit_only = aot(eqx.filter_jit(jax.vmap(lambda a, b, f=fit: f(a, b).n_levels)),
+                           bx, by)[0]  # fmt: skip
+            t_fit, lev = timed(lambda c=fit_only: c(bx, by), repeats, warmup=False)
+
+            def both(a, b, q, f=fit):
+                models = jax.vmap(f)(a, b)
+                return rbf.evaluate_batch(models, q, group_size=16)
+
+            compiled = aot(eqx.filter_jit(both), bx, by, bq)[0]
+            t_all, out = timed(lambda c=compiled: c(bx, by, bq), repeats, warmup=False)
+            out, lev = np.asarray(out), np.asarray(lev)
+            if ref_out is None:
+                ref_out = out
+            diff = np.abs(out - ref_out).max()
+            fit_times[kw.get("solver", "gcv")] = (t_fit, t_all)
+            rows.append([label, f"{lev.mean():.1f} / {lev.max()}", fmt_t(t_fit),
+                         f"{fit_times['gcv'][0] / t_fit:.2f}×", fmt_t(t_all),
+                         f"{scipy_best / t_all:.2f}×", f"{diff:.1e}"])  # fmt: skip
+    t_fit, t_all = fit_times["cholesky"]
+    results["batch_wendland_c4_cholesky_float32"] = scipy_best / t_all
+    results["why_batch_wendland_c4_cholesky_float32"] = (
+        f"the Cholesky fit takes {fmt_t(t_fit)} (the GCV/SVD fit {fmt_t(fit_times['gcv'][0])}), "
+        f"but evaluation (sparse, `evaluate_batch`) still takes ≈ {fmt_t(t_all - t_fit)}, so "
+        f"against the {fmt_t(scipy_best)} SciPy loop at most "
+        f"{scipy_best / max(t_all - t_fit, 1e-9):.1f}× is possible even with a free fit"
+    )
+    header = ["method (Wendland C4, float32)", "levels (mean/max)", "fit alone (vmap)",
+              "fit speed-up", "fit + `evaluate_batch`", "vs faster SciPy loop",
+              "max |Δ| vs GCV fit"]  # fmt: skip
+    return "\n".join([
+        f"## 6. Fixed λ: Cholesky against the SVD ({n_problems:,} problems × {N_POINTS} points "
+        f"→ {n_query:,} queries, float32)",
+        "",
+        "The problems of §3. A fixed λ needs no spectrum, so each level is one Cholesky of "
+        "HᵀH + λI (`solver=\"cholesky\"`) instead of an SVD and the GCV search. `ridge=0.0` "
+        "is floored at eps^¾·s_max², the λ GCV chooses on noise-free data; the last column "
+        "is how far the outputs move from the default (GCV) fit. Times are medians of "
+        f"{repeats} runs; everything compiled ahead of time and run in one process.",
+        "",
+        table(header, rows),
+    ])  # fmt: skip
+
+
+def section_cg(n, results) -> str:
+    """Would GCV by Hutchinson trace estimation and CG pay for large N? The condition number
+    of HᵀH + λI at each level's GCV λ (Franke, one common radius, float64), the CG iterations
+    it implies, and a real CG run at level 0 against one eigh, in one run."""
+    rows = []
+    with jax.enable_x64(True), one_blas_thread():
+        x = grid(round(np.sqrt(n)))
+        f = franke(*x.T)
+        model = rbf.fit_multilevel(x, f, radii="common")
+        xc = jnp.asarray(x) - model.x_shift
+        mask = jnp.ones((n,), bool)
+        kappas = []
+        for lv in range(int(model.n_levels)):
+            H = np.asarray(_masked_design(rbf.Gaussian(), xc, model.radii[lv], mask))
+            mu = np.linalg.eigvalsh(H) ** 2
+            lam = float(model.lam[lv])
+            kappa = (mu.max() + lam) / (mu.min() + lam)
+            kappas.append(kappa)
+            its = 0.5 * np.sqrt(kappa) * np.log(2 / 1e-8)
+            rows.append([lv, f"{lam / mu.max():.1e}", f"{float(model.gamma[lv]):.1f}",
+                         f"{kappa:.1e}", f"{its:,.0f}"])  # fmt: skip
+        H = _masked_design(rbf.Gaussian(), xc, model.radii[0], mask)
+        lam = model.lam[0]
+        probes = jnp.asarray(np.random.default_rng(0).choice([-1.0, 1.0], (n, 20)))
+
+        @jax.jit
+        def cg(B, iters):
+            def body(_, st):
+                X, R, P, rr = st
+                AP = H @ (H @ P) + lam * P
+                alpha = rr / jnp.sum(P * AP, 0)
+                X, R = X + alpha * P, R - alpha * AP
+                rr2 = jnp.sum(R * R, 0)
+                return X, R, R + (rr2 / rr) * P, rr2
+
+            st = (jnp.zeros_like(B), B, B, jnp.sum(B * B, 0))
+            return jnp.sqrt(jax.lax.fori_loop(0, iters, body, st)[3] / jnp.sum(B * B, 0)).max()
+
+        iters = 1000
+        jax.block_until_ready(cg(probes, 2))
+        t_cg, res = timed(lambda: cg(probes, iters), 1, warmup=False)
+        eigh = jax.jit(lambda h: jnp.linalg.eigh(h))
+        t_eigh, _ = timed(lambda: eigh(H), 2)
+    worst = max(kappas)
+    need = 0.5 * np.sqrt(worst) * np.log(2 / 1e-8)
+    results["cg_note"] = (
+        f"GCV by Hutchinson + CG would not pay: the levels that do the work have λ at the "
+        f"floor, where cond(HᵀH + λI) ≈ {worst:.0e} needs ≈ {need:.0e} CG iterations; at "
+        f"N = {n} 1,000 iterations with 20 probes took {fmt_t(t_cg)} (one eigh "
+        f"{fmt_t(t_eigh)}) and left a relative residual of {float(res):.1e} (§7)"
+    )
+    return "\n".join([
+        f"## 7. Large N: would Hutchinson trace estimation with CG pay? (Franke N = {n}, "
+        "`radii=\"common\"`, float64)",
+        "",
+        "Per level: λ/s_max² chosen by GCV, γ, κ = cond(HᵀH + λI) and the CG iterations "
+        "½·√κ·ln(2/10⁻⁸) it implies for a 1e-8 solve (each GCV evaluation needs such solves "
+        "for every Hutchinson probe).",
+        "",
+        table(["level", "λ / s_max²", "γ", "κ", "CG iterations (estimate)"], rows),
+        "",
+        f"Measured at level 0: CG on (HᵀH + λI)Z = B for 20 Rademacher probes, {iters:,} "
+        f"iterations: {fmt_t(t_cg)}, relative residual {float(res):.1e}; one dense eigh of "
+        f"the same H: {fmt_t(t_eigh)} (one BLAS thread). The levels with λ at the top of the "
+        "GCV range (κ ≈ 1) would converge in a few iterations, but they are the ones that "
+        "change nothing. Not shipped: the stochastic path cannot beat eigh here.",
+    ])  # fmt: skip
+
+
 # ----------------------------------------------------------------------------- report
 
 
 def verdicts(results: dict, quick: bool) -> str:
     rows = []
+    for key in ("why_franke_time_4225_common", "why_franke_time_1089_common"):
+        if "cg_note" in results and key in results:
+            results[key] += "; " + results["cg_note"]
 
     def add(target, key, ok, shown):
         if key in results:
@@ -742,6 +936,8 @@ def verdicts(results: dict, quick: bool) -> str:
     for mode in ("vmap", "sorted", "sorted_dense"):
         add(f"batched float32 Wendland C4 ({mode}): ≥ 10× SciPy",
             f"batch_wendland_c4_{mode}_float32", lambda v: v >= 10.0, shown)  # fmt: skip
+    add("batched float32 Wendland C4, fixed λ, Cholesky fit + sparse `evaluate_batch`: ≥ 10× "
+        "SciPy", "batch_wendland_c4_cholesky_float32", lambda v: v >= 10.0, shown)  # fmt: skip
     for dtype in ("float32", "float64"):
         add(f"Gaussian evaluation {dtype}: within 1.5× of the jitted exp", f"rate_{dtype}",
             lambda v: v <= 1.5, lambda v: f"{v:.2f}× the exp time")  # fmt: skip
@@ -804,9 +1000,10 @@ def main(argv=None) -> None:
     parser.add_argument("--out", type=pathlib.Path, default=None,
                         help="Markdown file to update (default: RESULTS.md for a full run, "
                         "none for --quick)")  # fmt: skip
-    parser.add_argument("--sections", default="franke,single,single_compact,batched,rate,first",
+    parser.add_argument("--sections",
+                        default="franke,single,single_compact,batched,rate,first,fixed,cg",
                         help="comma-separated subset of "
-                        "franke,single,single_compact,batched,rate,first")  # fmt: skip
+                        "franke,single,single_compact,batched,rate,first,fixed,cg")  # fmt: skip
     parser.add_argument("--wendland-only", action="store_true",
                         help="batched section: only the SciPy loops and the float32 Wendland "
                         "C4 rows (dense vs sparse evaluation)")  # fmt: skip
@@ -836,6 +1033,8 @@ def main(argv=None) -> None:
         run("batched", section_batched, 4, 200, 100, 2, 2, plan)
         run("rate", section_rate, 20_000, [np.float32])
         run("first", section_first_call, ["float32"])
+        run("fixed", section_fixed, 8, 500, 1)
+        run("cg", section_cg, 289)
     else:
         run("franke", section_franke, [81, 289, 1089, 4225], ["gaussian", "wendland_c4"], args.big)
         run("single", section_single, [5_000, 200_000], 5, [np.float32, np.float64])
@@ -852,6 +1051,8 @@ def main(argv=None) -> None:
         run("batched", section_batched, N_BATCH, 5_000, 250, 50, 2, plan)
         run("rate", section_rate, 200_000, [np.float32, np.float64])
         run("first", section_first_call, ["float32", "float64"])
+        run("fixed", section_fixed, N_BATCH, 5_000, 2)
+        run("cg", section_cg, 1089)
     parts.insert(1, verdicts(results, args.quick))
     parts.append(f"Total benchmark wall time: {fmt_t(time.perf_counter() - start)}.")
     report = "\n\n".join(parts) + "\n"

@@ -895,6 +895,7 @@ def test_nearly_diagonal_design_keeps_the_dense_factorisation():
     )
 
 
+@pytest.mark.usefixtures("unchecked")  # the library's own messages
 def test_solver_errors(noisy):
     x, y = noisy
     with pytest.raises(ValueError, match="unknown `solver='qr'`"):
