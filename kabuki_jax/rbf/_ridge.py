@@ -20,7 +20,7 @@ from typing import Literal, NamedTuple
 import equinox as eqx
 import jax
 import jax.numpy as jnp
-from equinox.internal import unvmap_all
+from equinox.internal import unvmap_all, unvmap_any
 from jaxtyping import Array, ArrayLike, Bool, Float, Real
 
 from ._kernels import AbstractKernel, safe_sqrt
@@ -290,8 +290,19 @@ def _factorise(Hs, symmetric, solver):
         # on a busy 2-core CPU divide-and-conquer (gesdd) swung between 0.5 and 300 ms at
         # 68 × 68, while gesvd stayed under 1 ms. Large ones keep gesdd, which is 3–30×
         # faster from N ≈ 300 on.
-        algorithm = _SVD_SMALL if max(p, m) <= _SVD_SMALL_MAX else _SVD_LARGE
-        return jax.lax.linalg.svd(H, full_matrices=False, algorithm=algorithm)
+        if max(p, m) <= _SVD_SMALL_MAX:
+            return jax.lax.linalg.svd(H, full_matrices=False, algorithm=_SVD_SMALL)
+        U, s, Vt = jax.lax.linalg.svd(H, full_matrices=False, algorithm=_SVD_LARGE)
+        # gesdd can fail to converge (JAX then returns NaN): seen once at N = 1089 on a level
+        # whose singular values all lay within 1 ± 6e-9. Fall back to gesvd, which is slower
+        # but robust; the branch costs nothing when gesdd succeeded.
+        failed = unvmap_any(~jnp.all(jnp.isfinite(s)))
+        return jax.lax.cond(
+            failed,
+            lambda h: jax.lax.linalg.svd(h, full_matrices=False, algorithm=_SVD_SMALL),
+            lambda h: (U, s, Vt),
+            H,
+        )
 
     if solver == "auto" and p == m:
         return jax.lax.cond(unvmap_all(_is_numerically_diagonal(Hs)), _svd_form_diagonal, dense, Hs)
