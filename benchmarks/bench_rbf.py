@@ -1,7 +1,7 @@
 """Accuracy and speed of the multilevel RBF engine, side by side with SciPy's RBFInterpolator.
 
-Run: ``python benchmarks/bench_rbf.py`` — runs every section (about 10–15 minutes on two
-cores), prints the Markdown report and writes it into the RBF section of
+Run: ``python benchmarks/bench_rbf.py`` — runs every section (about 20–30 minutes on two
+quiet cores), prints the Markdown report and writes it into the RBF section of
 ``benchmarks/RESULTS.md`` (other sections of that file are kept).
 ``python benchmarks/bench_rbf.py --quick`` is a smoke run with small sizes that prints the
 report and writes nothing unless ``--out`` is given.
@@ -18,6 +18,13 @@ Sections
    against a Python loop of SciPy, with kernel-evaluation rates beside ``np.exp``'s.
 4. Gaussian evaluation: kernel values per second against a jitted ``jnp.exp`` of that size.
 5. The first call (compile + run) of ``fit_multilevel`` at N = 68 in a fresh process.
+6. Fixed λ: the batched Wendland problems of §3 fitted by GCV (SVD) against a fixed λ solved by
+   the SVD and by Cholesky (``solver="cholesky"``), fit alone and with ``evaluate_batch``.
+7. Large N: κ of each Franke level at its GCV λ and a measured CG run, i.e. whether GCV by
+   Hutchinson trace estimation with CG could beat eigh.
+
+§1 times kabuki_jax's compiled fits with one BLAS thread (as an eager ``fit_multilevel``
+runs them) and, at N = 1089, also with OpenBLAS's default threads, side by side.
 """
 
 from __future__ import annotations
