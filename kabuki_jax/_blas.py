@@ -12,8 +12,9 @@ with its own threads.
 Every compiled fit of the pipeline (the batch core, the multi-view joint fit and deformation,
 ``register``, ``deform_arrays``, ``fit_identity``) runs under :func:`blas_limited`, which also
 waits for the result: JAX dispatches asynchronously, so a limit lifted when the call returns
-would be lifted before the SVDs run. The RBF engine's own entry points are not limited: a
-single large problem (Franke N = 1089 and up) is where OpenBLAS's threads pay.
+would be lifted before the SVDs run. The RBF engine's eager entry points (``fit_multilevel``,
+``fit_ridge``) run with one thread too: even one 1089² SVD was 4-10× faster with one thread
+than with OpenBLAS's two under load (benchmarks/RESULTS.md).
 """
 
 from __future__ import annotations
