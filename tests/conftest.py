@@ -16,7 +16,7 @@ import pathlib
 
 import jaxtyping
 
-CHECKED = ["kabuki_jax.camera", "kabuki_jax.rbf", "kabuki_jax.deform", "kabuki_jax.register"]
+CHECKED = ["kabuki_jax"]
 if os.environ.get("KABUKI_JAXTYPING", "1") != "0":
     jaxtyping.install_import_hook(
         CHECKED, "beartype.beartype(conf=beartype.BeartypeConf(is_pep484_tower=True))"
@@ -42,16 +42,25 @@ def unchecked():
         jaxtyping.config.update("jaxtyping_disable", False)
 
 
-# Tests of the library's own error messages in files whose owners mark them later (the marker
-# is `@pytest.mark.usefixtures("unchecked")`): "file::test" → run unchecked.
+# Tests that hand the library wrong types on purpose, to test its own error messages (what a
+# user without the hook sees): "file::test" → why it runs unchecked. Each runs with the
+# `unchecked` fixture; everything else in the suite runs checked.
 _UNCHECKED = {
-    "test_rbf.py::test_fit_errors",
-    "test_rbf.py::test_tune_kernel_errors",
-    "test_rbf.py::test_kernel_resolution",
-    "test_rbf.py::test_sparse_option_errors",
-    "test_register.py::test_errors",
-    "test_pipeline.py::test_settings_are_checked_when_made",
-    "test_fidelity_fit.py::test_stereo_targets_recover_depth",  # ends with stereo="yes"
+    "test_rbf.py::test_fit_errors": "wrong shapes and types for fit_rbf's own errors",
+    "test_rbf.py::test_tune_kernel_errors": "wrong types for tune_kernel's own errors",
+    "test_rbf.py::test_kernel_resolution": "unknown kernel objects for the kernel lookup's error",
+    "test_rbf.py::test_sparse_option_errors": "wrong option types for the sparse solver's errors",
+    "test_register.py::test_errors": "wrong shapes for register's own errors",
+    "test_pipeline.py::test_settings_are_checked_when_made": "wrong setting types, own errors",
+    "test_fidelity_fit.py::test_stereo_targets_recover_depth": "ends with stereo='yes'",
+    # io
+    "test_io.py::test_bad_image_size_argument": "image_size (640,), 640.5, '640x480'",
+    "test_io.py::test_degenerate_small_sets_and_source": "a (3, 3) xy for the shape error",
+    "test_io.py::test_write_image_errors": "float32 and 2-D images for write_image's errors",
+    "test_io.py::test_atomic_write_errors": "str to atomic_write_bytes, bytes to ..._text",
+    "test_io.py::test_outline_in_the_constructor": "a (3, 3) outline for the shape error",
+    "test_io.py::test_max_pixels_lowers_and_raises_the_limit": "max_pixels 1.5 and '10'",
+    "test_io.py::test_extra_point_errors": "a 1-tuple xy for ExtraPoint's own error",
 }
 
 

@@ -1287,6 +1287,9 @@ def test_reasonable_names_are_kept(tmp_path):
 def test_extra_points_built_in_code_are_checked_too():
     e = ExtraPoint("mole", np.int64(3), (np.float32(1.5), 2))
     assert e == ExtraPoint("mole", 3, (1.5, 2.0)) and type(e.vertex) is int
+
+
+def test_extra_point_errors():
     for args, match in [
         (("\ud800", 1, (1, 2)), "not valid Unicode"),
         (("a" * 101, 1, (1, 2)), "has 101 characters"),

@@ -6,7 +6,7 @@ import json
 import math
 import os
 import re
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -15,6 +15,9 @@ import numpy as np
 from ._atomic import atomic_write_text
 from ._errors import KabukiInputError, quoted
 from ._limits import MAX_JSON_CONTAINERS, MAX_JSON_DEPTH, MAX_NUMBER_LENGTH
+
+#: What `json.loads` can return: any JSON value, an object being only one of them.
+JsonValue = Mapping[str, Any] | Sequence[Any] | str | float | bool | None
 
 __all__ = ["decode_text", "parse_json", "to_jsonable", "write_json"]
 
@@ -97,7 +100,7 @@ def _structure(data: bytes) -> tuple[int, int]:
     return deepest, bare.count(b"[") + bare.count(b"{")
 
 
-def parse_json(source: object, data: bytes) -> Any:
+def parse_json(source: object, data: bytes) -> JsonValue:
     """Parse a user's JSON file with bounded time, memory and recursion.
 
     Beyond `json.loads`: the text must be UTF-8, nesting is at most ``MAX_JSON_DEPTH``, there

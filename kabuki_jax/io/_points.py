@@ -35,12 +35,12 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-from jaxtyping import ArrayLike, Float, Real
+from jaxtyping import ArrayLike, Real
 
 from ..face import FDP_TABLE, IBUG68_TO_MPEG4
 from ._atomic import atomic_write_text
 from ._errors import KabukiInputError, quoted, read_input_bytes
-from ._json import decode_text, parse_json
+from ._json import JsonValue, decode_text, parse_json
 from ._limits import (
     COLLINEAR_RTOL,
     MAX_COORDINATE,
@@ -194,8 +194,8 @@ class ExtraPoint:
     """
 
     name: str
-    vertex: int
-    xy: tuple[float, float]
+    vertex: int | np.integer
+    xy: tuple[float | np.floating, float | np.floating]
 
     def __post_init__(self) -> None:
         # The same rules as a points file, for points built in code.
@@ -304,7 +304,7 @@ class FeaturePoints:
     @classmethod
     def from_dict(
         cls,
-        d: Mapping[str, Any],
+        d: JsonValue,
         *,
         source: str | os.PathLike[str] = "<dict>",
         image_size: tuple[int, int] | None = None,
@@ -315,7 +315,8 @@ class FeaturePoints:
         Parameters
         ----------
         d
-            ``{"points": {name: [x, y]}, "extra": [...], "outline": [...], "view": ...}``.
+            ``{"points": {name: [x, y]}, "extra": [...], "outline": [...], "view": ...}``: a
+            parsed JSON document; any other JSON value is refused with a `KabukiInputError`.
         source
             Where ``d`` came from, for messages.
         image_size
@@ -583,7 +584,7 @@ def _check_inside(xy: np.ndarray, names: Any, image_size: tuple[int, int], sourc
 
 
 def check_degenerate(
-    xy: Float[np.ndarray, "n 2"],
+    xy: Real[ArrayLike, "n 2"] | Sequence[Sequence[float]],
     names: Iterable[str],
     *,
     rtol: float = COLLINEAR_RTOL,
