@@ -61,6 +61,23 @@ _UNCHECKED = {
     "test_io.py::test_outline_in_the_constructor": "a (3, 3) outline for the shape error",
     "test_io.py::test_max_pixels_lowers_and_raises_the_limit": "max_pixels 1.5 and '10'",
     "test_io.py::test_extra_point_errors": "a 1-tuple xy for ExtraPoint's own error",
+    # face, render, demo
+    "test_face_model.py::test_morph_errors": "a str weight, a list for a mapping",
+    "test_face_model.py::test_fdp_positions_errors": "a str and int names, too few vertices",
+    "test_face_model.py::test_with_feature_points_errors": "1.5 for an index, a list",
+    "test_face_model.py::test_constructor_validates": "uvs, vertices of the wrong shapes",
+    "test_render.py::test_save_png_errors": "float and 2-channel images for save_png's errors",
+    "test_render.py::test_camera_errors": "kind='fisheye', (2, 2) rotations, float sizes",
+    "test_render.py::test_mesh_input_errors": "2-D vertices, a str mesh, float faces",
+    "test_render.py::test_render_option_errors": "wrong shapes and dtypes of every option",
+    "test_render.py::test_label_and_visibility_errors": "2-D and float images, a list",
+    "test_demo.py::test_draw_kabuki_rejects_bad_view": "view=None",
+    "test_demo.py::test_draw_kabuki_rejects_bad_size": "size (100,), (300.0, 400), 300",
+    # texture
+    "test_texture.py::test_camera_from_pose_errors": "a str for the pose",
+    "test_texture.py::test_drawing_texture_errors": "2-D and float32 images, eyes='glass', ...",
+    "test_texture.py::test_kumadori_errors": "parameterisation='spherical', wrong shapes",
+    "test_texture.py::test_face_region_errors": "face_region='outline'",
 }
 
 

@@ -317,6 +317,8 @@ def test_drawing_texture_errors(verts, head, front_bake):
         bake_drawing_texture(np.full_like(verts, np.nan), f, uv, pose, image, size=SIZE)
     with pytest.raises(ValueError, match="`fill` should be"):
         bake_drawing_texture(verts, f, uv, pose, image, size=SIZE, fill="paper")
+    with pytest.raises(ValueError, match="`eyes` should be"):
+        bake_drawing_texture(verts, f, uv, pose, image, size=SIZE, eyes="glass")
     with pytest.raises(ValueError, match="`mirror` should be"):
         bake_drawing_texture(verts, f, uv, pose, image, size=SIZE, mirror=np.zeros(3, int))
     with pytest.raises(ValueError, match="`mirror` should index"):
@@ -1174,8 +1176,6 @@ def test_painted_eyes_have_a_pupil_and_no_streaks(verts, head, front_bake):
         assert np.abs(c[ring] - IRIS).max() < 12
         assert c[ring].std(axis=0).max() < 4
     assert not baked.coverage.ravel()[texels.flat[on]].any()
-    with pytest.raises(ValueError, match="`eyes` should be"):
-        bake_drawing_texture(verts, head.faces, head.uvs, pose, image, size=32, eyes="glass")
 
 
 def test_face_region_edge_is_feathered(verts, head, framed_face):

@@ -21,6 +21,7 @@ from starlette.concurrency import run_in_threadpool
 from starlette.requests import Request
 from starlette.responses import JSONResponse, Response
 from starlette.routing import Route
+from starlette.types import ASGIApp
 
 from ._session import MAX_BODY_BYTES, EditRequestError, EditSession, parse_json_body
 
@@ -65,7 +66,7 @@ def _error(status: int, message: str, **extra: Any) -> JSONResponse:
 class _Guard:
     """ASGI middleware: loopback Host, the token prefix, GET/POST only, bounded bodies."""
 
-    def __init__(self, app, token: str, allowed_hosts: frozenset[str] | None):
+    def __init__(self, app: ASGIApp, token: str, allowed_hosts: frozenset[str] | None):
         self.app = app
         self.prefix = f"/{token}".encode()
         self.allowed_hosts = allowed_hosts
@@ -133,8 +134,8 @@ def _json_endpoint(method: Handler) -> Callable[[Request], Awaitable[Response]]:
     return endpoint
 
 
-def create_app(session: EditSession, token: str, *, port: int | None = None) -> Starlette:
-    """The editor app for ``session``; every URL must start with ``/<token>/``.
+def create_app(session: EditSession, token: str, *, port: int | None = None) -> ASGIApp:
+    """The editor app for ``session`` (an ASGI app); every URL must start with ``/<token>/``.
 
     ``port``: when given, only ``Host: 127.0.0.1:<port>`` and ``localhost:<port>`` are served
     (the running server); without it any Host is accepted (in-process tests).
@@ -197,4 +198,4 @@ def create_app(session: EditSession, token: str, *, port: int | None = None) -> 
         return _error(getattr(exc, "status_code", 404), "not found")
 
     app = Starlette(routes=routes, exception_handlers={404: not_found, 405: not_found})
-    return _Guard(app, token, hosts)  # type: ignore[return-value]
+    return _Guard(app, token, hosts)

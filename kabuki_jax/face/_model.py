@@ -259,7 +259,7 @@ class FaceModel:
         return verts[np.asarray(index, dtype=np.int64)]
 
     def with_feature_points(
-        self, points: Mapping[str, int], *, override: bool = False
+        self, points: Mapping[str, int | np.integer], *, override: bool = False
     ) -> FaceModel:
         """A new model with user feature points added (names → vertex indices).
 

@@ -2,8 +2,10 @@
 
 from __future__ import annotations
 
+from collections.abc import Sequence
+
 import numpy as np
-from jaxtyping import Bool, Float, Int
+from jaxtyping import ArrayLike, Bool, Float, Int, Real
 
 from ._camera import Camera
 from ._checks import as_faces, as_float_array, as_vertices
@@ -19,7 +21,7 @@ def default_tolerance(vertices: np.ndarray) -> float:
 
 
 def points_visible(
-    points: Float[np.ndarray, "n 3"],
+    points: Real[ArrayLike, "n 3"] | Sequence[Sequence[float]],
     depth: Float[np.ndarray, "h w"],
     camera: Camera,
     *,

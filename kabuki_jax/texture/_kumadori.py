@@ -105,8 +105,8 @@ def frontal_parameterisation(dtype=jnp.float32) -> SurfaceParameterisation:
 def cylindrical_parameterisation(
     points: Float[ArrayLike, "n 3"],
     *,
-    axis: Float[ArrayLike, "3"] | None = None,
-    centre: Float[ArrayLike, "3"] | None = None,
+    axis: Float[ArrayLike, "3"] | tuple[float, float, float] | None = None,
+    centre: Float[ArrayLike, "3"] | tuple[float, float, float] | None = None,
     radius: float | None = None,
 ) -> SurfaceParameterisation:
     """The cylinder that unrolls the surface sampled by ``points`` (e.g. the face part).

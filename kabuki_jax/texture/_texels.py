@@ -17,7 +17,7 @@ from collections import OrderedDict
 import cv2
 import equinox as eqx
 import numpy as np
-from jaxtyping import Bool, Float, Int, UInt8
+from jaxtyping import Bool, Float, Int, Real, UInt8
 
 from ..render import Camera, rasterize
 
@@ -240,7 +240,10 @@ class TexelLayout:
         return np.ascontiguousarray(np.einsum("fij,fic->jcf", self.bary_map, per_vertex[corners]))
 
     def evaluate(
-        self, coefficients: Float[np.ndarray, "3 c F"], lo: int, pos: Int[np.ndarray, " m"]
+        self,
+        coefficients: Float[np.ndarray, "3 c F"],
+        lo: int | np.integer,
+        pos: Int[np.ndarray, " m"],
     ) -> Float[np.ndarray, "c m"]:
         """The blend at the texels ``lo + pos`` (positions in triangle order), one contiguous
         row per channel (NumPy is fast on long rows, slow on short ones)."""
@@ -360,10 +363,11 @@ def texel_surface(
 
 
 def sample_image(
-    image: UInt8[np.ndarray, "h w ..."], pixels: Float[np.ndarray, "n 2"]
+    image: Real[np.ndarray, "h w ..."], pixels: Float[np.ndarray, "n 2"]
 ) -> tuple[Float[np.ndarray, "n ..."], Bool[np.ndarray, " n"]]:
     """Bilinear values (float) of ``image`` (h, w) or (h, w, c) at pixel positions, and which
-    positions lie on it.
+    positions lie on it. ``image`` is colours (uint8) or any real values, such as a mask;
+    it is sampled in float32.
 
     Positions are pixels (x right, y down, integers at pixel centres); a position is on the
     image when it lies in ``[−½, w − ½] × [−½, h − ½]`` (colours there replicate the border).
