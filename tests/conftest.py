@@ -73,6 +73,8 @@ _UNCHECKED = {
     "test_render.py::test_label_and_visibility_errors": "2-D and float images, a list",
     "test_demo.py::test_draw_kabuki_rejects_bad_view": "view=None",
     "test_demo.py::test_draw_kabuki_rejects_bad_size": "size (100,), (300.0, 400), 300",
+    "test_export.py::test_bad_preview_size": "preview_size 100.0 and '256'",
+    "test_demo.py::test_demo_face_rejects_bad_seed": "seed 1.5 and '0'",
     # texture
     "test_texture.py::test_camera_from_pose_errors": "a str for the pose",
     "test_texture.py::test_drawing_texture_errors": "2-D and float32 images, eyes='glass', ...",
