@@ -54,6 +54,7 @@ _UNCHECKED = {
     "test_pipeline.py::test_settings_are_checked_when_made": "wrong setting types, own errors",
     "test_fidelity_fit.py::test_stereo_targets_recover_depth": "ends with stereo='yes'",
     "test_pipeline.py::test_bad_image_and_arguments": "texture=256, a dict for FeaturePoints",
+    "test_multiview.py::test_input_errors_name_the_view": "one FeaturePoints for a list, a dict",
     # io
     "test_io.py::test_bad_image_size_argument": "image_size (640,), 640.5, '640x480'",
     "test_io.py::test_degenerate_small_sets_and_source": "a (3, 3) xy for the shape error",
