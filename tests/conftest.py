@@ -3,12 +3,18 @@
 The library never switches on 64-bit floats; the tests do, so that float64 paths are covered.
 Tests that check float32 behaviour pass float32 arrays explicitly.
 
-The signatures of the core modules (``CHECKED``) are checked at run time by jaxtyping with
-beartype: the import hook below instruments them before any test imports kabuki_jax. (Not
-pytest's ``--jaxtyping-packages``: it cannot take several packages together with a configured
-checker.) beartype runs with PEP 484's numeric tower, so an ``int`` is a ``float`` as the
-annotations mean it. Tests of the library's own error messages use the ``unchecked`` fixture,
-so that they see what a user without the hook sees. Set ``KABUKI_JAXTYPING=0`` to run without.
+Every signature of the whole ``kabuki_jax`` package (``CHECKED``: all its subpackages and
+modules) is checked at run time by jaxtyping with beartype, as optimistix's suite does: the
+import hook below instruments the package before any test imports it, so every call a test
+makes, and every call the library makes inside itself, has its arguments and return value
+checked against the annotations, array shapes and dtypes included. (Not pytest's
+``--jaxtyping-packages``: it cannot take a configured checker.) beartype runs with PEP 484's
+numeric tower, so an ``int`` is a ``float`` as the annotations mean it. beartype checks one
+random item of a container, not all of them.
+
+Tests that hand the library wrong types on purpose, to test its own error messages, run with
+the ``unchecked`` fixture (listed in ``_UNCHECKED`` with the reason), so that they see what a
+user without the hook sees. Set ``KABUKI_JAXTYPING=0`` to run the suite without the checks.
 """
 
 import os
