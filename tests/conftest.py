@@ -8,9 +8,9 @@ modules) is checked at run time by jaxtyping with beartype, as optimistix's suit
 import hook below instruments the package before any test imports it, so every call a test
 makes, and every call the library makes inside itself, has its arguments and return value
 checked against the annotations, array shapes and dtypes included. (Not pytest's
-``--jaxtyping-packages``: it cannot take a configured checker.) beartype runs with PEP 484's
-numeric tower, so an ``int`` is a ``float`` as the annotations mean it. beartype checks one
-random item of a container, not all of them.
+``--jaxtyping-packages``: it cannot take a checker configured with arguments.) beartype runs
+with PEP 484's numeric tower, so an ``int`` is a ``float`` as the annotations mean it.
+beartype checks one random item of a container, not all of them.
 
 Tests that hand the library wrong types on purpose, to test its own error messages, run with
 the ``unchecked`` fixture (listed in ``_UNCHECKED`` with the reason), so that they see what a
