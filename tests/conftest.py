@@ -84,6 +84,8 @@ _UNCHECKED = {
     "test_export.py::test_bad_preview_size": "preview_size 100.0 and '256'",
     "test_demo.py::test_demo_face_rejects_bad_seed": "seed 1.5 and '0'",
     "test_edit_widgets.py::test_constructor_errors": "a dict for FeaturePoints, a str fit",
+    "test_heads.py::test_identity_basis_validates": "(2, 3) modes, std of the wrong length",
+    "test_heads.py::test_face_model_checks_identity_and_ibug": "an array for the IdentityBasis",
     # texture
     "test_texture.py::test_camera_from_pose_errors": "a str for the pose",
     "test_texture.py::test_drawing_texture_errors": "2-D and float32 images, eyes='glass', ...",
