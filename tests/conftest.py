@@ -86,6 +86,7 @@ _UNCHECKED = {
     "test_edit_widgets.py::test_constructor_errors": "a dict for FeaturePoints, a str fit",
     "test_heads.py::test_identity_basis_validates": "(2, 3) modes, std of the wrong length",
     "test_heads.py::test_face_model_checks_identity_and_ibug": "an array for the IdentityBasis",
+    "test_shape.py::test_shape_head_errors": "a str for the head",
     # texture
     "test_texture.py::test_camera_from_pose_errors": "a str for the pose",
     "test_texture.py::test_drawing_texture_errors": "2-D and float32 images, eyes='glass', ...",
