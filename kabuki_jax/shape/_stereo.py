@@ -76,10 +76,10 @@ class SymmetricTargets(eqx.Module):
 
 
 def mirror_partners(
-    vertices: Float[Array, "V 3"],
-    vertex_index: Int[Array, " n"],
-    mask: Bool[Array, " n"],
-    mirror: Int[Array, " V"],
+    vertices: Float[ArrayLike, "V 3"],
+    vertex_index: Int[ArrayLike, " n"],
+    mask: Bool[ArrayLike, " n"],
+    mirror: Int[ArrayLike, " V"],
 ) -> tuple[Int[Array, " n"], Bool[Array, " n"]]:
     """The ``partner`` rows and ``on_plane`` flags of :func:`symmetric_targets`.
 
