@@ -59,6 +59,7 @@ _UNCHECKED = {
     "test_register.py::test_errors": "wrong shapes for register's own errors",
     "test_pipeline.py::test_settings_are_checked_when_made": "wrong setting types, own errors",
     "test_fidelity_fit.py::test_stereo_targets_recover_depth": "ends with stereo='yes'",
+    "test_fidelity_fit.py::test_identity_settings_are_checked": "identity='on'",
     "test_pipeline.py::test_bad_image_and_arguments": "texture=256, a dict for FeaturePoints",
     "test_multiview.py::test_input_errors_name_the_view": "one FeaturePoints for a list, a dict",
     # io
