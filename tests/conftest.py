@@ -3,12 +3,18 @@
 The library never switches on 64-bit floats; the tests do, so that float64 paths are covered.
 Tests that check float32 behaviour pass float32 arrays explicitly.
 
-The signatures of the core modules (``CHECKED``) are checked at run time by jaxtyping with
-beartype: the import hook below instruments them before any test imports kabuki_jax. (Not
-pytest's ``--jaxtyping-packages``: it cannot take several packages together with a configured
-checker.) beartype runs with PEP 484's numeric tower, so an ``int`` is a ``float`` as the
-annotations mean it. Tests of the library's own error messages use the ``unchecked`` fixture,
-so that they see what a user without the hook sees. Set ``KABUKI_JAXTYPING=0`` to run without.
+Every signature of the whole ``kabuki_jax`` package (``CHECKED``: all its subpackages and
+modules) is checked at run time by jaxtyping with beartype, as optimistix's suite does: the
+import hook below instruments the package before any test imports it, so every call a test
+makes, and every call the library makes inside itself, has its arguments and return value
+checked against the annotations, array shapes and dtypes included. (Not pytest's
+``--jaxtyping-packages``: it cannot take a checker configured with arguments.) beartype runs
+with PEP 484's numeric tower, so an ``int`` is a ``float`` as the annotations mean it.
+beartype checks one random item of a container, not all of them.
+
+Tests that hand the library wrong types on purpose, to test its own error messages, run with
+the ``unchecked`` fixture (listed in ``_UNCHECKED`` with the reason), so that they see what a
+user without the hook sees. Set ``KABUKI_JAXTYPING=0`` to run the suite without the checks.
 """
 
 import os
@@ -16,7 +22,7 @@ import pathlib
 
 import jaxtyping
 
-CHECKED = ["kabuki_jax.camera", "kabuki_jax.rbf", "kabuki_jax.deform", "kabuki_jax.register"]
+CHECKED = ["kabuki_jax"]
 if os.environ.get("KABUKI_JAXTYPING", "1") != "0":
     jaxtyping.install_import_hook(
         CHECKED, "beartype.beartype(conf=beartype.BeartypeConf(is_pep484_tower=True))"
@@ -42,16 +48,51 @@ def unchecked():
         jaxtyping.config.update("jaxtyping_disable", False)
 
 
-# Tests of the library's own error messages in files whose owners mark them later (the marker
-# is `@pytest.mark.usefixtures("unchecked")`): "file::test" → run unchecked.
+# Tests that hand the library wrong types on purpose, to test its own error messages (what a
+# user without the hook sees): "file::test" → why it runs unchecked. Each runs with the
+# `unchecked` fixture; everything else in the suite runs checked.
 _UNCHECKED = {
-    "test_rbf.py::test_fit_errors",
-    "test_rbf.py::test_tune_kernel_errors",
-    "test_rbf.py::test_kernel_resolution",
-    "test_rbf.py::test_sparse_option_errors",
-    "test_register.py::test_errors",
-    "test_pipeline.py::test_settings_are_checked_when_made",
-    "test_fidelity_fit.py::test_stereo_targets_recover_depth",  # ends with stereo="yes"
+    "test_rbf.py::test_fit_errors": "wrong shapes and types for fit_rbf's own errors",
+    "test_rbf.py::test_tune_kernel_errors": "wrong types for tune_kernel's own errors",
+    "test_rbf.py::test_kernel_resolution": "unknown kernel objects for the kernel lookup's error",
+    "test_rbf.py::test_sparse_option_errors": "wrong option types for the sparse solver's errors",
+    "test_register.py::test_errors": "wrong shapes for register's own errors",
+    "test_pipeline.py::test_settings_are_checked_when_made": "wrong setting types, own errors",
+    "test_fidelity_fit.py::test_stereo_targets_recover_depth": "ends with stereo='yes'",
+    "test_fidelity_fit.py::test_identity_settings_are_checked": "identity='on'",
+    "test_pipeline.py::test_bad_image_and_arguments": "texture=256, a dict for FeaturePoints",
+    "test_multiview.py::test_input_errors_name_the_view": "one FeaturePoints for a list, a dict",
+    # io
+    "test_io.py::test_bad_image_size_argument": "image_size (640,), 640.5, '640x480'",
+    "test_io.py::test_degenerate_small_sets_and_source": "a (3, 3) xy for the shape error",
+    "test_io.py::test_write_image_errors": "float32 and 2-D images for write_image's errors",
+    "test_io.py::test_atomic_write_errors": "str to atomic_write_bytes, bytes to ..._text",
+    "test_io.py::test_outline_in_the_constructor": "a (3, 3) outline for the shape error",
+    "test_io.py::test_max_pixels_lowers_and_raises_the_limit": "max_pixels 1.5 and '10'",
+    "test_io.py::test_extra_point_errors": "a 1-tuple xy for ExtraPoint's own error",
+    # face, render, demo
+    "test_face_model.py::test_morph_errors": "a str weight, a list for a mapping",
+    "test_face_model.py::test_fdp_positions_errors": "a str and int names, too few vertices",
+    "test_face_model.py::test_with_feature_points_errors": "1.5 for an index, a list",
+    "test_face_model.py::test_constructor_validates": "uvs, vertices of the wrong shapes",
+    "test_render.py::test_save_png_errors": "float and 2-channel images for save_png's errors",
+    "test_render.py::test_camera_errors": "kind='fisheye', (2, 2) rotations, float sizes",
+    "test_render.py::test_mesh_input_errors": "2-D vertices, a str mesh, float faces",
+    "test_render.py::test_render_option_errors": "wrong shapes and dtypes of every option",
+    "test_render.py::test_label_and_visibility_errors": "2-D and float images, a list",
+    "test_demo.py::test_draw_kabuki_rejects_bad_view": "view=None",
+    "test_demo.py::test_draw_kabuki_rejects_bad_size": "size (100,), (300.0, 400), 300",
+    "test_export.py::test_bad_preview_size": "preview_size 100.0 and '256'",
+    "test_demo.py::test_demo_face_rejects_bad_seed": "seed 1.5 and '0'",
+    "test_edit_widgets.py::test_constructor_errors": "a dict for FeaturePoints, a str fit",
+    "test_heads.py::test_identity_basis_validates": "(2, 3) modes, std of the wrong length",
+    "test_heads.py::test_face_model_checks_identity_and_ibug": "an array for the IdentityBasis",
+    "test_shape.py::test_shape_head_errors": "a str for the head",
+    # texture
+    "test_texture.py::test_camera_from_pose_errors": "a str for the pose",
+    "test_texture.py::test_drawing_texture_errors": "2-D and float32 images, eyes='glass', ...",
+    "test_texture.py::test_kumadori_errors": "parameterisation='spherical', wrong shapes",
+    "test_texture.py::test_face_region_errors": "face_region='outline'",
 }
 
 
