@@ -42,17 +42,13 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 from kabuki_jax.camera import Pose, project
-from kabuki_jax.deform import deform_arrays
+from kabuki_jax.deform import DeformationSettings, deform_arrays
 from kabuki_jax.face import IBUG68_TO_MPEG4, load_head
-from kabuki_jax.rbf import fit_multilevel
 from kabuki_jax.register import register
 from kabuki_jax.shape import (
     IdentitySettings,
-    StereoSettings,
     fit_identity,
-    mirror_partners,
     shape_head,
-    symmetric_targets,
     vertex_normals,
 )
 
@@ -62,7 +58,6 @@ YAWS = (0.0, 45.0, 90.0)
 SCALE = 2000.0
 NOISE = 0.5
 SHARAKU_HELD_OUT = ("3.1", "3.2", "3.3", "3.4", "4.3", "4.4", "9.2", "9.15", "2.2", "2.3")
-_M = np.array([-1.0, 1.0, 1.0])
 NOTES = "## Notes"
 
 
@@ -192,45 +187,41 @@ def observe(gt, gt_head, yaw, rng):
 
 
 def rigid_pose(head, y, mask, yaw_hint):
+    """The rigid registration (Huber loss, the default), with the pipeline's view hint."""
     model = head.fdp_positions(NAMES19).astype(np.float64)
-    reg = register(model, y, mask=mask, loss="huber")
-    yaw = float(reg.pose.yaw_pitch_roll_deg()[0])
-    if yaw_hint > 20 and yaw < 10:  # the pipeline's view hint: restart on the drawn side
-        init = Pose.from_yaw_pitch_roll(60.0, t=np.asarray(reg.pose.t), scale=float(reg.pose.scale))
-        reg = register(model, y, mask=mask, loss="huber", init=init)
-    return reg.pose
+    view = "left" if yaw_hint > 20 else "auto"
+    return register(model, y, mask=mask, view=view).pose
 
 
-def mrbf(vertices, head, pose, y, mask, idx):
+OLD = DeformationSettings(kernel="gaussian", lambda_floor=1e-4)  # the default before this run
+METHODS = (
+    "rigid",
+    "MRBF (old default)",
+    "MRBF",
+    "prior",
+    "prior+MRBF (old default)",
+    "prior+MRBF",
+    "prior+stereo+MRBF",
+)
+
+
+def mrbf(vertices, head, pose, y, mask, idx, settings=None, noise=None):
+    """The multilevel RBF deformation (``deform_arrays``; default settings unless given).
+
+    With ``noise`` (the prior's point noise) its targets are the symmetry-stereo ones
+    (:func:`kabuki_jax.shape.symmetric_targets`), as in the pipeline when the prior ran.
+    """
     d = deform_arrays(
-        jnp.asarray(vertices), idx, jnp.asarray(y), jnp.asarray(mask), head.mirror, pose
+        jnp.asarray(vertices),
+        idx,
+        jnp.asarray(y),
+        jnp.asarray(mask),
+        head.mirror,
+        pose,
+        settings,
+        noise_px=noise,
     )
     return np.asarray(d.vertices), float(jnp.max(d.error_px))
-
-
-def stereo_mrbf(vertices, head, pose, y, mask, idx, noise):
-    """Symmetry-stereo targets, then the multilevel RBF through them (and mirrored partners).
-
-    What ``deform_arrays`` does, with its constant-depth targets replaced by
-    :func:`kabuki_jax.shape.symmetric_targets` (the wiring the pipeline will get).
-    """
-    v, m = jnp.asarray(vertices), jnp.asarray(mask)
-    partner, on_plane = mirror_partners(v, idx, m, head.mirror)
-    settings = StereoSettings(noise_px=noise)
-    st = symmetric_targets(v[idx], jnp.asarray(y), m, partner, on_plane, pose, settings)
-    p, pm = v[idx], v[jnp.asarray(head.mirror)[idx]]
-    # Mirror a point onto its partner only where the partner is not given itself.
-    same = jnp.all(pm[:, None] == p[None], -1) & m[None]
-    hidden = m & ~on_plane & ~jnp.any(same, 1)
-    rbf = fit_multilevel(
-        jnp.concatenate([p, pm]),
-        jnp.concatenate([st.displacement, st.displacement * _M]),
-        mask=jnp.concatenate([m, hidden]),
-        lambda_floor=1e-4,
-    )
-    new = v + rbf(v)
-    err = jnp.where(m, jnp.linalg.norm(project(pose, new[idx]) - y, axis=1), 0.0)
-    return np.asarray(new), float(jnp.max(err))
 
 
 class Fitter:
@@ -251,12 +242,15 @@ class Fitter:
         h = self.head
         pose = rigid_pose(h, y, mask, yaw)
         out = {"rigid": h.vertices.astype(np.float64)}
-        out["MRBF"], e1 = mrbf(h.vertices.astype(np.float64), h, pose, y, mask, self.idx)
+        v0 = h.vertices.astype(np.float64)
+        out["MRBF (old default)"], e0 = mrbf(v0, h, pose, y, mask, self.idx, OLD)
+        out["MRBF"], e1 = mrbf(v0, h, pose, y, mask, self.idx)
         pv, ppose, noise = self.prior(pose, y, mask)
         out["prior"] = pv
+        out["prior+MRBF (old default)"], e4 = mrbf(pv, h, ppose, y, mask, self.idx, OLD)
         out["prior+MRBF"], e2 = mrbf(pv, h, ppose, y, mask, self.idx)
-        out["prior+stereo+MRBF"], e3 = stereo_mrbf(pv, h, ppose, y, mask, self.idx, noise)
-        return out, max(e1, e2, e3), noise
+        out["prior+stereo+MRBF"], e3 = mrbf(pv, h, ppose, y, mask, self.idx, noise=noise)
+        return out, max(e0, e1, e2, e3, e4), noise
 
 
 # ------------------------------------------------------------------------------ Sharaku
@@ -273,12 +267,7 @@ def sharaku(fitters):
         model = h.fdp_positions(names).astype(np.float64)
         y = np.array([pts[n] for n in names], float)
         mask = np.ones(len(names), bool)
-        reg = register(model, y, mask=mask, loss="huber")
-        if float(reg.pose.yaw_pitch_roll_deg()[0]) > 0:  # view "right": yaw < 0
-            init = Pose.from_yaw_pitch_roll(
-                -60.0, t=np.asarray(reg.pose.t), scale=float(reg.pose.scale)
-            )
-            reg = register(model, y, mask=mask, loss="huber", init=init)
+        reg = register(model, y, mask=mask, view="right")
         idx = jnp.asarray([h.fdp[n] for n in names])
         held = [h.fdp[n] for n in SHARAKU_HELD_OUT]
         truth = np.array([pts[n] for n in SHARAKU_HELD_OUT])
@@ -289,13 +278,17 @@ def sharaku(fitters):
 
         v0 = h.vertices.astype(np.float64)
         rows[(label, "rigid")] = err(v0, reg.pose)
+        old = mrbf(v0, h, reg.pose, y, mask, idx, OLD)[0]
+        rows[(label, "MRBF (old default)")] = err(old, reg.pose)
         rows[(label, "MRBF")] = err(mrbf(v0, h, reg.pose, y, mask, idx)[0], reg.pose)
         if f.sh is not None:
             fit = fit_identity(f.sh, idx, jnp.asarray(y), jnp.asarray(mask), reg.pose)
             pv = np.asarray(fit.vertices, np.float64)
             rows[(label, "prior")] = err(pv, fit.pose)
+            old = mrbf(pv, h, fit.pose, y, mask, idx, OLD)[0]
+            rows[(label, "prior+MRBF (old default)")] = err(old, fit.pose)
             rows[(label, "prior+MRBF")] = err(mrbf(pv, h, fit.pose, y, mask, idx)[0], fit.pose)
-            sv = stereo_mrbf(pv, h, fit.pose, y, mask, idx, float(fit.noise_px))[0]
+            sv = mrbf(pv, h, fit.pose, y, mask, idx, noise=float(fit.noise_px))[0]
             rows[(label, "prior+stereo+MRBF")] = err(sv, fit.pose)
     return rows
 
@@ -395,7 +388,7 @@ def render(table, sets, worst_px, noises, times, sh_rows, n_faces):
         lines += ["| --- | --- | " + " | ".join("---" for _ in YAWS) + " |"]
         base = {y: np.mean(table[(set_name, "makehuman", "rigid", y)]) for y in YAWS}
         for label in heads:
-            for method in ("rigid", "MRBF", "prior", "prior+MRBF", "prior+stereo+MRBF"):
+            for method in METHODS:
                 cells = []
                 for y in YAWS:
                     e = np.mean(table[(set_name, label, method, y)])

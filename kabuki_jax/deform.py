@@ -67,7 +67,16 @@ class DeformationSettings(eqx.Module):
     ----------
     kernel
         A kernel name from ``kabuki_jax.rbf.KERNELS``, a kernel Module (its parameters are
-        arrays, so they can be tuned by autodiff) or a function ``fn(r, radius)``.
+        arrays, so they can be tuned by autodiff) or a function ``fn(r, radius)``. Default
+        ``"wendland_c2"``: compactly supported, so each level's correction decays to zero
+        within its radius instead of a Gaussian's tail carrying it across the head. What the
+        RBF interpolates is mostly model mismatch at the points (where a landmark sits on the
+        generic head against where the drawing's convention puts it), and spreading it
+        locally keeps the shape between the points (measured in
+        ``benchmarks/RESULTS_fidelity.md``: after the ICT identity prior on Surrey faces the
+        Gaussian raised the 3D error by 5–12 %, the Wendland kernel with the floor below
+        leaves it within 1 % of the prior's; on the Sharaku print's held-out points 0.59× →
+        0.52× the rigid error).
     shrink
         The factor ``a`` in (0, 1) by which every radius shrinks from one level to the next.
     tol
@@ -82,8 +91,10 @@ class DeformationSettings(eqx.Module):
         The smallest λ of a level relative to s_max², in [0, 1). A face has a few dozen
         constraints spread over a head: with wide kernels GCV on exact data picks a
         near-interpolating λ (≈ 1e-12 s_max² in float64), which overshoots between the points.
-        1e-4 keeps the coarse levels smooth in both float32 and float64 and leaves exactness
-        to the narrow levels (measured: 30–40% lower image error over the face in float64).
+        The floor keeps the coarse levels smooth and leaves exactness to the narrow levels,
+        whose near-diagonal designs still shrink the residual by ~λ per level. Default 1e-2
+        (was 1e-4: with the Wendland kernel 1e-2 gave 1–3 % lower 3D error on cross-model
+        faces, and the given points are still met to ~1e-9 px in float64; see the benchmark).
     symmetric
         Mirror the displacement of given points onto hidden partners and keep plane points
         on x = 0 (the paper's figure 8).
@@ -96,6 +107,7 @@ class DeformationSettings(eqx.Module):
         (default): stereo when the identity prior ran, constant depth otherwise.
 
     The numbers are arrays: a new ``shrink``, ``tol``, λ or floor reuses the compiled fit.
+    ``DeformationSettings(kernel="gaussian", lambda_floor=1e-4)`` is the previous default.
     """
 
     kernel: AbstractKernel
@@ -109,12 +121,12 @@ class DeformationSettings(eqx.Module):
 
     def __init__(
         self,
-        kernel: AbstractKernel | str | Callable = "gaussian",
+        kernel: AbstractKernel | str | Callable = "wendland_c2",
         shrink: float = 0.6,
         tol: float | None = None,
         max_levels: int = 16,
         ridge: str | float = "gcv",
-        lambda_floor: float = 1e-4,
+        lambda_floor: float = 1e-2,
         symmetric: bool = True,
         stereo: bool | None = None,
     ):

@@ -13,7 +13,7 @@ from kabuki_jax.deform import (
     deform_arrays,
     unproject_at_depth,
 )
-from kabuki_jax.face import load_head
+from kabuki_jax.face import IBUG68_TO_MPEG4, load_head
 from kabuki_jax.rbf import fit_multilevel
 
 NAMES = ("2.1", "3.12", "3.7", "3.11", "3.8", "8.4", "8.3", "9.3", "4.1", "4.2", "10.9", "10.10")
@@ -122,13 +122,14 @@ def test_symmetry_mirrors_hidden_partners(head, problem):
 def test_settings_record_and_label(problem):
     s = DeformationSettings(kernel="cauchy", shrink=0.5, tol=1e-7, max_levels=8, ridge="loocv")
     assert s.score_label == "loocv" and DeformationSettings().score_label == "gcv"
+    assert DeformationSettings().to_json()["kernel"] == {"type": "WendlandC2"}
     assert s.to_json() == {
         "kernel": {"type": "Cauchy"},
         "shrink": 0.5,
         "tol": pytest.approx(1e-7),
         "max_levels": 8,
         "ridge": "loocv",
-        "lambda_floor": pytest.approx(1e-4),
+        "lambda_floor": pytest.approx(1e-2),
         "symmetric": True,
         "stereo": None,
     }
@@ -169,7 +170,10 @@ def test_constraint_count_and_compaction(head, problem, subset):
     # The reference: the multilevel RBF through exactly the used constraints, unpadded.
     used = np.asarray(full.constraint_mask)
     ref = fit_multilevel(
-        np.asarray(full.centres)[used], np.asarray(full.targets)[used], lambda_floor=1e-4
+        np.asarray(full.centres)[used],
+        np.asarray(full.targets)[used],
+        kernel="wendland_c2",
+        lambda_floor=1e-2,
     )
     expected = problem["vertices"] + np.asarray(ref(jnp.asarray(problem["vertices"])))
     exact = compacted(count)
@@ -186,3 +190,54 @@ def test_constraint_count_and_compaction(head, problem, subset):
     assert float(jnp.max(padded.error_px)) < 1e-6
     if count > len(vidx):  # too few rows for the constraints: NaN, never a silent drop
         assert not np.isfinite(np.asarray(compacted(count - 1).vertices)).any()
+
+
+# ----------------------------------------------------------------- definition-offset regression
+
+IBUG19 = tuple(IBUG68_TO_MPEG4.values())  # the 19 FDPs of the iBUG crosswalk
+
+
+def test_default_spreads_a_landmark_offset_less_than_the_old_one(head):
+    # Issue 9: what the exact RBF interpolates after a good fit is mostly model mismatch:
+    # the drawing's landmark convention puts a point a few mm from the head's FDP vertex.
+    # Truths: the MakeHuman head under 6 random artist targets, its 19 landmarks taken at
+    # *other* skin vertices 3–6 mm from the head's (the definition offset), seen at yaw 0°
+    # and 40°. The default (Wendland C², λ floor 1e-2) keeps the mean 3D error over the face
+    # below the old default's (Gaussian, floor 1e-4); per case it won 5, tied 4 and lost 1
+    # of these 10 (measured in float32: mean 3.21 against 3.33 mm), so the test is on the mean.
+    v = np.asarray(head.vertices, np.float64)
+    idx = np.array([head.fdp[n] for n in IBUG19])
+    names = sorted(head.shape_targets)
+    face = head.regions["face_part"]
+    truths, ys, poses = [], [], []
+    for seed in range(5):
+        rng = np.random.default_rng(seed)
+        weights = {n: float(rng.uniform(0.3, 1)) for n in rng.choice(names, 6, replace=False)}
+        truth = head.morph(weights).astype(np.float64)
+        offset = []
+        for i in idx:
+            d = np.linalg.norm(v - v[i], axis=1)
+            offset.append(rng.choice(np.flatnonzero((d > 3e-3) & (d < 6e-3) & head.parts["skin"])))
+        for yaw in (0.0, 40.0):
+            pose = Pose.from_yaw_pitch_roll(yaw, 0.0, 0.0, t=(400.0, 400.0), scale=2000.0)
+            truths.append(truth)
+            ys.append(np.asarray(project(pose, truth[np.array(offset)])))
+            poses.append(pose)
+    pose = jax.tree_util.tree_map(lambda *a: jnp.stack([jnp.asarray(x) for x in a]), *poses)
+    mask = jnp.ones((len(ys), len(idx)), bool)
+
+    def error(settings):
+        run = jax.vmap(
+            lambda y, m, p: deform_arrays(
+                jnp.asarray(v), jnp.asarray(idx), y, m, jnp.asarray(head.mirror), p, settings
+            )
+        )
+        d = run(jnp.asarray(np.stack(ys)), mask, pose)
+        assert float(jnp.max(d.error_px)) < 1e-2  # met exactly (float32 rounding at most)
+        moved = np.asarray(d.vertices)
+        dist = [np.linalg.norm(moved[k] - t, axis=1)[face].mean() for k, t in enumerate(truths)]
+        return np.mean(dist)
+
+    old = error(DeformationSettings(kernel="gaussian", lambda_floor=1e-4))
+    new = error(DeformationSettings())
+    assert new < 0.98 * old, (new, old)

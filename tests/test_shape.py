@@ -141,7 +141,28 @@ def test_fit_identity_reports_or_raises_failure(ict_problem):
         fit_identity(sh, idx, y, mask, start, settings, throw=True)
 
 
+def test_student_t_weights_ignore_offset_points(ict, ict_problem):
+    # Three points displaced by 25 px (a landmark defined elsewhere than on the head): the
+    # Student-t reweighting (robust_dof) recovers the shape better than the Gaussian, and
+    # ν = inf is exactly the Gaussian fit.
+    sh, X, idx, y, _, start = ict_problem
+    mask = jnp.ones(len(idx), bool)
+    bad = y.at[jnp.array([3, 20, 40])].add(jnp.array([25.0, -18.0], y.dtype))
+    face = ict.regions["face_part"]
+    gauss = fit_identity(sh, idx, bad, mask, start, IdentitySettings(rounds=6))
+    robust = fit_identity(sh, idx, bad, mask, start, IdentitySettings(rounds=6, robust_dof=3.0))
+    inf = fit_identity(sh, idx, bad, mask, start, IdentitySettings(rounds=6, robust_dof=np.inf))
+    np.testing.assert_array_equal(np.asarray(inf.z), np.asarray(gauss.z))
+    e_gauss = aligned_error(gauss.vertices[face], X[face])
+    e_robust = aligned_error(robust.vertices[face], X[face])
+    assert e_robust < 0.8 * e_gauss, (e_robust, e_gauss)
+    # The offset points keep their offset (they are not fitted); the others fit as before.
+    assert float(jnp.min(robust.errors_px[jnp.array([3, 20, 40])])) > 15.0
+
+
 def test_identity_settings_errors():
+    with pytest.raises(ValueError, match="`robust_dof` should be > 0"):
+        IdentitySettings(robust_dof=0.0)
     with pytest.raises(ValueError, match="`rule` should be one of"):
         IdentitySettings(rule="aic")
     with pytest.raises(ValueError, match="`rounds` should be an int"):

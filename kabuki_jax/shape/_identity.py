@@ -64,6 +64,10 @@ class IdentitySettings(eqx.Module):
     noise_px : () the noise in pixels for ``"fixed"``, and the starting value otherwise.
     fit_pose : () False holds the pose at its starting value (identity only).
     outline_weight : () weight of an outline residual relative to a feature point's.
+    robust_dof : () ν of a Student-t point likelihood (``inf``: Gaussian, the default). A
+        finite ν reweights each point between rounds by ``(ν + 2) / (ν + ‖r_i‖² / s²)``
+        (the EM / IRLS step of the t distribution), so a point whose landmark definition
+        disagrees with the head's stops pulling the identity.
     rounds : outer rounds (outline re-matching and noise re-estimation).
     solver : the least-squares solver of each round.
     max_steps : its step limit.
@@ -75,6 +79,7 @@ class IdentitySettings(eqx.Module):
     noise_px: Float[Array, ""] = eqx.field(default=2.0, converter=jnp.asarray)
     fit_pose: Bool[Array, ""] = eqx.field(default=True, converter=jnp.asarray)
     outline_weight: Float[Array, ""] = eqx.field(default=1.0, converter=jnp.asarray)
+    robust_dof: Float[Array, ""] = eqx.field(default=math.inf, converter=jnp.asarray)
     rounds: int = eqx.field(static=True, default=4)
     # The damped steps solve the normal equations by Cholesky: the prior rows make them
     # positive definite, and on CPU they are 50–80× faster than lineax's default QR at
@@ -94,6 +99,10 @@ class IdentitySettings(eqx.Module):
             raise ValueError(f"`num_modes` should be None or an int >= 0, not {self.num_modes!r}.")
         if self.rule not in _RULES:
             raise ValueError(f"`rule` should be one of {_RULES}, not {self.rule!r}.")
+        if not isinstance(self.robust_dof, jax.core.Tracer) and not bool(
+            jnp.all(self.robust_dof > 0)
+        ):
+            raise ValueError(f"`robust_dof` should be > 0 (inf: Gaussian), not {self.robust_dof}.")
         if not (isinstance(self.rounds, int) and self.rounds >= 1):
             raise ValueError(f"`rounds` should be an int >= 1, not {self.rounds!r}.")
 
@@ -252,7 +261,7 @@ def fit_identity(
     grid = _noise_grid(radius)
     scaled = head.modes * head.std[:, None, None]
 
-    def make_args(x: Array, noise: Array) -> tuple[_Args, Array, Array]:
+    def make_args(x: Array, noise: Array, rw: Array) -> tuple[_Args, Array, Array]:
         o_index, o_mask = jnp.zeros((m,), jnp.int32), outline_mask
         if m:  # re-match the outline to the contour of the current shape and pose
             cur = _to_pose(x, pose, radius, settings.fit_pose)
@@ -263,7 +272,7 @@ def fit_identity(
             base=head.vertices[idx],
             modes=scaled[:, idx],
             y=jnp.concatenate([y, jnp.where(o_mask[:, None], outline, 0.0)]),
-            w=jnp.concatenate([w_pts, o_mask.astype(dtype) * settings.outline_weight]),
+            w=jnp.concatenate([w_pts, o_mask.astype(dtype) * settings.outline_weight]) * rw,
             pose0=pose,
             radius=radius,
             fit_pose=settings.fit_pose,
@@ -272,8 +281,8 @@ def fit_identity(
         return args, o_index, o_mask
 
     def round_(carry, _):
-        x, noise, steps, _result = carry
-        args, _, _ = make_args(x, noise)
+        x, noise, rw, steps, _result = carry
+        args, _, _ = make_args(x, noise, rw)
         sol = optx.least_squares(
             _residuals, settings.solver, x, args, max_steps=settings.max_steps, throw=False
         )
@@ -284,16 +293,23 @@ def fit_identity(
             J = (J * args.w[:, None, None]).reshape(-1, k)
             r0 = ((args.y - _points(x, args)) * args.w[:, None]).reshape(-1) + J @ x[6:]
             noise = choose_noise(J, r0, n_valid, grid, settings.rule)
-        return (x, noise, steps + sol.stats["num_steps"], sol.result), None
+        # Student-t reweighting (IRLS): unit weights when ν is infinite.
+        nu = jnp.asarray(settings.robust_dof, dtype)
+        r2 = jnp.sum((_points(x, args) - args.y) ** 2, axis=1) / noise**2
+        finite = jnp.isfinite(nu)
+        nu_f = jnp.where(finite, nu, 1.0)
+        rw = jnp.where(finite, (nu_f + 2.0) / (nu_f + r2), 1.0)
+        return (x, noise, rw, steps + sol.stats["num_steps"], sol.result), None
 
     init = (
         jnp.zeros(6 + k, dtype),
         jnp.asarray(settings.noise_px, dtype),
+        jnp.ones(n + m, dtype),
         jnp.asarray(0),
         optx.RESULTS.successful,
     )
-    (x, noise, steps, result), _ = jax.lax.scan(round_, init, None, length=settings.rounds)
-    args, o_index, o_mask = make_args(x, noise)
+    (x, noise, rw, steps, result), _ = jax.lax.scan(round_, init, None, length=settings.rounds)
+    args, o_index, o_mask = make_args(x, noise, rw)
     fitted = _to_pose(x, pose, radius, settings.fit_pose)
     q = _points(x, args)
     err = jnp.linalg.norm(q - args.y, axis=1)
