@@ -85,7 +85,11 @@ def _add_fit_options(p: argparse.ArgumentParser) -> None:
     )
     g.add_argument("--rigid", action="store_true", help="registration only, no deformation")
     g.add_argument("--max-levels", type=int, default=16, help="RBF levels (1: single level)")
-    g.add_argument("--kernel", default="gaussian", help="RBF kernel name (default gaussian)")
+    g.add_argument(
+        "--kernel",
+        default=None,
+        help="RBF kernel name (default: DeformationSettings' default, wendland_c2)",
+    )
     g.add_argument("--shrink", type=float, default=0.6, help="radius shrink per level, (0, 1)")
     g.add_argument("--no-symmetry", action="store_true", help="do not mirror hidden points")
     g.add_argument(
@@ -242,7 +246,7 @@ def _fit_kwargs(args: argparse.Namespace) -> dict:
         )
     from .rbf import KERNELS
 
-    if args.kernel.lower() not in KERNELS:
+    if args.kernel is not None and args.kernel.lower() not in KERNELS:
         raise KabukiInputError(
             f"unknown --kernel {quoted(args.kernel)}; choose from {sorted(KERNELS)}"
         )
@@ -268,7 +272,7 @@ def _fit_kwargs(args: argparse.Namespace) -> dict:
     deformation = None
     if not args.rigid:
         deformation = DeformationSettings(
-            kernel=args.kernel.lower(),
+            **({} if args.kernel is None else {"kernel": args.kernel.lower()}),
             shrink=args.shrink,
             max_levels=args.max_levels,
             symmetric=not args.no_symmetry,
