@@ -181,6 +181,8 @@ def test_input_errors_name_the_view(head, truth, views, images):
         kj.fit_views([images[0], small], [views[0], views[0]])
     with pytest.raises(KabukiInputError, match="`stereo` should be"):
         kj.fit_views(None, views, stereo="on")
+    with pytest.raises(KabukiInputError, match="`kumadori` should be a KumadoriInput"):
+        kj.fit_views(None, views, kumadori=(images[0], views[0]))
 
 
 def test_a_failing_view_gives_a_status_not_an_exception(views):
@@ -253,5 +255,3 @@ def test_kumadori_is_painted_over_the_blended_views(views):
     # the strokes are the sheet's red, over the grey of both drawings
     rgb = fit.texture[changed].astype(int)
     assert np.median(rgb[:, 0] - rgb[:, 2]) > 40
-    with pytest.raises(KabukiInputError, match="`kumadori` should be a KumadoriInput"):
-        kj.fit_views(images, views, kumadori=sheet)
