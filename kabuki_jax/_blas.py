@@ -9,8 +9,9 @@ development machine at load 4; benchmarks/RESULTS_batch.md). The matrices are sm
 constraints of one drawing), so one BLAS thread loses nothing, and XLA keeps every core busy
 with its own threads.
 
-Every compiled fit of the pipeline (the batch core, the multi-view joint fit and deformation,
-``register``, ``deform_arrays``, ``fit_identity``) runs under :func:`blas_limited`, which also
+Every compiled fit of the pipeline (the batch core, ``register``, ``deform_arrays``,
+``fit_identity``, the multi-view ``fit_views_shape`` and deformation) runs under
+:func:`blas_limited`, which also
 waits for the result: JAX dispatches asynchronously, so a limit lifted when the call returns
 would be lifted before the SVDs run. The RBF engine's eager entry points (``fit_multilevel``,
 ``fit_ridge``) run with one thread too: even one 1089² SVD was 4-10× faster with one thread

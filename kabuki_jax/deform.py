@@ -33,6 +33,7 @@ import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array, ArrayLike, Bool, Float, Int
 
+from ._blas import blas_limited
 from .camera import Pose, _float_dtype, _real_scalar, project
 from .io import KabukiInputError
 from .rbf import RIDGE_METHODS, AbstractKernel, MultilevelRBF, fit_multilevel, resolve_kernel
@@ -251,6 +252,7 @@ def unproject_at_depth(
     return new_pc @ R
 
 
+@blas_limited
 @eqx.filter_jit
 def deform_arrays(
     vertices: Float[Array, "V 3"],

@@ -398,7 +398,7 @@ def fit_views(
     stereo = StereoSettings() if stereo is None else stereo
     if not symmetric:
         stereo = eqx.tree_at(lambda s: s.plane_weight, stereo, jnp.zeros_like(stereo.plane_weight))
-    shape = blas_limited(fit_views_shape)(
+    shape = fit_views_shape(
         sh,
         jnp.asarray(vidx),
         jnp.asarray(y),

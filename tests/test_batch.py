@@ -261,3 +261,29 @@ def test_the_outline_splits_buckets_only_when_the_prior_fits_it(head, collection
     }
     assert keys[False][0] == keys[False][1] and keys[False][1][2] == 0
     assert keys[True][0][2] == 0 and keys[True][1][2] == 32  # ten points, bucket of 32
+
+
+def test_compiled_fits_run_with_one_blas_thread():
+    """``blas_limited`` (every compiled fit's wrapper) holds BLAS to one thread while the call
+    runs, including its asynchronous result, and restores the count after."""
+    import threadpoolctl
+
+    from kabuki_jax._blas import blas_limited
+
+    def blas_threads():
+        return [
+            i["num_threads"] for i in threadpoolctl.threadpool_info() if i["user_api"] == "blas"
+        ]
+
+    seen = []
+
+    @blas_limited
+    def fit(x):
+        seen.append(blas_threads())
+        return jnp.linalg.svd(x)[1]
+
+    before = blas_threads()
+    out = fit(jnp.eye(3))
+    assert seen[0] and all(n == 1 for n in seen[0])
+    assert blas_threads() == before
+    np.testing.assert_allclose(np.asarray(out), 1.0, rtol=1e-6)

@@ -249,7 +249,8 @@ def test_fit_json_records_the_settings(summary, fit):
     }
     assert settings["registration"]["loss"] == {"type": "Huber", "scale_px": None}
     assert settings["registration"]["camera"] == {"type": "Orthographic"}
-    assert settings["deformation"]["kernel"] == {"type": "Gaussian"}
+    assert settings["deformation"]["kernel"] == {"type": "WendlandC2"}  # the default
+    assert settings["deformation"]["lambda_floor"] == pytest.approx(1e-2)
     assert settings["deformation"]["shrink"] == pytest.approx(0.6)
     assert summary["status"] == "successful" and summary["warnings"] == []
 

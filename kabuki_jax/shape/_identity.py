@@ -45,6 +45,7 @@ import lineax as lx
 import optimistix as optx
 from jaxtyping import Array, ArrayLike, Bool, Float, Int
 
+from .._blas import blas_limited
 from ..camera import Pose, _project_rt, rotvec_to_matrix
 from ._head import ShapeHead
 from ._outline import match_outline
@@ -210,6 +211,7 @@ def _residuals(x: Array, a: _Args):
     return r, x[6:]
 
 
+@blas_limited
 @eqx.filter_jit
 def fit_identity(
     head: ShapeHead,

@@ -49,6 +49,7 @@ import numpy as np
 import optimistix as optx
 from jaxtyping import Array, Bool, Float, Int
 
+from .._blas import blas_limited
 from ..camera import Pose, _project_rt, project, rotvec_to_matrix
 from ..deform import unproject_at_depth
 from ._head import ShapeHead
@@ -232,6 +233,7 @@ def _exact(poses, points, y, mask, steps: int = 3):
     return jnp.where((count > 1)[:, None], multi, out)
 
 
+@blas_limited
 @eqx.filter_jit
 def fit_views_shape(
     head: ShapeHead,
