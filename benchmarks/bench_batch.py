@@ -111,8 +111,9 @@ def _write_collection(directory: Path, n: int, size: int = 1024) -> None:
         write_image(directory / f"d{i:04d}.png", img)
 
 
-def _full_output(n: int):
-    """fit-batch on n drawings with 1024² images vs a warm loop of fit_drawing + export_fit."""
+def _full_output(n: int, workers: tuple[int | None, ...] = (None,)):
+    """fit-batch on n drawings with 1024² images vs a warm loop of fit_drawing + export_fit;
+    fit-batch once per ``workers`` entry (``None``: its default, the usable cores)."""
     import kabuki_jax as kj
     from kabuki_jax.cli import main
     from kabuki_jax.io import read_image, read_points
@@ -141,14 +142,16 @@ def _full_output(n: int):
             kj.export_fit(kj.fit_drawing(image, points), work / "loop" / name)
         loop = time.perf_counter() - t0
 
-        t0 = time.perf_counter()
-        rc = main(
-            ["fit-batch", str(src), "--out", str(work / "batch"), "--quiet", "--chunk", str(n)]
-        )
-        batch = time.perf_counter() - t0
-        assert rc == 0, rc
+        batch = {}
+        for w in workers:
+            argv = ["fit-batch", str(src), "--out", str(work / f"batch-{w}"), "--quiet"]
+            argv += ["--chunk", str(n)] + ([] if w is None else ["--workers", str(w)])
+            t0 = time.perf_counter()
+            rc = main(argv)
+            batch[w] = (time.perf_counter() - t0) / n
+            assert rc == 0, rc
         stages = json.loads((work / "loop" / names[-1] / "fit.json").read_text())["timings_s"]
-        return loop / n, batch / n, stages
+        return loop / n, batch if len(workers) > 1 else batch[workers[0]], stages
     finally:
         shutil.rmtree(work, ignore_errors=True)
 
@@ -195,6 +198,12 @@ def main() -> None:
     only = os.environ.get("KJ_BENCH_SCALING_ONLY")  # e.g. "100,1000": just those rows
     if only:
         print(json.dumps(_scaling(tuple(int(b) for b in only.split(",")), chunk)))
+        return
+    full_only = os.environ.get("KJ_BENCH_FULL_ONLY")  # e.g. "16": the full-output row only,
+    if full_only:  # fit-batch with one worker thread and with its default side by side
+        loop_s, batch_s, stages = _full_output(int(full_only), (1, None))
+        row = {"full_loop_s": loop_s, "full_batch_s": batch_s, "stages": stages}
+        print(json.dumps({**row, "load": os.getloadavg(), "cores": os.cpu_count()}, default=str))
         return
     import jax
 

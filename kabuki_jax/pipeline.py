@@ -482,13 +482,15 @@ def apply_kumadori(
     head = fit.head
     deformation = fit.deformation_settings or DeformationSettings()
     dtype = np.asarray(fit.registration.rms).dtype
+    # The make-up keeps the Gaussian kernel of the paper's map (map_kumadori's default)
+    # whatever the deformation's: the compact Wendland default of the 3D fit folds the sheet
+    # between its few points (doubled strokes, seen in the demo), which a smooth map must not.
     kmap = tex.map_kumadori(
         fit.vertices.astype(dtype),  # the engine runs in the dtype of the fit
         head.fdp,
         kumadori.points,
         region=head.regions["face_part"],
         parameterisation=kumadori.parameterisation,
-        kernel=deformation.kernel,
         shrink=deformation.shrink,
         max_levels=deformation.max_levels,
         tol=deformation.tol,
