@@ -11,11 +11,11 @@ with its own threads.
 
 Every compiled fit of the pipeline (the batch core, ``register``, ``deform_arrays``,
 ``fit_identity``, the multi-view ``fit_views_shape`` and deformation) runs under
-:func:`blas_limited`, which also
-waits for the result: JAX dispatches asynchronously, so a limit lifted when the call returns
-would be lifted before the SVDs run. The RBF engine's eager entry points (``fit_multilevel``,
-``fit_ridge``) run with one thread too: even one 1089² SVD was 4-10× faster with one thread
-than with OpenBLAS's two under load (benchmarks/RESULTS.md).
+:func:`blas_limited`, which also waits for the result: JAX dispatches asynchronously, so a
+limit lifted when the call returns would be lifted before the SVDs run. The RBF engine's
+eager entry points (``fit_multilevel``, ``fit_ridge``) run with one thread too: even one 1089²
+SVD was 4-10× faster with one thread than with OpenBLAS's two under load; on an idle machine
+two threads were 1.5× faster at N = 1089 (benchmarks/RESULTS.md).
 """
 
 from __future__ import annotations

@@ -331,8 +331,12 @@ def fit_collection(
         settings.get("texture", DEFAULT) if texture else None,
     )
     # The geometry runs here; the workers bake the texture.
-    geometry = {**settings, "registration": registration, "deformation": deformation}
-    geometry["texture"] = None
+    geometry = {
+        **settings,
+        "registration": registration,
+        "deformation": deformation,
+        "texture": None,
+    }
     workers = default_workers() if workers is None else workers
     if isinstance(workers, bool) or not isinstance(workers, int) or workers < 1:
         raise KabukiInputError(f"`workers` should be an int ≥ 1, not {workers!r}")
