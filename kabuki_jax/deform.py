@@ -106,6 +106,11 @@ class DeformationSettings(eqx.Module):
         left/right pair mirroring each other and so carrying depth, plane points on x = 0),
         with the point noise of the identity prior when it ran (else 2 px). ``None``
         (default): stereo when the identity prior ran, constant depth otherwise.
+    skip_rejected
+        Drop a level GCV rejects (γ < 1) and interpolate the rest at the first narrower scale
+        whose design is diagonally dominant, instead of fitting every level in between
+        (:func:`kabuki_jax.rbf.fit_multilevel`). Default ``True``; ``False`` runs every level
+        as the paper's step 7 does.
 
     The numbers are arrays: a new ``shrink``, ``tol``, λ or floor reuses the compiled fit.
     ``DeformationSettings(kernel="gaussian", lambda_floor=1e-4)`` is the previous default.
@@ -119,6 +124,7 @@ class DeformationSettings(eqx.Module):
     symmetric: Bool[Array, ""]
     max_levels: int = eqx.field(static=True)
     stereo: bool | None = eqx.field(static=True)
+    skip_rejected: bool = eqx.field(static=True)
 
     def __init__(
         self,
@@ -130,6 +136,7 @@ class DeformationSettings(eqx.Module):
         lambda_floor: float = 1e-2,
         symmetric: bool = True,
         stereo: bool | None = None,
+        skip_rejected: bool = True,
     ):
         from .rbf import KERNELS
 
@@ -184,6 +191,11 @@ class DeformationSettings(eqx.Module):
         if stereo is not None and not isinstance(stereo, bool | np.bool_):
             raise KabukiInputError(f"`stereo` should be True, False or None, not {stereo!r}")
         self.stereo = None if stereo is None else bool(stereo)
+        if not isinstance(skip_rejected, bool | np.bool_):
+            raise KabukiInputError(
+                f"`skip_rejected` should be True or False, not {skip_rejected!r}"
+            )
+        self.skip_rejected = bool(skip_rejected)
 
     @property
     def score_label(self) -> str:
@@ -206,6 +218,7 @@ class DeformationSettings(eqx.Module):
             "lambda_floor": float(self.lambda_floor),
             "symmetric": bool(self.symmetric),
             "stereo": self.stereo,
+            "skip_rejected": self.skip_rejected,
         }
 
 
@@ -401,6 +414,7 @@ def fit_constraints(
         ridge=settings.ridge if isinstance(settings.ridge, str) else settings.ridge.astype(dtype),
         mask=cmask,
         lambda_floor=settings.lambda_floor.astype(dtype),
+        skip_rejected=settings.skip_rejected,
     )
 
 

@@ -132,6 +132,7 @@ def test_settings_record_and_label(problem):
         "lambda_floor": pytest.approx(1e-2),
         "symmetric": True,
         "stereo": None,
+        "skip_rejected": True,
     }
     fixed = DeformationSettings(ridge=1e-6, max_levels=1)
     out = _run(problem, problem["vidx"], problem["xy"], np.ones(len(NAMES), bool), fixed)

@@ -195,6 +195,7 @@ SETTINGS_ERRORS = [
     (lambda: DeformationSettings(ridge=-1.0), r"`ridge` as a fixed λ"),
     (lambda: DeformationSettings(lambda_floor=2.0), r"`lambda_floor` should lie in"),
     (lambda: DeformationSettings(symmetric=1), r"`symmetric` should be True or False"),
+    (lambda: DeformationSettings(skip_rejected=1), r"`skip_rejected` should be True or False"),
     (lambda: RegistrationSettings(loss="huber"), r"`loss` should be L2\(\), Huber"),
     (lambda: RegistrationSettings(camera="ortho"), r"`camera` should be"),
     (lambda: RegistrationSettings(solver="lm"), r"`solver` should be an optimistix"),

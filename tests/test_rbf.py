@@ -150,6 +150,30 @@ def test_lambda_floor_on_noise_free_data(franke289):
 # ----------------------------------------------------------------------------- properties
 
 
+def test_skipping_is_per_problem_under_vmap():
+    # One batch: a smooth warp (rejected levels once the residual is small: it jumps) and a
+    # one-hot field (level 0 rejected with everything left: it runs every level).
+    rng = np.random.default_rng(3)
+    grid = np.stack(np.meshgrid(np.linspace(0, 1, 8), np.linspace(0, 1, 5)), -1).reshape(-1, 2)
+    x = grid + rng.normal(0.0, 0.01, size=(2, 40, 2))
+    smooth = 0.04 * np.sin(3 * x[0]) + 0.01 * x[0]
+    onehot = np.zeros((40, 2))
+    onehot[[5, 17], [0, 1]] = 1.0
+    y = np.stack([smooth, onehot])
+    batched = jax.vmap(lambda a, b: rbf.fit_multilevel(a, b, max_levels=16))(x, y)
+    xq = rng.uniform(size=(50, 2))
+    for b in range(2):
+        single = rbf.fit_multilevel(x[b], y[b])
+        reference = rbf.fit_multilevel(x[b], y[b], skip_rejected=False)
+        assert bool(single.converged) and bool(reference.converged)
+        assert int(batched.n_levels[b]) == single.num_levels
+        one = jax.tree.map(lambda a, b=b: a[b] if eqx.is_array(a) else a, batched)
+        np.testing.assert_allclose(np.asarray(one(xq)), np.asarray(single(xq)), atol=1e-10)
+        if b == 0:
+            assert single.num_levels < reference.num_levels
+        else:
+            np.testing.assert_array_equal(np.asarray(single(xq)), np.asarray(reference(xq)))
+
 def test_multilevel_is_exact_on_franke_and_single_level_is_not(franke289):
     x, y = franke289
     scale = np.max(np.abs(y - y.mean()))
@@ -168,7 +192,7 @@ def test_multilevel_is_exact_on_franke_and_single_level_is_not(franke289):
 
 def test_convergence_by_level(franke289):
     x, y = franke289
-    model = rbf.fit_multilevel(x, y)
+    model = rbf.fit_multilevel(x, y, skip_rejected=False)
     n = model.num_levels
     assert 2 < n < model.radii.shape[0]
     esum = np.asarray(model.residual_sum)[:n]
@@ -182,6 +206,46 @@ def test_convergence_by_level(franke289):
     # level 0 radii follow step 2: half the largest distance to the other points
     D = np.sqrt(((x[:, None] - x[None]) ** 2).sum(-1))
     np.testing.assert_allclose(np.asarray(model.radii)[0], 0.5 * D.max(1), rtol=1e-12)
+
+
+def _row_dominance(x, radii):
+    """max_i Σ_{j≠i} h_ij / h_ii of the Gaussian design, in NumPy."""
+    H = np.exp(-((x[:, None] - x[None]) ** 2).sum(-1) / radii[None, :] ** 2)
+    return np.max((H.sum(1) - np.diag(H)) / np.diag(H))
+
+
+def test_rejected_levels_are_skipped_for_one_stable_interpolation(franke289):
+    x, y = franke289
+    ref = rbf.fit_multilevel(x, y, skip_rejected=False)
+    gamma_ref = np.asarray(ref.gamma)[: ref.num_levels]
+    first_rejected = int(np.argmax(gamma_ref < 1.0))
+    assert first_rejected > 0 and gamma_ref[first_rejected] < 1.0  # the reference has some
+
+    model = rbf.fit_multilevel(x, y)
+    n = model.num_levels
+    assert bool(model.converged) and n == first_rejected + 1 < ref.num_levels
+    # The accepted levels are the reference's, bit for bit in what they fitted.
+    for name in ("radii", "weights", "lam", "gamma", "residual_sum"):
+        np.testing.assert_array_equal(
+            np.asarray(getattr(model, name))[:first_rejected],
+            np.asarray(getattr(ref, name))[:first_rejected],
+        )
+    # The last level sits at the first scale 0.6^s past the rejected one whose design is
+    # diagonally dominant (≤ ½), found here independently in NumPy.
+    r0 = np.asarray(ref.radii)[0]
+    s = first_rejected + 1
+    while _row_dominance(x, r0 * 0.6**s) > 0.5:
+        s += 1
+    np.testing.assert_allclose(np.asarray(model.radii)[n - 1], r0 * 0.6**s, rtol=1e-12)
+    assert float(model.lam[n - 1]) == 0.0 and float(model.gamma[n - 1]) == len(x)
+    # Exact at the data, and as good as the reference between the points.
+    scale = np.max(np.abs(y - y.mean()))
+    assert np.abs(np.asarray(model(x)) - y).max() <= 1e-8 * scale
+    xq = grid(40)
+    truth = franke(xq[:, 0], xq[:, 1])
+    rms = np.linalg.norm(np.asarray(model(xq))[:, 0] - truth) / 40
+    rms_ref = np.linalg.norm(np.asarray(ref(xq))[:, 0] - truth) / 40
+    assert rms <= 1.05 * rms_ref
 
 
 def test_translation_and_scale_invariance(noisy):
@@ -367,6 +431,7 @@ def test_property_exact_at_data_points(pts, vals):
         (dict(mask=np.eye(6, dtype=bool)[0]), "valid point"),
         (dict(radii=np.ones(3)), "radii"),
         (dict(radii=-np.ones(6)), "radii"),
+        (dict(skip_rejected="yes"), "skip_rejected"),
     ],
 )
 def test_fit_errors(kwargs, match):
@@ -594,16 +659,18 @@ def test_evaluate_batch_equals_vmap_and_loop_in_original_order():
     rng = np.random.default_rng(21)
     B, n = 7, 12
     x = rng.uniform(size=(B, n, 2))
-    # problems of different difficulty, so that their level counts differ
+    # problems of different difficulty, so that their level counts differ (every level of
+    # step 7: with rejected levels skipped, all of these take two)
     y = np.stack([np.sin((1 + b) * x[b, :, :1]) for b in range(B)])
     xq = rng.uniform(size=(B, 30, 2))
-    models = jax.vmap(lambda a, c: rbf.fit_multilevel(a, c, max_levels=8))(x, y)
+    fit = lambda a, c: rbf.fit_multilevel(a, c, max_levels=8, skip_rejected=False)
+    models = jax.vmap(fit)(x, y)
     assert len(set(np.asarray(models.n_levels).tolist())) > 1
     by_vmap = jax.vmap(lambda m, q: m(q))(models, xq)
     by_group = rbf.evaluate_batch(models, xq, group_size=3)  # 7 = 3 + 3 + 1 padded
     np.testing.assert_allclose(np.asarray(by_group), np.asarray(by_vmap), rtol=0, atol=1e-12)
     for b in (0, 4, 6):
-        single = rbf.fit_multilevel(x[b], y[b], max_levels=8)(xq[b])
+        single = fit(x[b], y[b])(xq[b])
         np.testing.assert_allclose(np.asarray(by_group[b]), np.asarray(single), atol=1e-7)
     shared = rbf.evaluate_batch(models, xq[0], chunk_size=7)
     np.testing.assert_allclose(
@@ -654,8 +721,9 @@ def _compact_problem(dtype, n=150, m=700, seed=31):
 @pytest.mark.parametrize("dtype, atol", [(np.float32, 2e-5), (np.float64, 1e-12)])
 def test_sparse_compact_evaluation_equals_dense_and_numpy(name, dtype, atol):
     x, y, xq = _compact_problem(dtype)
-    model = rbf.fit_multilevel(x, y, kernel=name)
-    assert model.num_levels >= 4  # narrow levels exist, where the lists are used
+    # every level of step 7, so that narrow levels exist, where the lists are used
+    model = rbf.fit_multilevel(x, y, kernel=name, skip_rejected=False)
+    assert model.num_levels >= 4
     sparse = model(xq, sparse=True)
     dense = model(xq, sparse=False)
     assert sparse.dtype == dense.dtype == dtype

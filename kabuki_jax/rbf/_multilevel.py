@@ -541,9 +541,49 @@ def _masked_design(kernel, xc, radii, mask):
     return jnp.where(pair, H, 0.0) + jnp.where(mask[:, None], 0.0, jnp.eye(n, dtype=xc.dtype))
 
 
+# A level is rejected when GCV gives it less than one effective parameter (γ < 1): λ sits at
+# the top of its range and the level would change the fit by almost nothing.
+_REJECT_GAMMA = 1.0
+# A level whose design is row diagonally dominant to this ratio (Σ_{j≠i} |H_ij| ≤ ½ |H_ii|)
+# interpolates exactly without λ: ‖H⁻¹‖_∞ ≤ 1 / (1 − ½) = 2, so LU is stable and the weights
+# stay within twice the residual.
+_DOMINANCE = 0.5
+# ... and only when what is left at the data is at most this fraction of the data's range
+# (max_i ‖y_i − ȳ‖). The interpolating level and the levels it replaces both end exact at
+# the data, and between the points each adds kernels of about the residual's size, so the two
+# differ by about that much. Where the residual is larger a narrower level can still find
+# structure after a rejected one (a one-hot field: level 0 rejected, level 1 γ = 66 of 68;
+# a face deformation: levels 1–3 rejected, level 4 γ = 35 of 36), so there every level runs.
+# Measured at the first rejected level: Franke 2.5e-6–5.4e-6, a smooth 68-point warp 6.6e-6
+# (float64) and 9.7e-3 (float32), the same warp with Wendland C2 1.4e-2, a one-hot field 1.
+_JUMP_RESIDUAL = 1e-2
+
+
+def _dominance(kernel, xc, radii, mask):
+    """max_i Σ_{j≠i} |H_ij| / |H_ii| over the valid rows of one level's design (∞ when a
+    diagonal is 0, as for kernels that vanish at r = 0)."""
+    H = _masked_design(kernel, xc, radii, mask)
+    diag = jnp.abs(jnp.diagonal(H))
+    off = jnp.sum(jnp.abs(H), axis=1) - diag
+    ratio = jnp.where(diag > 0, off / jnp.where(diag > 0, diag, 1.0), jnp.inf)
+    return jnp.max(jnp.where(mask, ratio, 0.0))
+
+
 @eqx.filter_jit
 def _fit_core(
-    kernel, x, y, mask, radii0, common, shrink, tol, max_levels, ridge, lambda_floor, solver="auto"
+    kernel,
+    x,
+    y,
+    mask,
+    radii0,
+    common,
+    shrink,
+    tol,
+    max_levels,
+    ridge,
+    lambda_floor,
+    solver="auto",
+    skip_rejected=True,
 ):
     dtype = x.dtype
     n = x.shape[0]
@@ -570,9 +610,22 @@ def _fit_core(
         radii0 = initial_radii(xc, mask, common=common)
     radii0 = jnp.where(mask, jnp.broadcast_to(radii0, (n,)), 1.0)
     k = y.shape[1]
+    zero = jnp.zeros((), dtype)
+    scales = jnp.arange(max_levels)
+    data_range = jnp.max(jnp.linalg.norm(target, axis=1))  # masked rows of `target` are 0
+
+    # Which scales interpolate stably (see `_DOMINANCE`); only a λ chosen from the data
+    # (GCV, global ridge, LOOCV) can reject a level, and only when such a scale is left.
+    jump = skip_rejected and isinstance(ridge, str) and max_levels > 1
+    if jump:
+        radii_s = jax.lax.stop_gradient(radii0)
+        shrink_s = jax.lax.stop_gradient(shrink)
+        dom = jax.lax.map(
+            lambda s: _dominance(kernel, xc, radii_s * shrink_s**s, mask), scales.astype(dtype)
+        )
+        stable = dom <= _DOMINANCE
 
     def skip_level(radii, residual):
-        zero = jnp.zeros((), dtype)
         return jnp.zeros((n, k), dtype), zero, zero, zero, residual
 
     def fit_level(radii, residual):
@@ -588,14 +641,45 @@ def _fit_core(
         )
         return sol.weights, sol.lam, sol.score, sol.gamma, sol.residual
 
-    def step(carry, level_index):
-        residual, done = carry
-        radii = radii0 * shrink**level_index
+    def interpolate(radii, residual):
+        # An exact solve of a diagonally dominant design (masked rows are identity rows with
+        # zero targets, so their weights are 0).
+        H = _masked_design(kernel, xc, radii, mask)
+        w = jnp.linalg.solve(H, residual)
+        return w, residual - H @ w
+
+    def no_interpolation(radii, residual):
+        return jnp.zeros((n, k), dtype), residual
+
+    def step(carry, _):
+        residual, done, scale = carry
+        radii = radii0 * shrink ** scale.astype(dtype)
         # Skip the level's SVD when every problem (of a vmapped batch) has converged; the
         # problems that converged earlier than others get zero weights.
         w, lam, score, gamma, fitted_residual = jax.lax.cond(
             unvmap_all(done), skip_level, fit_level, radii, residual
         )
+        next_scale = scale + 1
+        if jump:
+            later = stable & (scales > scale)
+            small = jnp.max(jnp.linalg.norm(residual, axis=1)) <= _JUMP_RESIDUAL * data_range
+            rejected = ~done & (gamma < _REJECT_GAMMA) & small & jnp.any(later)
+            # A rejected level is dropped, and this slot interpolates the same residual at
+            # the first stable scale instead: the scales in between would be rejected too
+            # (their kernels are still too wide for the noise-like residual), each at the
+            # cost of a factorisation.
+            target_scale = jnp.argmax(later)
+            target_radii = radii0 * shrink ** target_scale.astype(dtype)
+            w_i, res_i = jax.lax.cond(
+                unvmap_any(rejected), interpolate, no_interpolation, target_radii, residual
+            )
+            w = jnp.where(rejected, w_i, w)
+            fitted_residual = jnp.where(rejected, res_i, fitted_residual)
+            radii = jnp.where(rejected, target_radii, radii)
+            n_valid = jnp.sum(mask).astype(dtype)
+            lam, score = (jnp.where(rejected, zero, v) for v in (lam, score))
+            gamma = jnp.where(rejected, n_valid, gamma)
+            next_scale = jnp.where(rejected, target_scale + 1, next_scale)
         w = jnp.where(mask[:, None] & ~done, w, 0.0)
         lam, score, gamma = (jnp.where(done, 0.0, v) for v in (lam, score, gamma))
         # ridge_solve's own Y − HW is the new residual (masked rows are 0 there).
@@ -603,10 +687,10 @@ def _fit_core(
         err = jnp.linalg.norm(new_residual, axis=1)
         esum, emax = jnp.sum(err), jnp.max(err)
         out = (radii, w, lam, score, gamma, esum, emax, ~done)
-        return (new_residual, done | (esum < tol)), out
+        return (new_residual, done | (esum < tol), next_scale), out
 
-    levels = jnp.arange(max_levels, dtype=dtype)
-    (_, done), outs = jax.lax.scan(step, (target, jnp.zeros((), bool)), levels)
+    init = (target, jnp.zeros((), bool), jnp.zeros((), scales.dtype))
+    (_, done, _), outs = jax.lax.scan(step, init, None, length=max_levels)
     radii, w, lam, score, gamma, esum, emax, active = outs
     w = eqx.error_if(w, ~jnp.all(jnp.isfinite(w)), "the RBF fit produced non-finite weights")
     # After convergence the residual is carried unchanged; report it as it stands.
@@ -643,6 +727,7 @@ def fit_multilevel(
     radii: Float[ArrayLike, " n"] | Float[ArrayLike, ""] | str | None = None,
     lambda_floor: Float[ArrayLike, ""] | None = None,
     solver: RidgeSolver = "auto",
+    skip_rejected: bool = True,
 ) -> MultilevelRBF:
     """Fit the paper's multilevel RBF network (§3.2, steps 1–8) to data ``y`` at ``x``.
 
@@ -671,6 +756,18 @@ def fit_multilevel(
         matrix is diagonal to rounding), "svd" (always the dense SVD/eigh: the reference) or
         "cholesky" (a fixed float ``ridge`` only: Cholesky of HᵀH + λI, several times cheaper
         per level, especially batched under ``vmap``).
+    skip_rejected : with λ chosen from the data (``ridge`` a method name), drop a level to
+        which the criterion gives less than one effective parameter (γ < 1: the residual
+        looks like noise at that scale, λ sits at the top of its range and the level would
+        change the fit by almost nothing) once what is left at the data is at most 1 % of
+        the data's range, and interpolate that residual exactly in its slot, at the first
+        narrower scale whose design matrix is row diagonally dominant (Σ_{j≠i} |H_ij| ≤
+        ½ |H_ii|: one LU solve, no λ search). The levels in between, which GCV rejects in
+        turn until its criterion goes flat at narrow kernels, would cost a factorisation
+        each. Levels are stored in the order fitted, each with its own radii, so the
+        interpolating level follows the last accepted one (``lam`` 0, ``score`` 0, ``gamma``
+        the number of valid points). ``False`` runs every level of step 7 as the paper does
+        (the reference; benchmarks/RESULTS.md compares the two).
 
     Returns
     -------
@@ -697,6 +794,8 @@ def fit_multilevel(
     x, y, mask, radii, common = _check_inputs(
         x, y, mask, shrink, tol, max_levels, ridge, radii, solver
     )
+    if not isinstance(skip_rejected, bool):
+        raise ValueError(f"`skip_rejected` should be True or False, got {skip_rejected!r}")
     kernel = resolve_kernel(kernel)
     if not _is_traced(shrink):
         shrink = jnp.asarray(shrink, x.dtype)
@@ -706,7 +805,7 @@ def fit_multilevel(
         ridge = jnp.asarray(ridge, x.dtype)
     args = (kernel, x, y, mask, radii, common, shrink, tol, int(max_levels), ridge, lambda_floor)
     if any(_is_traced(a) for a in jax.tree.leaves((x, y, mask, radii, shrink, tol, ridge))):
-        return _fit_core(*args, solver)
+        return _fit_core(*args, solver, skip_rejected)
     # Called eagerly: run the compiled fit with one BLAS thread and wait for it. Each level's
     # SVD/eigh runs in SciPy's OpenBLAS, whose own threads spin while they wait; on a 2-core
     # machine with other work running, two of them made one 1089 × 1089 SVD 4–10× slower
@@ -714,7 +813,7 @@ def fit_multilevel(
     # 10 s (benchmarks/RESULTS.md). Under a caller's jit or vmap this cannot apply here; wrap
     # the call in ``threadpoolctl.threadpool_limits(1, "blas")`` there.
     with one_blas_thread():
-        return jax.block_until_ready(_fit_core(*args, solver))
+        return jax.block_until_ready(_fit_core(*args, solver, skip_rejected))
 
 
 def fit_ridge(
