@@ -252,16 +252,21 @@ def section_franke(sizes, kernels, big: bool, results: dict) -> str:
             rows.append([n, f"kabuki_jax single ridge level (`fit_ridge`, GCV, {label})", rms,
                          emax, edata, "1", fmt_t(t), fmt_t(t_c)])  # fmt: skip
 
+            every = ", every level (`skip_rejected=False`, the paper's step 7 as written)"
             configs = [
-                ("gaussian", None, "kabuki_jax multilevel, defaults (Gaussian, per-point radii, "
-                 "SVD, GCV, shrink 0.6)"),
-                ("gaussian", "common", "kabuki_jax multilevel, Gaussian, `radii=\"common\"` "
-                 "(eigh, GCV, shrink 0.6)"),
-                ("wendland_c4", None, "kabuki_jax multilevel, Wendland C4 (per-point radii, SVD, "
-                 "GCV, shrink 0.6)"),
+                ("gaussian", None, True, "kabuki_jax multilevel, defaults (Gaussian, per-point "
+                 "radii, SVD, GCV, shrink 0.6)"),
+                ("gaussian", None, False, "kabuki_jax multilevel, Gaussian, per-point radii"
+                 + every),
+                ("gaussian", "common", True, "kabuki_jax multilevel, Gaussian, "
+                 "`radii=\"common\"` (eigh, GCV, shrink 0.6)"),
+                ("gaussian", "common", False, "kabuki_jax multilevel, Gaussian, "
+                 "`radii=\"common\"`" + every),
+                ("wendland_c4", None, True, "kabuki_jax multilevel, Wendland C4 (per-point "
+                 "radii, SVD, GCV, shrink 0.6)"),
             ]  # fmt: skip
-            for kernel, radii, name in configs:
-                if kernel not in kernels:
+            for kernel, radii, skip, name in configs:
+                if kernel not in kernels or (not skip and n > 2000):
                     continue
                 if n > 2000 and radii is None and not big:
                     rows.append([n, name, "not run", "", "", "",
@@ -269,8 +274,8 @@ def section_franke(sizes, kernels, big: bool, results: dict) -> str:
                                  "large-N path); run with `--big`", ""])  # fmt: skip
                     continue
                 fit = eqx.filter_jit(
-                    lambda a, b, kernel=kernel, radii=radii: rbf.fit_multilevel(
-                        a, b, kernel=kernel, radii=radii
+                    lambda a, b, kernel=kernel, radii=radii, skip=skip: rbf.fit_multilevel(
+                        a, b, kernel=kernel, radii=radii, skip_rejected=skip
                     )
                 )
                 compiled, t_c = aot(fit, fx, ff)
@@ -283,7 +288,7 @@ def section_franke(sizes, kernels, big: bool, results: dict) -> str:
                 rows.append([n, name, rms, emax, edata, f"{int(model.n_levels)}{conv}",
                              fmt_t(t), fmt_t(t_c)])  # fmt: skip
                 t_threads = None
-                if kernel == "gaussian" and 1000 < n < 2000:
+                if kernel == "gaussian" and skip and 1000 < n < 2000:
                     # The same compiled fit with OpenBLAS's own thread count, side by side.
                     t_threads, _ = timed(lambda c=compiled, a=(fx, ff): c(*a), runs,
                                          warmup=False)  # fmt: skip
@@ -291,16 +296,16 @@ def section_franke(sizes, kernels, big: bool, results: dict) -> str:
                                  "inside the user's jit)", "same", "", "", "", fmt_t(t_threads),
                                  ""])  # fmt: skip
                 if kernel == "gaussian":
-                    tag = "" if radii is None else "_common"
+                    tag = ("" if radii is None else "_common") + ("" if skip else "_every")
                     results[f"franke_rms_{n}{tag}"] = float(rms)
                     results[f"franke_time_{n}{tag}"] = t
                     results[f"why_franke_time_{n}{tag}"] = why_levels(
                         model, kernel, fx, radii, n, t_threads
                     )
                     results[f"why_franke_rms_{n}{tag}"] = (
-                        "the error between the points is set by the first, wide levels; the "
-                        "later levels get λ at the top of the range (they change almost "
-                        "nothing) until the last, narrow one interpolates"
+                        "the error between the points is set by the first, wide levels; once "
+                        "GCV rejects a level (λ at the top of its range) the rest is "
+                        "interpolated by narrow kernels, which add nothing between the points"
                     )
     header = ["N", "method", "RMS (40×40)", "max (40×40)", "max at data", "levels", "fit time",
               "compile time"]  # fmt: skip
@@ -325,34 +330,47 @@ def section_franke(sizes, kernels, big: bool, results: dict) -> str:
 
 def why_levels(model, kernel, fx, radii, n, t_threads) -> str:
     """Where a Franke fit's time went, measured: how many levels needed a factorisation (a
-    level whose design is diagonal to rounding needs none), what one costs in this run (one
-    BLAS thread), and how many levels changed almost nothing (γ < 2 % of N: λ at the top of
-    the GCV range)."""
+    level whose design is diagonal to rounding needs none, and the interpolating level that
+    replaces rejected ones is one LU solve), what one costs in this run (one BLAS thread), and
+    how many factorised levels changed almost nothing (γ < 2 % of N: λ at the top of the GCV
+    range)."""
     levels = int(model.n_levels)
     kern = rbf.resolve_kernel(kernel)
     xc = fx - model.x_shift
     mask = jnp.ones((n,), bool)
-    diag = [
+    diag = np.array([
         bool(_is_numerically_diagonal(_masked_design(kern, xc, model.radii[lv], mask)))
         for lv in range(levels)
-    ]
+    ])  # fmt: skip
     gamma = np.asarray(model.gamma)[:levels]
-    idle = int(np.sum((gamma < 0.02 * n) & ~np.asarray(diag)))
+    solved = (np.asarray(model.lam)[:levels] == 0) & (gamma == n) & ~diag
+    factorised = ~diag & ~solved
+    idle = int(np.sum((gamma < 0.02 * n) & factorised))
     H0 = _masked_design(kern, xc, model.radii[0], mask)
     if radii is None:
         factor, name = jax.jit(lambda h: jax.lax.linalg.svd(h, full_matrices=False)), "SVD"
     else:
         factor, name = jax.jit(lambda h: jnp.linalg.eigh(h)), "eigh"
+    lu = jax.jit(lambda h: jnp.linalg.solve(h, jnp.ones((n, 1), h.dtype)))
     with one_blas_thread():
         t_f, _ = timed(lambda: factor(H0), 2)
-    n_f = levels - sum(diag)
+        t_lu, _ = timed(lambda: lu(H0), 2)
+    n_f = int(factorised.sum())
     text = (
         f"{levels} levels, {n_f} of them factorised (a dense {name} of {n} × {n}: "
         f"{fmt_t(t_f)} each in this run with one BLAS thread, so ≥ {fmt_t(n_f * t_f)} in "
-        f"factorisations alone); {idle} of those had γ < 2 % of N (λ at the top of the GCV "
-        "range: they change the fit by almost nothing but cost a factorisation each), and "
-        f"{n_f - idle} did the work, so even without them ≥ {fmt_t((n_f - idle) * t_f)}"
+        "factorisations alone)"
     )
+    if solved.any():
+        text += (
+            f", {int(solved.sum())} interpolating level solved by LU ({fmt_t(t_lu)}) in place "
+            "of the levels GCV rejects"
+        )
+    if idle:
+        text += (
+            f"; {idle} factorised level(s) had γ < 2 % of N (λ at the top of the GCV range: "
+            "they change the fit by almost nothing but cost a factorisation each)"
+        )
     if t_threads is not None:
         text += f"; with OpenBLAS's default threads the same compiled fit took {fmt_t(t_threads)}"
     return text
@@ -399,8 +417,9 @@ def section_single(query_sizes, repeats, dtypes, results: dict) -> str:
                 results[f"single_{dtype.__name__}_{m}"] = ratio
                 results[f"why_single_{dtype.__name__}_{m}"] = (
                     f"{levels} levels × {N_POINTS} kernels per query (SciPy: {N_POINTS} + a "
-                    f"linear polynomial); the fit alone is {levels} SVD + GCV levels "
-                    f"({fmt_t(t_fit)})"
+                    f"linear polynomial); the fit alone ({fmt_t(t_fit)}) is "
+                    f"{int(np.sum(np.asarray(model.lam)[:levels] > 0))} SVD + GCV levels and "
+                    f"{int(np.sum(np.asarray(model.lam)[:levels] == 0))} LU-interpolated"
                 )
     header = ["dtype", "query points", "kabuki fit", "kabuki fit + eval", "levels",
               "SciPy TPS fit + eval", f"SciPy Gaussian (ε={SCIPY_GAUSSIAN_EPS:g}) fit + eval",

@@ -107,8 +107,9 @@ class DeformationSettings(eqx.Module):
         with the point noise of the identity prior when it ran (else 2 px). ``None``
         (default): stereo when the identity prior ran, constant depth otherwise.
     skip_rejected
-        Drop a level GCV rejects (γ < 1) and interpolate the rest at the first narrower scale
-        whose design is diagonally dominant, instead of fitting every level in between
+        Once at most 1 % of the displacement is left at the points, drop a level GCV rejects
+        (λ at the top of its range, or γ < 1) and interpolate the rest at the first narrower
+        scale whose design is diagonally dominant, instead of fitting every level in between
         (:func:`kabuki_jax.rbf.fit_multilevel`). Default ``True``; ``False`` runs every level
         as the paper's step 7 does.
 

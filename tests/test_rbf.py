@@ -174,6 +174,7 @@ def test_skipping_is_per_problem_under_vmap():
         else:
             np.testing.assert_array_equal(np.asarray(single(xq)), np.asarray(reference(xq)))
 
+
 def test_multilevel_is_exact_on_franke_and_single_level_is_not(franke289):
     x, y = franke289
     scale = np.max(np.abs(y - y.mean()))

@@ -541,8 +541,10 @@ def _masked_design(kernel, xc, radii, mask):
     return jnp.where(pair, H, 0.0) + jnp.where(mask[:, None], 0.0, jnp.eye(n, dtype=xc.dtype))
 
 
-# A level is rejected when GCV gives it less than one effective parameter (γ < 1): λ sits at
-# the top of its range and the level would change the fit by almost nothing.
+# A level is rejected when the criterion puts λ at the top of its range (it would rather not
+# fit at all at this scale) or gives the level less than one effective parameter (γ < 1).
+# Measured on Franke's function, the rejected levels have γ from 0.3 (N = 289) to 11
+# (N = 1089), all with λ at the top.
 _REJECT_GAMMA = 1.0
 # A level whose design is row diagonally dominant to this ratio (Σ_{j≠i} |H_ij| ≤ ½ |H_ii|)
 # interpolates exactly without λ: ‖H⁻¹‖_∞ ≤ 1 / (1 − ½) = 2, so LU is stable and the weights
@@ -626,7 +628,7 @@ def _fit_core(
         stable = dom <= _DOMINANCE
 
     def skip_level(radii, residual):
-        return jnp.zeros((n, k), dtype), zero, zero, zero, residual
+        return jnp.zeros((n, k), dtype), zero, zero, zero, residual, jnp.zeros((), bool)
 
     def fit_level(radii, residual):
         H = _masked_design(kernel, xc, radii, mask)
@@ -639,7 +641,7 @@ def _fit_core(
             symmetric=common,
             solver=solver,
         )
-        return sol.weights, sol.lam, sol.score, sol.gamma, sol.residual
+        return sol.weights, sol.lam, sol.score, sol.gamma, sol.residual, sol.at_upper
 
     def interpolate(radii, residual):
         # An exact solve of a diagonally dominant design (masked rows are identity rows with
@@ -656,14 +658,15 @@ def _fit_core(
         radii = radii0 * shrink ** scale.astype(dtype)
         # Skip the level's SVD when every problem (of a vmapped batch) has converged; the
         # problems that converged earlier than others get zero weights.
-        w, lam, score, gamma, fitted_residual = jax.lax.cond(
+        w, lam, score, gamma, fitted_residual, at_upper = jax.lax.cond(
             unvmap_all(done), skip_level, fit_level, radii, residual
         )
         next_scale = scale + 1
         if jump:
             later = stable & (scales > scale)
             small = jnp.max(jnp.linalg.norm(residual, axis=1)) <= _JUMP_RESIDUAL * data_range
-            rejected = ~done & (gamma < _REJECT_GAMMA) & small & jnp.any(later)
+            no_fit = at_upper | (gamma < _REJECT_GAMMA)
+            rejected = ~done & no_fit & small & jnp.any(later)
             # A rejected level is dropped, and this slot interpolates the same residual at
             # the first stable scale instead: the scales in between would be rejected too
             # (their kernels are still too wide for the noise-like residual), each at the
@@ -756,11 +759,10 @@ def fit_multilevel(
         matrix is diagonal to rounding), "svd" (always the dense SVD/eigh: the reference) or
         "cholesky" (a fixed float ``ridge`` only: Cholesky of HᵀH + λI, several times cheaper
         per level, especially batched under ``vmap``).
-    skip_rejected : with λ chosen from the data (``ridge`` a method name), drop a level to
-        which the criterion gives less than one effective parameter (γ < 1: the residual
-        looks like noise at that scale, λ sits at the top of its range and the level would
-        change the fit by almost nothing) once what is left at the data is at most 1 % of
-        the data's range, and interpolate that residual exactly in its slot, at the first
+    skip_rejected : with λ chosen from the data (``ridge`` a method name), drop a level the
+        criterion rejects (λ at the top of its range, or γ < 1: the residual looks like
+        noise at that scale and the level would change the fit by almost nothing) once what
+        is left at the data is at most 1 % of the data's range, and interpolate that residual exactly in its slot, at the first
         narrower scale whose design matrix is row diagonally dominant (Σ_{j≠i} |H_ij| ≤
         ½ |H_ii|: one LU solve, no λ search). The levels in between, which GCV rejects in
         turn until its criterion goes flat at narrow kernels, would cost a factorisation

@@ -106,6 +106,8 @@ class RidgeSolution(eqx.Module):
     gcv, loocv : both criteria at ``lam``.
     gamma : the effective number of parameters γ = p − tr(P) (Orr eq. 4.10).
     residual : (p, k) Y − HW at the data points.
+    at_upper : whether λ was chosen at the top of its search range (100·s_max²): the criterion
+        would rather not fit at all (always False for a fixed λ).
     """
 
     weights: Float[Array, "m k"]
@@ -115,6 +117,7 @@ class RidgeSolution(eqx.Module):
     loocv: Float[Array, ""]
     gamma: Float[Array, ""]
     residual: Float[Array, "p k"]
+    at_upper: Bool[Array, ""]
 
 
 class _Spectrum(NamedTuple):
@@ -403,7 +406,7 @@ def ridge_solve(
                 "GCV, global ridge and LOOCV search λ on the SVD's spectrum"
             )
         W, hb_diag, lam = _cholesky_fit(H, Y, ridge, rel_floor)
-        return _solution(H, Y, W, hb_diag, lam, valid, n, n_identity, ridge)
+        return _solution(H, Y, W, hb_diag, lam, valid, n, n_identity, ridge, False)
 
     Hs, Ys = jax.lax.stop_gradient(H), jax.lax.stop_gradient(Y)
     U, s, Vt = _factorise(Hs, symmetric, solver)
@@ -436,6 +439,8 @@ def ridge_solve(
         # λ constant, not λ itself. At an interior minimum this changes nothing (∂GCV/∂λ = 0),
         # but at the floor, where noise-free data puts it, λ moves with s_max², and a
         # constant λ gave gradients of the wrong sign.
+        # At the top of the range to rounding of the search (its grid ends there).
+        at_upper = jnp.log(lam) >= log_hi - 1e-3
         top = jnp.argmax(mu)
         s_top = U[:, top] @ H @ Vt[top]  # = s_max, with derivative u₁ᵀ dH v₁
         lam = jax.lax.stop_gradient(lam / s_max2) * s_top * s_top
@@ -443,12 +448,13 @@ def ridge_solve(
         top = jnp.argmax(mu)
         s_top = U[:, top] @ H @ Vt[top]
         lam = jnp.maximum(jnp.asarray(ridge, dtype=dtype), rel_floor * s_top * s_top)
+        at_upper = False
 
     W, hb_diag = _ridge_fit(H, Y, lam, U, s, Vt)
-    return _solution(H, Y, W, hb_diag, lam, valid, n, n_identity, ridge)
+    return _solution(H, Y, W, hb_diag, lam, valid, n, n_identity, ridge, at_upper)
 
 
-def _solution(H, Y, W, hb_diag, lam, valid, n, n_identity, ridge) -> RidgeSolution:
+def _solution(H, Y, W, hb_diag, lam, valid, n, n_identity, ridge, at_upper) -> RidgeSolution:
     """Residual, γ = tr(HB) (less the masked identity rows), GCV and LOOCV at the solved λ."""
     R = Y - H @ W
     gamma = jnp.sum(hb_diag) - n_identity / (1.0 + lam)
@@ -459,7 +465,14 @@ def _solution(H, Y, W, hb_diag, lam, valid, n, n_identity, ridge) -> RidgeSoluti
     loocv = jnp.sum(jnp.where(valid[:, None], e * e, 0.0)) / n
     score = loocv if (isinstance(ridge, str) and ridge == "loocv") else gcv
     return RidgeSolution(
-        weights=W, lam=lam, score=score, gcv=gcv, loocv=loocv, gamma=gamma, residual=R
+        weights=W,
+        lam=lam,
+        score=score,
+        gcv=gcv,
+        loocv=loocv,
+        gamma=gamma,
+        residual=R,
+        at_upper=jnp.asarray(at_upper),
     )
 
 
