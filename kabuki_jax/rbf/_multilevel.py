@@ -762,14 +762,15 @@ def fit_multilevel(
     skip_rejected : with λ chosen from the data (``ridge`` a method name), drop a level the
         criterion rejects (λ at the top of its range, or γ < 1: the residual looks like
         noise at that scale and the level would change the fit by almost nothing) once what
-        is left at the data is at most 1 % of the data's range, and interpolate that residual exactly in its slot, at the first
-        narrower scale whose design matrix is row diagonally dominant (Σ_{j≠i} |H_ij| ≤
-        ½ |H_ii|: one LU solve, no λ search). The levels in between, which GCV rejects in
-        turn until its criterion goes flat at narrow kernels, would cost a factorisation
-        each. Levels are stored in the order fitted, each with its own radii, so the
-        interpolating level follows the last accepted one (``lam`` 0, ``score`` 0, ``gamma``
-        the number of valid points). ``False`` runs every level of step 7 as the paper does
-        (the reference; benchmarks/RESULTS.md compares the two).
+        is left at the data is at most 1 % of the data's range, and interpolate that
+        residual exactly in its slot, at the first narrower scale whose design matrix is row
+        diagonally dominant (Σ_{j≠i} |H_ij| ≤ ½ |H_ii|: one LU solve, no λ search). The
+        levels in between, which GCV rejects in turn until its criterion goes flat at narrow
+        kernels, would cost a factorisation each. Levels are stored in the order fitted,
+        each with its own radii, so the interpolating level follows the last accepted one
+        (``lam`` 0, ``score`` 0, ``gamma`` the number of valid points). ``False`` runs every
+        level of step 7 as the paper does (the reference; benchmarks/RESULTS.md compares
+        the two).
 
     Returns
     -------
