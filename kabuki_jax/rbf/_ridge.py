@@ -50,6 +50,7 @@ _SVD_SMALL = jax.lax.linalg.SvdAlgorithm.QR
 _SVD_LARGE = jax.lax.linalg.SvdAlgorithm.DEFAULT
 _SVD_SMALL_MAX = 160
 _POWER_STEPS = 32  # power iterations for s_max² in the Cholesky solve
+_UNROLL_DIMS = 8  # squared distances sum up to this many input dimensions one by one
 
 
 def lambda_floor_rel(dtype) -> float:
@@ -71,8 +72,20 @@ def squared_distances(
     so this costs no more, and a point that coincides with a centre gets an exact 0 (the
     matmul form leaves ~eps·|a|² there, which spoils exactness at the data points).
     """
-    diff = a[:, None, :] - b[None, :, :]
-    return jnp.sum(diff * diff, axis=-1)
+    a, b = jnp.asarray(a), jnp.asarray(b)
+    d = a.shape[-1]
+    if d == 0 or d > _UNROLL_DIMS:
+        diff = a[:, None, :] - b[None, :, :]
+        return jnp.sum(diff * diff, axis=-1)
+    # A few input dimensions are summed one by one: XLA's CPU reduction over a trailing axis
+    # of 2 or 3 elements is not vectorised, and it made 5,000 × 68 distances in 2-D take
+    # 3.3 ms, against 0.17 ms for this form (a jitted exp of the same size: 0.3 ms), most of
+    # the evaluation of a 68-point model. Same sums, in the same order.
+    out = None
+    for k in range(d):
+        diff = a[:, None, k] - b[None, :, k]
+        out = diff * diff if out is None else out + diff * diff
+    return out
 
 
 def pairwise_distances(

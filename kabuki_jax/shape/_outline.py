@@ -15,6 +15,7 @@ import jax.numpy as jnp
 from jaxtyping import Array, Bool, Float, Int
 
 from ..camera import Pose, project
+from ..rbf import squared_distances
 from ._head import ShapeHead, vertex_normals
 
 __all__ = ["OutlineMatch", "contour_vertices", "match_outline"]
@@ -81,7 +82,7 @@ def match_outline(
     on = contour_vertices(vertices, head, pose, cos_max)
     q = project(pose, vertices[head.contour])  # (C, 2)
     o = jnp.where(mask[:, None], outline, 0.0)
-    d2 = jnp.sum((o[:, None, :] - q[None, :, :]) ** 2, axis=-1)  # (m, C)
+    d2 = squared_distances(o, q)  # (m, C)
     d2 = jnp.where(on[None, :], d2, jnp.inf)
     best = jnp.argmin(d2, axis=1)
     found = mask & jnp.any(on)
