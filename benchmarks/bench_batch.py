@@ -214,6 +214,10 @@ def main() -> None:
     print(f"  marginal {1e3 * marginal:.2f} ms/drawing", flush=True)
     eos_s, eos_n = _eos_times(20 if quick else 100, 1 if quick else 3)
     print(f"  eos fit_shape_and_pose {1e3 * eos_s:.2f} ms/drawing ({eos_n} points)", flush=True)
+    if os.environ.get("KJ_BENCH_GEOMETRY_ONLY"):  # the geometry row and eos's, side by side
+        row = {"marginal_ms": 1e3 * marginal, "eos_ms": 1e3 * eos_s, "geometry_s": times}
+        print(json.dumps({**row, "load": os.getloadavg(), "cores": os.cpu_count()}, default=str))
+        return
     n_full = 4 if quick else 16
     loop_s, batch_s, stages = _full_output(n_full)
     print(f"full output: loop {loop_s:.2f} s/drawing, fit-batch {batch_s:.2f} s/drawing")
