@@ -137,10 +137,10 @@ def test_pose_against_the_view_hint_warns_and_is_recorded(head):
     (text,) = fit.warnings
     summary = json.loads(json.dumps(kj.export.fit_summary(fit)))
     assert summary["warnings"] == [text]
-    # The batch records it without warning.
+    # The batch records it without warning (chunk=1: the program fit_drawing just compiled).
     with warnings.catch_warnings():
         warnings.simplefilter("error")
-        (item,) = kj.fit_drawings(None, [profile_called_front], texture=None, dtype=F32, chunk=4)
+        (item,) = kj.fit_drawings(None, [profile_called_front], texture=None, dtype=F32, chunk=1)
     assert item.fit.warnings == (text,)
 
 
@@ -221,10 +221,14 @@ SHARDED = textwrap.dedent(
 )
 
 
-def test_sharded_over_two_host_devices(collection, batch_items):
+def test_sharded_over_two_host_devices(head, collection, batch_items):
     # The float32 chunk of four, split over two (host) devices: each holds, and so computes,
-    # half of the chunk, and the results are those of one device to float32 rounding.
-    good = [0, 2, 4]
+    # half of the chunk, and the results are those of one device to float32 rounding. The
+    # two good drawings of one shape bucket (64 points, 64 constraints): one compilation in
+    # the fresh process (the third good drawing, another bucket, would add a second).
+    good = [0, 4]
+    keys = {batch._prepare(0, None, collection[i], head, None, False).key for i in good}
+    assert keys == {(64, 64, 0)}
     points = [[list(p.names), p.xy.tolist(), p.view] for p in (collection[i] for i in good)]
     env = dict(os.environ, XLA_FLAGS="--xla_force_host_platform_device_count=2")
     env.pop("JAX_ENABLE_X64", None)
@@ -234,9 +238,9 @@ def test_sharded_over_two_host_devices(collection, batch_items):
     )
     assert proc.returncode == 0, proc.stderr[-3000:]
     out = json.loads(proc.stdout.strip().splitlines()[-1])
-    assert out["status"] == ["successful"] * 3
-    # One chunk per shape bucket, each split two and two over the devices.
-    assert out["shards"] and all(sh == [2, 2] for sh in out["shards"])
+    assert out["status"] == ["successful"] * len(good)
+    # One chunk (one shape bucket), split two and two over the devices.
+    assert out["shards"] == [[2, 2]]
     # Split over devices, each device's rows run vmapped together (one row of each device
     # per step), not one at a time as on one CPU device, so float32 rounds differently and
     # the solver may stop a step apart within its sqrt(eps) tolerance: 1.9e-3 px seen in the

@@ -13,7 +13,8 @@ _KEY = re.compile(r"^([A-Za-z0-9_]+) = ([-+0-9.eE]+|True|False)\b", re.M)
 
 
 def run_notebook(name: str, tmp_path) -> dict[str, float | bool]:
-    env = dict(os.environ, MPLBACKEND="Agg", KABUKI_FIG_DIR=str(tmp_path))
+    # KABUKI_BATCH_N: notebook 04's collection at the size its check needs (≥ 100), not 240.
+    env = dict(os.environ, MPLBACKEND="Agg", KABUKI_FIG_DIR=str(tmp_path), KABUKI_BATCH_N="100")
     env.pop("JAX_ENABLE_X64", None)  # notebooks run as a user would: float32 by default
     proc = subprocess.run(
         [sys.executable, str(NOTEBOOKS / name)],
