@@ -141,15 +141,13 @@ def test_a_detector_pts_file_fits_with_all_its_points(head, truth, tmp_path):
 
 def test_a_failed_prior_keeps_the_rigid_head_and_says_so(head, fits):
     points, _ = fits
-    (item,) = kj.fit_drawings(
-        None, [points], texture=None, deformation=None, identity=IdentitySettings(max_steps=1)
-    )
+    failing = dict(texture=None, deformation=None, identity=IdentitySettings(max_steps=1))
+    # chunk=1: the batch runs the program that fit_drawing below reuses (one compilation)
+    (item,) = kj.fit_drawings(None, [points], chunk=1, **failing)
     assert item.status == "identity_failed" and "identity-prior" in item.message
     np.testing.assert_array_equal(item.fit.vertices, head.vertices.astype(np.float64))
     with pytest.raises(kj.FitError, match="identity-prior"):
-        kj.fit_drawing(
-            None, points, texture=None, deformation=None, identity=IdentitySettings(max_steps=1)
-        )
+        kj.fit_drawing(None, points, **failing)
 
 
 def test_cli_flags_choose_the_head_and_the_prior():
