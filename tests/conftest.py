@@ -96,45 +96,10 @@ _UNCHECKED = {
 }
 
 
-# Scheduling under ``pytest -n 2`` (``--dist loadgroup --no-loadscope-reorder``, pyproject):
-# the suite is compile-bound, so each module below, whose tests share expensive module-scoped
-# fixtures and compiled programs, runs whole on one worker (``xdist_group``) instead of
-# computing its fixtures and compiling its programs on both; every other test is handed out on
-# its own. The longest work goes first (the notebooks, then these modules, by measured
-# duration), so that no long notebook starts last and leaves the other worker idle.
-_FIRST = (
-    "test_notebooks.py::test_notebook_runs_and_prints_sane_numbers[02_drawing_to_3d.py]",
-    "test_notebooks.py::test_notebook_runs_and_prints_sane_numbers[04_batch.py]",
-    "test_batch.py",
-    "test_fidelity_fit.py",
-    "test_register.py",
-    "test_shape.py",
-    "test_multiview.py",
-    "test_notebooks.py::test_notebook_runs_and_prints_sane_numbers[05_animation.py]",
-    "test_edit_api.py",
-    "test_notebooks.py::test_notebook_runs_and_prints_sane_numbers[01_multilevel_rbf.py]",
-    "test_fit_batch.py",
-    "test_export.py",
-    "test_cli.py",
-    "test_demo.py",
-)
-_GROUPED = {name for name in _FIRST if "::" not in name}
-
-
-def _rank(item) -> int:
-    for key in (f"{item.path.name}::{item.name}", item.path.name):
-        if key in _FIRST:
-            return _FIRST.index(key)
-    return len(_FIRST)
-
-
 def pytest_collection_modifyitems(items):
     for item in items:
         if f"{item.path.name}::{item.originalname}" in _UNCHECKED:
             item.fixturenames.append("unchecked")
-        if item.path.name in _GROUPED:
-            item.add_marker(pytest.mark.xdist_group(item.path.stem))
-    items.sort(key=_rank)  # stable: a module's tests keep their order
 
 
 @pytest.fixture(scope="session")
