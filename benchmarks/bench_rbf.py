@@ -23,8 +23,9 @@ Sections
 7. Large N: κ of each Franke level at its GCV λ and a measured CG run, i.e. whether GCV by
    Hutchinson trace estimation with CG could beat eigh.
 
-§1 times kabuki_jax's compiled fits with one BLAS thread (as an eager ``fit_multilevel``
-runs them) and, at N = 1089, also with OpenBLAS's default threads, side by side.
+§1 times kabuki_jax's compiled fits with the BLAS threads an eager ``fit_multilevel`` uses
+(one thread; OpenBLAS's own from 1,500 points when a core is idle, see ``kabuki_jax._blas``)
+and, at N = 1089, also with OpenBLAS's default threads, side by side.
 """
 
 from __future__ import annotations
@@ -51,7 +52,7 @@ from scipy.interpolate import RBFInterpolator
 from scipy.stats import qmc
 
 from kabuki_jax import rbf
-from kabuki_jax._blas import one_blas_thread
+from kabuki_jax._blas import THREADS_FROM, eager_fit_threads, one_blas_thread
 from kabuki_jax.rbf._multilevel import _masked_design
 from kabuki_jax.rbf._ridge import _is_numerically_diagonal
 
@@ -244,7 +245,7 @@ def section_franke(sizes, kernels, big: bool, results: dict) -> str:
             radii_single = "common" if n > 2000 else None
             fit1 = eqx.filter_jit(lambda a, b, r=radii_single: rbf.fit_ridge(a, b, radii=r))
             compiled, t_c = aot(fit1, fx, ff)
-            with one_blas_thread():  # as an eager `fit_ridge` call runs
+            with eager_fit_threads(n):  # as an eager `fit_ridge` call runs
                 t, model = timed(lambda c=compiled, a=(fx, ff): c(*a), runs, warmup=False)
             ridge_level_time[n] = t
             rms, emax, edata = errors(np.asarray(model(test))[:, 0], np.asarray(model(fx))[:, 0])
@@ -279,7 +280,7 @@ def section_franke(sizes, kernels, big: bool, results: dict) -> str:
                     )
                 )
                 compiled, t_c = aot(fit, fx, ff)
-                with one_blas_thread():  # as an eager `fit_multilevel` call runs
+                with eager_fit_threads(n):  # as an eager `fit_multilevel` call runs
                     t, model = timed(lambda c=compiled, a=(fx, ff): c(*a), runs, warmup=False)
                 rms, emax, edata = errors(
                     np.asarray(model(test))[:, 0], np.asarray(model(fx))[:, 0]
@@ -328,10 +329,16 @@ def section_franke(sizes, kernels, big: bool, results: dict) -> str:
     )
 
 
+def _blas_idle() -> bool:
+    from kabuki_jax._blas import _idle_core
+
+    return _idle_core()
+
+
 def why_levels(model, kernel, fx, radii, n, t_threads) -> str:
     """Where a Franke fit's time went, measured: how many levels needed a factorisation (a
     level whose design is diagonal to rounding needs none, and the interpolating level that
-    replaces rejected ones is one LU solve), what one costs in this run (one BLAS thread), and
+    replaces rejected ones is one LU solve), its cost in this run (eager BLAS threads), and
     how many factorised levels changed almost nothing (γ < 2 % of N: λ at the top of the GCV
     range)."""
     levels = int(model.n_levels)
@@ -352,13 +359,14 @@ def why_levels(model, kernel, fx, radii, n, t_threads) -> str:
     else:
         factor, name = jax.jit(lambda h: jnp.linalg.eigh(h)), "eigh"
     lu = jax.jit(lambda h: jnp.linalg.solve(h, jnp.ones((n, 1), h.dtype)))
-    with one_blas_thread():
+    with eager_fit_threads(n):  # as the fit ran
         t_f, _ = timed(lambda: factor(H0), 2)
         t_lu, _ = timed(lambda: lu(H0), 2)
+    threads = "OpenBLAS's own threads" if n >= THREADS_FROM and _blas_idle() else "one BLAS thread"
     n_f = int(factorised.sum())
     text = (
         f"{levels} levels, {n_f} of them factorised (a dense {name} of {n} × {n}: "
-        f"{fmt_t(t_f)} each in this run with one BLAS thread, so ≥ {fmt_t(n_f * t_f)} in "
+        f"{fmt_t(t_f)} each in this run with {threads}, so ≥ {fmt_t(n_f * t_f)} in "
         "factorisations alone)"
     )
     if solved.any():

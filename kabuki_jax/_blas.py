@@ -13,21 +13,29 @@ Every compiled fit of the pipeline (the batch core, ``register``, ``deform_array
 ``fit_identity``, the multi-view ``fit_views_shape`` and deformation) runs under
 :func:`blas_limited`, which also waits for the result: JAX dispatches asynchronously, so a
 limit lifted when the call returns would be lifted before the SVDs run. The RBF engine's
-eager entry points (``fit_multilevel``, ``fit_ridge``) run with one thread too: even one 1089²
-SVD was 4-10× faster with one thread than with OpenBLAS's two under load; on an idle machine
-two threads were 1.5× faster at N = 1089 (benchmarks/RESULTS.md).
+eager entry points (``fit_multilevel``, ``fit_ridge``) run with one thread too
+(:func:`eager_fit_threads`): even one 1089² SVD was 4-10× faster with one thread than with
+OpenBLAS's two under load. A large problem on a machine with an idle core is the exception:
+there every factorisation runs long enough for OpenBLAS's threads to pay. Measured on the idle
+2-core machine (medians of 4, alternated): at 1089² the SVD took 0.51 s with one thread and
+0.59 s with two, eigh 0.23 s and 0.38 s (no gain); at 1600² the SVD 1.80 s and 1.32 s, eigh
+0.67 s and 0.54 s; at 4225² one eigh 15.8 s and 10.5 s.
 """
 
 from __future__ import annotations
 
 import contextlib
 import functools
+import os
 from collections.abc import Callable, Iterator
 from typing import ParamSpec, TypeVar
 
 import jax
 
-__all__ = ["blas_limited", "one_blas_thread"]
+__all__ = ["blas_limited", "eager_fit_threads", "one_blas_thread"]
+
+# From this many rows an eager fit keeps OpenBLAS's threads when a core is idle (see above).
+THREADS_FROM = 1500
 
 _P = ParamSpec("_P")
 _R = TypeVar("_R")
@@ -48,6 +56,27 @@ def one_blas_thread() -> Iterator[None]:
     """Limit every loaded BLAS library to one thread inside the block, then restore it."""
     with _controller().limit(limits=1, user_api="blas"):
         yield
+
+
+def _idle_core() -> bool:
+    """Whether the 1-minute load average leaves at least one core idle."""
+    try:
+        load = os.getloadavg()[0]
+    except OSError:  # no load average on this platform: assume the machine is busy
+        return False
+    return load <= (os.cpu_count() or 1) - 1
+
+
+@contextlib.contextmanager
+def eager_fit_threads(n: int) -> Iterator[None]:
+    """BLAS threads for an eager fit of ``n`` points: one, unless ``n`` ≥ ``THREADS_FROM`` and
+    a core is idle, where OpenBLAS keeps its own. (Its threads can change the last bits of a
+    factorisation, so a large fit is reproducible to rounding, not bit for bit, across loads.)"""
+    if n >= THREADS_FROM and _idle_core():
+        yield
+    else:
+        with one_blas_thread():
+            yield
 
 
 def blas_limited(fn: Callable[_P, _R]) -> Callable[_P, _R]:

@@ -291,3 +291,24 @@ def test_compiled_fits_run_with_one_blas_thread():
     assert seen[0] and all(n == 1 for n in seen[0])
     assert blas_threads() == before
     np.testing.assert_allclose(np.asarray(out), 1.0, rtol=1e-6)
+
+
+@pytest.mark.parametrize("idle", [False, True])
+def test_eager_fits_keep_blas_threads_only_when_large_and_idle(idle, monkeypatch):
+    import threadpoolctl
+
+    from kabuki_jax import _blas
+
+    def blas_threads():
+        return [
+            i["num_threads"] for i in threadpoolctl.threadpool_info() if i["user_api"] == "blas"
+        ]
+
+    before = blas_threads()
+    monkeypatch.setattr(_blas, "_idle_core", lambda: idle)
+    with _blas.eager_fit_threads(_blas.THREADS_FROM - 1):
+        assert all(n == 1 for n in blas_threads())
+    with _blas.eager_fit_threads(_blas.THREADS_FROM):
+        inside = blas_threads()
+    assert inside == before if idle else all(n == 1 for n in inside)
+    assert blas_threads() == before

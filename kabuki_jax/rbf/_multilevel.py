@@ -18,7 +18,7 @@ import numpy as np
 from equinox.internal import unvmap_all, unvmap_any
 from jaxtyping import Array, ArrayLike, Bool, Float, Int
 
-from .._blas import one_blas_thread
+from .._blas import eager_fit_threads
 from ._kernels import AbstractKernel, resolve_kernel
 from ._ridge import (
     RIDGE_METHODS,
@@ -813,9 +813,10 @@ def fit_multilevel(
     # SVD/eigh runs in SciPy's OpenBLAS, whose own threads spin while they wait; on a 2-core
     # machine with other work running, two of them made one 1089 × 1089 SVD 4–10× slower
     # (5.4–13 s against 1.35 s at load 7) and a Franke N = 1089 fit took 109 s instead of
-    # 10 s (benchmarks/RESULTS.md). Under a caller's jit or vmap this cannot apply here; wrap
-    # the call in ``threadpoolctl.threadpool_limits(1, "blas")`` there.
-    with one_blas_thread():
+    # 10 s (benchmarks/RESULTS.md). From 1,500 points on a machine with an idle core,
+    # OpenBLAS keeps its threads (see `kabuki_jax._blas`). Under a caller's jit or vmap this
+    # cannot apply here; wrap the call in ``threadpoolctl.threadpool_limits(1, "blas")`` there.
+    with eager_fit_threads(x.shape[0]):
         return jax.block_until_ready(_fit_core(*args, solver, skip_rejected))
 
 
