@@ -59,12 +59,13 @@ def one_blas_thread() -> Iterator[None]:
 
 
 def _idle_core() -> bool:
-    """Whether the 1-minute load average leaves at least one core idle."""
+    """Whether a core is idle beside the caller: the 1-minute load average (which counts the
+    calling process itself, about 1 while it computes) is below the core count less ½."""
     try:
         load = os.getloadavg()[0]
     except OSError:  # no load average on this platform: assume the machine is busy
         return False
-    return load <= (os.cpu_count() or 1) - 1
+    return load < (os.cpu_count() or 1) - 0.5
 
 
 @contextlib.contextmanager

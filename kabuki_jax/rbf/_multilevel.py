@@ -4,7 +4,9 @@ y(x) = Σ_l Σ_j w_lj h(‖x − c_j‖; ρ_j a^l): every level has a kernel at 
 radii are the previous level's times the shrink factor a ∈ (0, 1). Level l is a ridge fit (λ by
 GCV) to what the levels before it left at the data points. The first levels are wide and
 smooth and the ridge term keeps them from interpolating; later, narrower levels make local
-corrections until the summed error at the data points falls below ``tol``.
+corrections until the summed error at the data points falls below ``tol``. Once GCV rejects a
+level with little left at the points, the rest is interpolated in one step at the first
+scale whose design is diagonally dominant (``skip_rejected``; see :func:`fit_multilevel`).
 """
 
 from __future__ import annotations
@@ -668,9 +670,9 @@ def _fit_core(
             no_fit = at_upper | (gamma < _REJECT_GAMMA)
             rejected = ~done & no_fit & small & jnp.any(later)
             # A rejected level is dropped, and this slot interpolates the same residual at
-            # the first stable scale instead: the scales in between would be rejected too
-            # (their kernels are still too wide for the noise-like residual), each at the
-            # cost of a factorisation.
+            # the first stable scale instead. With so little left, the scales in between were
+            # rejected in turn (or changed the fit by < 1 %) in every fit measured, each at
+            # the cost of a factorisation.
             target_scale = jnp.argmax(later)
             target_radii = radii0 * shrink ** target_scale.astype(dtype)
             w_i, res_i = jax.lax.cond(
