@@ -338,7 +338,7 @@ def _blas_idle() -> bool:
 def why_levels(model, kernel, fx, radii, n, t_threads) -> str:
     """Where a Franke fit's time went, measured: how many levels needed a factorisation (a
     level whose design is diagonal to rounding needs none, and the interpolating level that
-    replaces rejected ones is one LU solve), its cost in this run (eager BLAS threads), and
+    replaces rejected ones is a Jacobi iteration), its cost in this run (eager BLAS threads), and
     how many factorised levels changed almost nothing (γ < 2 % of N: λ at the top of the GCV
     range)."""
     levels = int(model.n_levels)
@@ -358,10 +358,8 @@ def why_levels(model, kernel, fx, radii, n, t_threads) -> str:
         factor, name = jax.jit(lambda h: jax.lax.linalg.svd(h, full_matrices=False)), "SVD"
     else:
         factor, name = jax.jit(lambda h: jnp.linalg.eigh(h)), "eigh"
-    lu = jax.jit(lambda h: jnp.linalg.solve(h, jnp.ones((n, 1), h.dtype)))
     with eager_fit_threads(n):  # as the fit ran
         t_f, _ = timed(lambda: factor(H0), 2)
-        t_lu, _ = timed(lambda: lu(H0), 2)
     threads = "OpenBLAS's own threads" if n >= THREADS_FROM and _blas_idle() else "one BLAS thread"
     n_f = int(factorised.sum())
     text = (
@@ -371,8 +369,8 @@ def why_levels(model, kernel, fx, radii, n, t_threads) -> str:
     )
     if solved.any():
         text += (
-            f", {int(solved.sum())} interpolating level solved by LU ({fmt_t(t_lu)}) in place "
-            "of the levels GCV rejects"
+            f", {int(solved.sum())} interpolating level (a Jacobi iteration, no "
+            "factorisation) in place of the levels GCV rejects"
         )
     if idle:
         text += (

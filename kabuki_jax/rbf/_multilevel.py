@@ -561,6 +561,7 @@ _DOMINANCE = 0.5
 # Measured at the first rejected level: Franke 2.5e-6–5.4e-6, a smooth 68-point warp 6.6e-6
 # (float64) and 9.7e-3 (float32), the same warp with Wendland C2 1.4e-2, a one-hot field 1.
 _JUMP_RESIDUAL = 1e-2
+_JACOBI_STEPS = 64
 
 
 def _dominance(kernel, xc, radii, mask):
@@ -646,10 +647,15 @@ def _fit_core(
         return sol.weights, sol.lam, sol.score, sol.gamma, sol.residual, sol.at_upper
 
     def interpolate(radii, residual):
-        # An exact solve of a diagonally dominant design (masked rows are identity rows with
-        # zero targets, so their weights are 0).
+        # An exact solve of the diagonally dominant design by Jacobi iteration,
+        # w ← D⁻¹(r − (H − D)w): with ‖D⁻¹(H − D)‖_∞ ≤ ½ the error halves at least every
+        # step, so `_JACOBI_STEPS` reach rounding in float64 (2⁻⁶⁴ < eps/100). n² per step
+        # and a small graph: LU compiled 0.8 s slower into the first call. Masked rows are
+        # identity rows with zero targets, so their weights stay 0.
         H = _masked_design(kernel, xc, radii, mask)
-        w = jnp.linalg.solve(H, residual)
+        d = jnp.diagonal(H)[:, None]
+        off = H - jnp.diag(jnp.diagonal(H))
+        w = jax.lax.fori_loop(0, _JACOBI_STEPS, lambda _, w: (residual - off @ w) / d, residual / d)
         return w, residual - H @ w
 
     def no_interpolation(radii, residual):
@@ -766,13 +772,13 @@ def fit_multilevel(
         noise at that scale and the level would change the fit by almost nothing) once what
         is left at the data is at most 1 % of the data's range, and interpolate that
         residual exactly in its slot, at the first narrower scale whose design matrix is row
-        diagonally dominant (Σ_{j≠i} |H_ij| ≤ ½ |H_ii|: one LU solve, no λ search). The
-        levels in between, which GCV rejects in turn until its criterion goes flat at narrow
-        kernels, would cost a factorisation each. Levels are stored in the order fitted,
-        each with its own radii, so the interpolating level follows the last accepted one
-        (``lam`` 0, ``score`` 0, ``gamma`` the number of valid points). ``False`` runs every
-        level of step 7 as the paper does (the reference; benchmarks/RESULTS.md compares
-        the two).
+        diagonally dominant (Σ_{j≠i} |H_ij| ≤ ½ |H_ii|: a Jacobi iteration, with no
+        factorisation and no λ search). The levels in between, which GCV rejects in turn
+        until its criterion goes flat at narrow kernels, would cost a factorisation each.
+        Levels are stored in the order fitted, each with its own radii, so the interpolating
+        level follows the last accepted one (``lam`` 0, ``score`` 0, ``gamma`` the number of
+        valid points). ``False`` runs every level of step 7 as the paper does (the
+        reference; benchmarks/RESULTS.md compares the two).
 
     Returns
     -------
