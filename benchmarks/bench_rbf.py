@@ -425,7 +425,7 @@ def section_single(query_sizes, repeats, dtypes, results: dict) -> str:
                     f"{levels} levels × {N_POINTS} kernels per query (SciPy: {N_POINTS} + a "
                     f"linear polynomial); the fit alone ({fmt_t(t_fit)}) is "
                     f"{int(np.sum(np.asarray(model.lam)[:levels] > 0))} SVD + GCV levels and "
-                    f"{int(np.sum(np.asarray(model.lam)[:levels] == 0))} LU-interpolated"
+                    f"{int(np.sum(np.asarray(model.lam)[:levels] == 0))} interpolated (Jacobi)"
                 )
     header = ["dtype", "query points", "kabuki fit", "kabuki fit + eval", "levels",
               "SciPy TPS fit + eval", f"SciPy Gaussian (ε={SCIPY_GAUSSIAN_EPS:g}) fit + eval",

@@ -27,6 +27,7 @@ from __future__ import annotations
 import contextlib
 import functools
 import os
+import time
 from collections.abc import Callable, Iterator
 from typing import ParamSpec, TypeVar
 
@@ -58,9 +59,28 @@ def one_blas_thread() -> Iterator[None]:
         yield
 
 
-def _idle_core() -> bool:
-    """Whether a core is idle beside the caller: the 1-minute load average (which counts the
-    calling process itself, about 1 while it computes) is below the core count less ½."""
+def _cpu_times() -> tuple[int, int] | None:
+    """(idle, total) jiffies of all CPUs from /proc/stat, or None where there is none."""
+    try:
+        with open("/proc/stat") as f:
+            fields = [int(v) for v in f.readline().split()[1:]]
+    except (OSError, ValueError):
+        return None
+    return fields[3] + (fields[4] if len(fields) > 4 else 0), sum(fields[:8])
+
+
+def _idle_core(sample_s: float = 0.1) -> bool:
+    """Whether the other processes leave a core idle beside the caller's own: measured over
+    ``sample_s`` from /proc/stat (all but half a core idle while the caller waits), else from
+    the 1-minute load average, which counts the caller itself. (The load average alone was
+    too coarse: a benchmark running by itself on the 2-core machine read 1.3–1.7.)"""
+    first = _cpu_times()
+    if first is not None:
+        time.sleep(sample_s)
+        second = _cpu_times()
+        if second is not None and second[1] > first[1]:
+            idle = (second[0] - first[0]) / (second[1] - first[1])
+            return idle * (os.cpu_count() or 1) >= (os.cpu_count() or 1) - 0.5
     try:
         load = os.getloadavg()[0]
     except OSError:  # no load average on this platform: assume the machine is busy

@@ -312,3 +312,18 @@ def test_eager_fits_keep_blas_threads_only_when_large_and_idle(idle, monkeypatch
         inside = blas_threads()
     assert inside == before if idle else all(n == 1 for n in inside)
     assert blas_threads() == before
+
+
+@pytest.mark.parametrize(("idle_jiffies", "expected"), [(150, True), (100, False)])
+def test_an_idle_core_is_measured_from_proc_stat(idle_jiffies, expected, monkeypatch):
+    from kabuki_jax import _blas
+
+    samples = iter([(0, 0), (idle_jiffies, 200)])  # 200 jiffies of 2 CPUs
+    monkeypatch.setattr(_blas, "_cpu_times", lambda: next(samples))
+    monkeypatch.setattr(_blas.os, "cpu_count", lambda: 2)
+    assert _blas._idle_core(sample_s=0.0) is expected
+    # Without /proc/stat the load average decides; it counts the caller itself (about 1).
+    monkeypatch.setattr(_blas, "_cpu_times", lambda: None)
+    load = 1.0 if expected else 2.0
+    monkeypatch.setattr(_blas.os, "getloadavg", lambda: (load, 0.0, 0.0))
+    assert _blas._idle_core() is expected
