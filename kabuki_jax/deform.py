@@ -111,7 +111,9 @@ class DeformationSettings(eqx.Module):
         (λ at the top of its range, or γ < 1) and interpolate the rest at the first narrower
         scale whose design is diagonally dominant, instead of fitting every level in between
         (:func:`kabuki_jax.rbf.fit_multilevel`). Default ``True``; ``False`` runs every level
-        as the paper's step 7 does.
+        as the paper's step 7 does. On faces this has not fired yet: the residual at a
+        rejected level was above 1 % in every fit measured (benchmarks/RESULTS.md), so the
+        deformation equals the every-level one.
 
     The numbers are arrays: a new ``shrink``, ``tol``, λ or floor reuses the compiled fit.
     ``DeformationSettings(kernel="gaussian", lambda_floor=1e-4)`` is the previous default.

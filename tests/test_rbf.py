@@ -150,6 +150,27 @@ def test_lambda_floor_on_noise_free_data(franke289):
 # ----------------------------------------------------------------------------- properties
 
 
+def test_at_upper_marks_the_levels_gcv_rejects(franke289):
+    # Refit each level of the every-level reference on the residual it saw: the working
+    # levels have λ inside the range, the rejected ones at its top, one of them with γ ≥ 1
+    # (so γ < 1 alone would not catch it).
+    x, y = franke289
+    ref = rbf.fit_multilevel(x, y, skip_rejected=False)
+    xc = x - np.asarray(ref.x_shift)
+    residual = y - np.asarray(ref.y_shift)
+    upper, gamma = [], []
+    for lv in range(7):
+        H = rbf.design_matrix(rbf.resolve_kernel("gaussian"), xc, xc, ref.radii[lv])
+        sol = rbf.ridge_solve(H, residual)
+        upper.append(bool(sol.at_upper))
+        gamma.append(float(sol.gamma))
+        residual = residual - np.asarray(H) @ np.asarray(ref.weights[lv])
+    np.testing.assert_allclose(gamma, np.asarray(ref.gamma)[:7], rtol=1e-6)
+    assert upper == [False] * 4 + [True] * 3
+    assert max(g for g, u in zip(gamma, upper, strict=True) if u) >= 1.0
+    assert not bool(rbf.ridge_solve(H, residual, ridge=1e-3).at_upper)
+
+
 def test_skipping_is_per_problem_under_vmap():
     # One batch: a smooth warp (rejected levels once the residual is small: it jumps) and a
     # one-hot field (level 0 rejected with everything left: it runs every level).
