@@ -31,6 +31,7 @@ and, at N = 1089, also with OpenBLAS's default threads, side by side.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import datetime as dt
 import os
 import pathlib
@@ -52,7 +53,7 @@ from scipy.interpolate import RBFInterpolator
 from scipy.stats import qmc
 
 from kabuki_jax import rbf
-from kabuki_jax._blas import THREADS_FROM, eager_fit_threads, one_blas_thread
+from kabuki_jax._blas import eager_fit_threads, one_blas_thread
 from kabuki_jax.rbf._multilevel import _masked_design
 from kabuki_jax.rbf._ridge import _is_numerically_diagonal
 
@@ -280,7 +281,7 @@ def section_franke(sizes, kernels, big: bool, results: dict) -> str:
                     )
                 )
                 compiled, t_c = aot(fit, fx, ff)
-                with eager_fit_threads(n):  # as an eager `fit_multilevel` call runs
+                with eager_fit_threads(n) as threaded:  # as an eager `fit_multilevel` runs
                     t, model = timed(lambda c=compiled, a=(fx, ff): c(*a), runs, warmup=False)
                 rms, emax, edata = errors(
                     np.asarray(model(test))[:, 0], np.asarray(model(fx))[:, 0]
@@ -301,7 +302,7 @@ def section_franke(sizes, kernels, big: bool, results: dict) -> str:
                     results[f"franke_rms_{n}{tag}"] = float(rms)
                     results[f"franke_time_{n}{tag}"] = t
                     results[f"why_franke_time_{n}{tag}"] = why_levels(
-                        model, kernel, fx, radii, n, t_threads
+                        model, kernel, fx, radii, n, t_threads, threaded
                     )
                     results[f"why_franke_rms_{n}{tag}"] = (
                         "the error between the points is set by the first, wide levels; once "
@@ -329,13 +330,7 @@ def section_franke(sizes, kernels, big: bool, results: dict) -> str:
     )
 
 
-def _blas_idle() -> bool:
-    from kabuki_jax._blas import _idle_core
-
-    return _idle_core()
-
-
-def why_levels(model, kernel, fx, radii, n, t_threads) -> str:
+def why_levels(model, kernel, fx, radii, n, t_threads, threaded) -> str:
     """Where a Franke fit's time went, measured: how many levels needed a factorisation (a
     level whose design is diagonal to rounding needs none, and the interpolating level that
     replaces rejected ones is a Jacobi iteration), its cost in this run (eager BLAS threads), and
@@ -358,9 +353,10 @@ def why_levels(model, kernel, fx, radii, n, t_threads) -> str:
         factor, name = jax.jit(lambda h: jax.lax.linalg.svd(h, full_matrices=False)), "SVD"
     else:
         factor, name = jax.jit(lambda h: jnp.linalg.eigh(h)), "eigh"
-    with eager_fit_threads(n):  # as the fit ran
+    # With the threads the fit itself ran with (``threaded``: OpenBLAS's own).
+    with contextlib.nullcontext() if threaded else one_blas_thread():
         t_f, _ = timed(lambda: factor(H0), 2)
-    threads = "OpenBLAS's own threads" if n >= THREADS_FROM and _blas_idle() else "one BLAS thread"
+    threads = "OpenBLAS's own threads" if threaded else "one BLAS thread"
     n_f = int(factorised.sum())
     text = (
         f"{levels} levels, {n_f} of them factorised (a dense {name} of {n} × {n}: "

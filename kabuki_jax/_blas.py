@@ -74,30 +74,32 @@ def _idle_core(sample_s: float = 0.1) -> bool:
     ``sample_s`` from /proc/stat (all but half a core idle while the caller waits), else from
     the 1-minute load average, which counts the caller itself. (The load average alone was
     too coarse: a benchmark running by itself on the 2-core machine read 1.3–1.7.)"""
+    cores = os.cpu_count() or 1
     first = _cpu_times()
     if first is not None:
         time.sleep(sample_s)
         second = _cpu_times()
         if second is not None and second[1] > first[1]:
             idle = (second[0] - first[0]) / (second[1] - first[1])
-            return idle * (os.cpu_count() or 1) >= (os.cpu_count() or 1) - 0.5
+            return idle * cores >= cores - 0.5
     try:
         load = os.getloadavg()[0]
     except OSError:  # no load average on this platform: assume the machine is busy
         return False
-    return load < (os.cpu_count() or 1) - 0.5
+    return load < cores - 0.5
 
 
 @contextlib.contextmanager
-def eager_fit_threads(n: int) -> Iterator[None]:
+def eager_fit_threads(n: int) -> Iterator[bool]:
     """BLAS threads for an eager fit of ``n`` points: one, unless ``n`` ≥ ``THREADS_FROM`` and
-    a core is idle, where OpenBLAS keeps its own. (Its threads can change the last bits of a
-    factorisation, so a large fit is reproducible to rounding, not bit for bit, across loads.)"""
+    a core is idle, where OpenBLAS keeps its own. Yields whether it kept them. (Its threads
+    can change the last bits of a factorisation, so a large fit is reproducible to rounding,
+    not bit for bit, across loads.)"""
     if n >= THREADS_FROM and _idle_core():
-        yield
+        yield True
     else:
         with one_blas_thread():
-            yield
+            yield False
 
 
 def blas_limited(fn: Callable[_P, _R]) -> Callable[_P, _R]:

@@ -306,10 +306,12 @@ def test_eager_fits_keep_blas_threads_only_when_large_and_idle(idle, monkeypatch
 
     before = blas_threads()
     monkeypatch.setattr(_blas, "_idle_core", lambda: idle)
-    with _blas.eager_fit_threads(_blas.THREADS_FROM - 1):
+    with _blas.eager_fit_threads(_blas.THREADS_FROM - 1) as kept:
         assert all(n == 1 for n in blas_threads())
-    with _blas.eager_fit_threads(_blas.THREADS_FROM):
+    assert kept is False
+    with _blas.eager_fit_threads(_blas.THREADS_FROM) as kept:
         inside = blas_threads()
+    assert kept is idle
     assert inside == before if idle else all(n == 1 for n in inside)
     assert blas_threads() == before
 

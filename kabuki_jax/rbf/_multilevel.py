@@ -549,8 +549,8 @@ def _masked_design(kernel, xc, radii, mask):
 # (N = 1089), all with λ at the top.
 _REJECT_GAMMA = 1.0
 # A level whose design is row diagonally dominant to this ratio (Σ_{j≠i} |H_ij| ≤ ½ |H_ii|)
-# interpolates exactly without λ: ‖H⁻¹‖_∞ ≤ 1 / (1 − ½) = 2, so LU is stable and the weights
-# stay within twice the residual.
+# interpolates exactly without λ: ‖H⁻¹‖_∞ ≤ 1 / (1 − ½) = 2, so the weights stay within twice
+# the residual, and the Jacobi iteration that finds them halves its error every step.
 _DOMINANCE = 0.5
 # ... and only when what is left at the data is at most this fraction of the data's range
 # (max_i ‖y_i − ȳ‖). The interpolating level and the levels it replaces both end exact at
@@ -618,6 +618,7 @@ def _fit_core(
     zero = jnp.zeros((), dtype)
     scales = jnp.arange(max_levels)
     data_range = jnp.max(jnp.linalg.norm(target, axis=1))  # masked rows of `target` are 0
+    n_valid = jnp.sum(mask).astype(dtype)
 
     # Which scales interpolate stably (see `_DOMINANCE`); only a λ chosen from the data
     # (GCV, global ridge, LOOCV) can reject a level, and only when such a scale is left.
@@ -653,8 +654,9 @@ def _fit_core(
         # and a small graph: LU compiled 0.8 s slower into the first call. Masked rows are
         # identity rows with zero targets, so their weights stay 0.
         H = _masked_design(kernel, xc, radii, mask)
-        d = jnp.diagonal(H)[:, None]
-        off = H - jnp.diag(jnp.diagonal(H))
+        d = jnp.diagonal(H)
+        off = H - jnp.diag(d)
+        d = d[:, None]
         w = jax.lax.fori_loop(0, _JACOBI_STEPS, lambda _, w: (residual - off @ w) / d, residual / d)
         return w, residual - H @ w
 
@@ -687,7 +689,6 @@ def _fit_core(
             w = jnp.where(rejected, w_i, w)
             fitted_residual = jnp.where(rejected, res_i, fitted_residual)
             radii = jnp.where(rejected, target_radii, radii)
-            n_valid = jnp.sum(mask).astype(dtype)
             lam, score = (jnp.where(rejected, zero, v) for v in (lam, score))
             gamma = jnp.where(rejected, n_valid, gamma)
             next_scale = jnp.where(rejected, target_scale + 1, next_scale)
