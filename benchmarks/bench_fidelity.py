@@ -300,6 +300,11 @@ def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--faces", type=int, default=6)
     ap.add_argument("--out", type=pathlib.Path, default=ROOT / "benchmarks" / "RESULTS_fidelity.md")
+    ap.add_argument(
+        "--sets",
+        default="surrey,mh-targets,ict-ids",
+        help="comma-separated ground-truth sets to run (default: all three)",
+    )
     args = ap.parse_args(argv)
     jax.config.update("jax_enable_x64", True)
     rng = np.random.default_rng(0)
@@ -311,6 +316,11 @@ def main(argv=None):
         "mh-targets": (mh, mh_target_faces(mh, args.faces, rng), ("makehuman", "ict")),
         "ict-ids": (ict, ict_identity_faces(ict, args.faces, rng), ("makehuman", "ict-40")),
     }
+    wanted = args.sets.split(",")
+    unknown = sorted(set(wanted) - set(sets))
+    if unknown:
+        ap.error(f"unknown set(s) {', '.join(unknown)}; choose from {', '.join(sets)}")
+    sets = {k: v for k, v in sets.items() if k in wanted}
     table = {}
     worst_px = 0.0
     noises = []
@@ -337,7 +347,7 @@ def main(argv=None):
     # Time per drawing (compiled): rigid + MRBF against rigid + prior + MRBF, MakeHuman head.
     # Interleaved repeats and the median, because the machine is shared.
     f = fitters["makehuman"]
-    y, mask = observe(sets["mh-targets"][1][0], mh, 45.0, rng)
+    y, mask = observe(mh_target_faces(mh, 1, np.random.default_rng(1))[0], mh, 45.0, rng)
     v0 = mh.vertices.astype(np.float64)
     runs = {
         "rigid+MRBF": lambda: mrbf(v0, mh, rigid_pose(mh, y, mask, 45), y, mask, f.idx),

@@ -62,6 +62,12 @@ def test_fdp_layout(head):
     assert pos(head, "3.7")[0] > pos(head, "3.5")[0] > pos(head, "3.11")[0] > 0
     assert pos(head, "8.3")[0] > 0.015 and pos(head, "2.4")[0] > 0.015
     assert pos(head, "10.1")[0] > pos(head, "3.7")[0]
+    # The ear: its top near eye level, 5-7.5 cm above the lobe, top, back and lobe apart.
+    assert pos(head, "10.1")[1] > pos(head, "3.5")[1] - 0.008
+    assert 0.05 < pos(head, "10.1")[1] - pos(head, "10.5")[1] < 0.075
+    assert pos(head, "10.3")[2] < min(pos(head, "10.1")[2], pos(head, "10.5")[2])
+    for a, b in (("10.1", "10.3"), ("10.3", "10.5"), ("10.1", "10.5")):
+        assert np.linalg.norm(pos(head, a) - pos(head, b)) > 0.015, (a, b)
     skin = head.vertices[head.parts["skin"]]
     assert pos(head, "9.3")[2] == pytest.approx(skin[:, 2].max(), abs=2e-3)
     height = pos(head, "11.4")[1] - pos(head, "2.1")[1]

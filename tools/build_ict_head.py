@@ -310,6 +310,35 @@ def place_fdps(p, parts, mirror, lm, mh, warp_mh_to_ict):
     return fdp
 
 
+def pinna(p, faces, weld, skin_left, seed):
+    """The left ear's flap (helix, antihelix, lobe) on the ICT mesh, found from its shape.
+
+    The warped MakeHuman ear region (``seed``) lands on the lower back half of the ICT ear
+    (the two heads' ears differ most), so its extremes are not the ear's top and back. The
+    flap is the skin that stands out of the head: within 40 mm of the seed's centre in
+    profile, at least as lateral as the skull's half-width 10-40 mm above the seed less
+    2 mm, and connected (through welded positions) to the most lateral such vertex.
+    """
+    from scipy.sparse import coo_matrix
+    from scipy.sparse.csgraph import connected_components
+
+    y, z = p[:, 1], p[:, 2]
+    centre = p[seed][:, 1:].mean(0)
+    near = skin_left & (np.linalg.norm(p[:, 1:] - centre, axis=1) < 0.04)
+    top = y[seed].max()
+    above = skin_left & (y > top + 0.01) & (y < top + 0.04) & (np.abs(z - centre[1]) < 0.03)
+    candidate = near & (p[:, 0] >= p[above, 0].max() - 0.002)
+    # Components over welded positions (UV seams split a position into several vertices).
+    f = weld[faces]
+    keep = candidate[faces].all(1)
+    n = int(weld.max()) + 1
+    edges = np.concatenate([f[keep][:, [0, 1]], f[keep][:, [1, 2]], f[keep][:, [2, 0]]])
+    graph = coo_matrix((np.ones(len(edges)), (edges[:, 0], edges[:, 1])), shape=(n, n))
+    _, label = connected_components(graph, directed=False)
+    outer = np.flatnonzero(candidate)[np.argmax(p[candidate, 0])]
+    return candidate & (label[weld] == label[weld[outer]])
+
+
 def regions_from_mh(p, parts, mirror, mh, warp):
     """Regions by nearest warped MakeHuman vertex of the same part; symmetric from the left."""
     mh_w = warp(mh.vertices.astype(float))
@@ -387,10 +416,18 @@ def main(argv=None):
     # Rules where the warp is too coarse (the two heads' ears differ most): the ear's top,
     # lobe bottom and back are the extremes of the ear region; the nose tip is the frontmost
     # skin vertex on the plane.
+    # The ear region is the warped one joined with the flap found from the ear's shape.
     skin_left = parts["skin"] & (p[:, 0] > 0)
-    ears = skin_left & regions_from_mh(p, parts, mirror, mh, warp)["ears"]
-    for name, key in (("10.1", p[:, 1]), ("10.5", -p[:, 1]), ("10.3", -p[:, 2])):
+    warped_ears = skin_left & regions_from_mh(p, parts, mirror, mh, warp)["ears"]
+    flap = pinna(p, faces, weld, skin_left, warped_ears)
+    ears = flap | warped_ears
+    for name, key in (("10.1", p[:, 1]), ("10.5", -p[:, 1])):
         fdp_left[name] = int(np.flatnonzero(ears)[np.argmax(key[ears])])
+    # 10.3 (back of the ear): the hindmost ear vertex between the top and the lobe, as for
+    # the MakeHuman head.
+    y_top, y_low = p[fdp_left["10.1"], 1], p[fdp_left["10.5"], 1]
+    back = ears & (p[:, 1] < y_top) & (p[:, 1] > y_low)
+    fdp_left["10.3"] = int(np.flatnonzero(back)[np.argmin(p[back, 2])])
     fdp_left["9.3"] = int(np.flatnonzero(skin_plane)[np.argmax(p[skin_plane, 2])])
     fdp = {}
     for name, info in FDP_TABLE.items():
@@ -413,6 +450,7 @@ def main(argv=None):
     back = Warp(dst, src, smooth=1e-3)
 
     regions = regions_from_mh(p, parts, mirror, mh, warp)
+    regions["ears"] = regions["ears"] | flap | flap[mirror]
     mh_w = warp(mh.vertices.astype(float))
 
     # Dense correspondence MakeHuman → ICT surface; the modes interpolated there.
