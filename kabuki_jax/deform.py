@@ -269,7 +269,6 @@ def unproject_at_depth(
 
 
 @blas_limited
-@eqx.filter_jit
 def deform_arrays(
     vertices: Float[Array, "V 3"],
     vertex_index: Int[Array, " n"],
@@ -305,6 +304,26 @@ def deform_arrays(
         cube). :func:`constraint_count` gives the number a drawing needs; if more are used
         than fit, the deformation is NaN (and a batch reports it as failed).
     """
+    # The noise is traced (an array), so a new value reuses the compiled fit: a Python float
+    # would be a static argument of the jit and recompile it (4 s) for every drawing.
+    noise = None if noise_px is None else jnp.asarray(noise_px)
+    return _deform_arrays(
+        vertices,
+        vertex_index,
+        image_points,
+        mask,
+        mirror,
+        pose,
+        settings,
+        noise_px=noise,
+        constraints=constraints,
+    )
+
+
+@eqx.filter_jit
+def _deform_arrays(
+    vertices, vertex_index, image_points, mask, mirror, pose, settings, *, noise_px, constraints
+):
     settings = DeformationSettings() if settings is None else settings
     dtype = vertices.dtype
     p = vertices[vertex_index]

@@ -242,3 +242,30 @@ def test_default_spreads_a_landmark_offset_less_than_the_old_one(head):
     old = error(DeformationSettings(kernel="gaussian", lambda_floor=1e-4))
     new = error(DeformationSettings())
     assert new < 0.98 * old, (new, old)
+
+
+def test_a_new_noise_value_reuses_the_compiled_deformation(problem, caplog):
+    """The prior's point noise (symmetry-stereo targets) is traced: fitting drawing after
+    drawing, each with its own noise, compiles the deformation once (a Python float used to
+    be a static argument: 4 s of compilation and ~4,000 memory maps per drawing)."""
+    import logging
+
+    n = len(NAMES)
+    args = (
+        jnp.asarray(problem["vertices"]),
+        jnp.asarray(problem["vidx"]),
+        jnp.asarray(problem["xy"]),
+        jnp.ones(n, bool),
+        jnp.asarray(problem["mirror"]),
+        problem["pose"],
+    )
+    first = deform_arrays(*args, noise_px=0.7)
+    with jax.log_compiles(), caplog.at_level(logging.DEBUG):
+        second = deform_arrays(*args, noise_px=2.3)
+        as_array = deform_arrays(*args, noise_px=jnp.asarray(2.3))
+    compiled = [r.getMessage() for r in caplog.records if "deform_arrays" in r.getMessage()]
+    assert compiled == []
+    # The value is used, not frozen at the first one: a larger noise trusts the pairs' depth
+    # less, so the targets differ (and a float and an array of it agree).
+    assert float(jnp.max(jnp.abs(first.targets - second.targets))) > 1e-9
+    np.testing.assert_array_equal(second.targets, as_array.targets)
