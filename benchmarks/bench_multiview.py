@@ -14,8 +14,10 @@ similarity alignment on the 19 points), on the MakeHuman head:
     shows) scored against the demo's true face ``demo.demo_face()``.
 
 Each single view is the ordinary fit (:func:`kabuki_jax.fit_drawing`); the views together are
-:func:`kabuki_jax.fit_views`. With and without the identity prior. Also the time of a
-two-view fit against two single fits (compiled, interleaved medians).
+:func:`kabuki_jax.fit_views`. Without the identity prior, with it, and with it plus the
+profile's drawn outline (the true face's silhouette in the profile, from brow to chin: what a
+printmaker draws as the profile line; the prior fits an outline, issue 9 §3). Also the time of
+a two-view fit against two single fits (compiled, interleaved medians).
 
 Run: ``python benchmarks/bench_multiview.py [--faces 4]``; the section
 ``## Several views of one face`` of ``benchmarks/RESULTS_fidelity.md`` is replaced (it is kept
@@ -37,6 +39,7 @@ import numpy as np
 sys.path.insert(0, str(pathlib.Path(__file__).resolve().parent))
 from bench_fidelity import (
     NAMES19,
+    SCALE,
     ict_identity_faces,
     mh_target_faces,
     observe,
@@ -45,6 +48,7 @@ from bench_fidelity import (
 
 import kabuki_jax as kj
 from kabuki_jax import demo
+from kabuki_jax.camera import Pose, project
 from kabuki_jax.face import load_head
 from kabuki_jax.io import FeaturePoints
 
@@ -54,15 +58,38 @@ NOTES = "Notes (multi-view):"
 VIEWS = {"front": 0.0, "profile": 90.0}
 
 
+PRIORS = ("no", "yes", "yes + profile outline")
+
+
 def points_at(gt, gt_head, yaw, rng):
     y, mask = observe(gt, gt_head, yaw, rng)
     names = tuple(n for n, m in zip(NAMES19, mask, strict=True) if m)
     return FeaturePoints(names, y[mask], view="front" if yaw < 20 else "left")
 
 
+def profile_line(gt, gt_head, yaw, step=8.0):
+    """The true face's silhouette at ``yaw`` as a drawn line: per band of image rows from the
+    brow (4.1) to the chin (2.1), the skin vertex that stands out furthest toward the face."""
+    pose = Pose.from_yaw_pitch_roll(yaw, 0.0, 0.0, t=(400.0, 400.0), scale=SCALE)  # observe's
+    q = np.asarray(project(pose, gt))
+    ends = q[[gt_head.fdp[n] for n in ("4.1", "2.1", "9.3", "10.1")]]
+    facing = np.sign(ends[2, 0] - ends[3, 0])
+    skin = gt_head.parts["skin"]
+    line = []
+    for row in np.arange(ends[0, 1], ends[1, 1], step):
+        band = skin & (q[:, 1] >= row) & (q[:, 1] < row + step)
+        if band.any():
+            line.append(q[band][np.argmax(facing * q[band, 0])])
+    return np.asarray(line)
+
+
+def with_outline(points, outline):
+    return FeaturePoints(points.names, points.xy, view=points.view, outline=outline)
+
+
 def fits(points, prior):
     """3D fits of the single views and of all views together (MakeHuman head)."""
-    identity = kj.IdentitySettings() if prior else None
+    identity = None if prior == "no" else kj.IdentitySettings()
     out = {}
     for name, p in points.items():
         out[name] = kj.fit_drawing(None, p, texture=None, identity=identity).vertices
@@ -84,13 +111,16 @@ def main(argv=None):
         "mh-targets": (mh, mh_target_faces(mh, args.faces, rng)),
         "ict-ids": (ict, ict_identity_faces(ict, args.faces, rng)),
     }
-    table: dict[tuple[str, bool, str], list[float]] = {}
+    table: dict[tuple[str, str, str], list[float]] = {}
     worst_px = []
     t0 = time.perf_counter()
     for set_name, (gt_head, faces) in sets.items():
         for gt in faces:
             points = {v: points_at(gt, gt_head, yaw, rng) for v, yaw in VIEWS.items()}
-            for prior in (False, True):
+            line = profile_line(gt, gt_head, VIEWS["profile"])
+            for prior in PRIORS:
+                if prior == PRIORS[2]:
+                    points = {**points, "profile": with_outline(points["profile"], line)}
                 out, worst = fits(points, prior)
                 worst_px.append(worst)
                 for method, verts in out.items():
@@ -100,12 +130,16 @@ def main(argv=None):
 
     truth = demo.demo_face().astype(np.float64)
     drawings = {v: demo.draw_kabuki(v) for v in VIEWS}
-    for prior in (False, True):
-        out, worst = fits({v: d.points for v, d in drawings.items()}, prior)
+    demo_points = {v: d.points for v, d in drawings.items()}
+    line = profile_line(truth, mh, VIEWS["profile"])
+    for prior in PRIORS:
+        if prior == PRIORS[2]:
+            demo_points = {**demo_points, "profile": with_outline(demo_points["profile"], line)}
+        out, worst = fits(demo_points, prior)
         worst_px.append(worst)
         for method, verts in out.items():
             table[("demo actor", prior, method)] = [score(verts, mh, truth, mh)]
-    table[("demo actor", False, "rigid")] = [score(mh.vertices.astype(np.float64), mh, truth, mh)]
+    table[("demo actor", "no", "rigid")] = [score(mh.vertices.astype(np.float64), mh, truth, mh)]
 
     # Time: one two-view fit against the two single fits it replaces (compiled; interleaved
     # repeats and medians, the machine being shared).
@@ -152,15 +186,15 @@ def render(table, worst_px, times, n_faces):
         "| --- | --- | --- | --- | --- | --- |",
     ]
     for set_name in ("mh-targets", "ict-ids", "demo actor"):
-        for prior in (False, True):
+        for prior in PRIORS:
             row = {m: np.mean(table[(set_name, prior, m)]) for m in ("front", "profile")}
             row["both"] = np.mean(table[(set_name, prior, "front + profile")])
             ratio = row["both"] / min(row["front"], row["profile"])
             lines.append(
-                f"| {set_name} | {'yes' if prior else 'no'} | {row['front']:.2f} mm | "
+                f"| {set_name} | {prior} | {row['front']:.2f} mm | "
                 f"{row['profile']:.2f} mm | {row['both']:.2f} mm | {ratio:.2f}× |"
             )
-    rigid = table[("demo actor", False, "rigid")][0]
+    rigid = table[("demo actor", "no", "rigid")][0]
     t2, tv = times["two fit_drawing"], times["fit_views (2 views)"]
     lines += [
         "",

@@ -199,6 +199,22 @@ def _deform(vertices, vertex_index, displacement, seen, mirror, settings: Deform
     return vertices + moved, moved, rbf, centres, targets, cmask
 
 
+def _outlines(views: Sequence[_View], identity, dtype):
+    """Each view's drawn outline, padded to one bucket size: (V, m, 2) pixels and (V, m) masks,
+    or ``(None, None)``. As for one drawing, only the identity prior fits the outline."""
+    counts = [len(v.points.outline) for v in views]
+    if identity is None or not any(counts):
+        return None, None
+    from .batch import _bucket
+
+    m = _bucket(max(counts))
+    outlines = np.zeros((len(views), m, 2), dtype)
+    mask = np.zeros((len(views), m), bool)
+    for k, (v, c) in enumerate(zip(views, counts, strict=True)):
+        outlines[k, :c], mask[k, :c] = v.points.outline, True
+    return jnp.asarray(outlines), jnp.asarray(mask)
+
+
 def _resolve_identity(identity, head: FaceModel) -> IdentitySettings | None:
     from .batch import resolve_identity
 
@@ -398,6 +414,7 @@ def fit_views(
     stereo = StereoSettings() if stereo is None else stereo
     if not symmetric:
         stereo = eqx.tree_at(lambda s: s.plane_weight, stereo, jnp.zeros_like(stereo.plane_weight))
+    outlines, outline_mask = _outlines(views, identity, dtype)
     shape = fit_views_shape(
         sh,
         jnp.asarray(vidx),
@@ -406,6 +423,8 @@ def fit_views(
         poses0,
         settings,
         stereo,
+        outlines=outlines,
+        outline_mask=outline_mask,
         pairs=pairs,
         throw=False,
     )
@@ -521,16 +540,18 @@ def _face_fit(
     if identity is not None and shape is not None:
         from .shape import IdentityFit
 
+        m0 = len(v0.points.outline) if shape.outline_index.shape[1] else 0
+        # The joint fit came back to the host (NumPy); the IdentityFit holds JAX arrays.
         idfit = IdentityFit(
             pose=v0.pose,
-            z=shape.z,
-            vertices=shape.vertices,
+            z=jnp.asarray(shape.z),
+            vertices=jnp.asarray(shape.vertices),
             errors_px=jnp.zeros(len(v0.names)),
-            outline_errors_px=jnp.zeros(0),
-            outline_index=jnp.zeros(0, jnp.int32),
-            noise_px=shape.noise_px,
+            outline_errors_px=jnp.asarray(shape.outline_errors_px[0, :m0]),
+            outline_index=jnp.asarray(shape.outline_index[0, :m0]),
+            noise_px=jnp.asarray(shape.noise_px),
             result=shape.result,
-            num_steps=shape.num_steps,
+            num_steps=jnp.asarray(shape.num_steps),
         )
     warnings = tuple(f"view {i}: {w}" for i, v in enumerate(vfits) for w in v.warnings)
     return MultiViewFit(

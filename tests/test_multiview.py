@@ -8,6 +8,7 @@ off, as by default, so no fit here can reproduce the truth by construction.
 
 import json
 
+import jax.numpy as jnp
 import numpy as np
 import pytest
 
@@ -255,3 +256,48 @@ def test_kumadori_is_painted_over_the_blended_views(views):
     # the strokes are the sheet's red, over the grey of both drawings
     rgb = fit.texture[changed].astype(int)
     assert np.median(rgb[:, 0] - rgb[:, 2]) > 40
+
+
+def profile_outline(head, truth, pose, step=8.0):
+    """The truth's drawn profile line: per band of image rows from brow to chin, its most
+    forward vertex (the silhouette), as pixels without vertex names."""
+    q = np.asarray(project(pose, truth))
+    ends = np.asarray(project(pose, truth[[head.fdp[n] for n in ("4.1", "2.1", "9.3", "10.1")]]))
+    facing = np.sign(ends[2, 0] - ends[3, 0])
+    skin = head.parts["skin"]
+    line = []
+    for row in np.arange(ends[0, 1], ends[1, 1], step):
+        band = skin & (q[:, 1] >= row) & (q[:, 1] < row + step)
+        line.append(q[band][np.argmax(facing * q[band, 0])])
+    return np.asarray(line)
+
+
+def test_each_views_outline_reaches_the_joint_identity(head, truth, views):
+    """With the identity prior, a view's drawn outline joins the joint fit (as for one
+    drawing); without it the outline is not used."""
+    pose = Pose.from_yaw_pitch_roll(-90.0, 4.0, 0.0, t=(300.0, 400.0), scale=2500.0)
+    line = profile_outline(head, truth, pose)
+    side = FeaturePoints(views[1].names, views[1].xy, view="right", outline=line)
+    prior = kj.shape.IdentitySettings(num_modes=10)
+    fit = kj.fit_views(None, [views[0], side], identity=prior, texture=None)
+    assert fit.ok
+    errs = np.asarray(fit.shape.outline_errors_px)
+    assert errs.shape[0] == 2 and errs.shape[1] >= len(line)  # padded to a bucket
+    assert not errs[0].any()  # the front drew none
+    assert not errs[1, len(line) :].any()
+    assert fit.identity.outline_errors_px.shape == (0,)  # view 0's, as for its FaceFit
+    # The profile's silhouette is closer to the drawn line than the same prior fit without it
+    # (distance across the silhouette, at the joint fit's identity and final profile pose).
+    points_only = kj.fit_views(None, [views[0], views[1]], identity=prior, texture=None)
+    sh = kj.shape.shape_head(head, 10)
+
+    def across(f):
+        v, pose = jnp.asarray(f.shape.vertices), f.views[1].pose
+        m = kj.shape.match_outline(v, sh, pose, jnp.asarray(line), jnp.ones(len(line), bool))
+        gap = np.asarray(project(pose, v[m.vertex_index])) - line
+        return np.median(np.abs(np.sum(np.asarray(m.normal) * gap, axis=1)))
+
+    assert across(fit) < 0.8 * across(points_only)
+    # Without the prior the outline is ignored, as for one drawing.
+    plain_fit = kj.fit_views(None, [views[0], side], texture=None)
+    assert plain_fit.shape.outline_index.shape == (2, 0)

@@ -16,6 +16,7 @@ from kabuki_jax.shape import (
     choose_noise,
     contour_vertices,
     fit_identity,
+    fit_views_shape,
     match_outline,
     mirror_partners,
     shape_head,
@@ -220,14 +221,141 @@ def test_match_outline_finds_the_contour(mh, yaw):
 def test_identity_fit_with_outline(ict, ict_problem):
     sh, X, idx, y, pose, start = ict_problem
     # The jaw line of the true shape, as a drawing would show it (no vertex names).
+    outline = jaw_outline(sh, X, pose)
+    mask = jnp.ones(len(idx), bool)
+    fit = fit_identity(sh, idx, y, mask, start, outline=outline)
+    assert fit.outline_index.shape == (outline.shape[0],)
+    assert float(jnp.median(fit.outline_errors_px)) < 3.0
+
+
+def jaw_outline(sh, X, pose, step=3):
+    """The true shape's jaw line on the occluding contour, as a drawing shows it (pixels)."""
     on = np.asarray(contour_vertices(X, sh, pose))
     cand = np.asarray(sh.contour)[on]
     jaw = cand[(np.asarray(X)[cand, 1] < -0.06) & (np.asarray(X)[cand, 2] > -0.02)]
-    outline = project(pose, X[jaw[::3]])
+    return project(pose, X[jaw[::step]])
+
+
+def test_views_shape_fits_each_views_outline_as_one_view_does(ict_problem):
+    """One view through fit_views_shape is fit_identity's problem, outline rows included:
+    the single-view fit is the independent reference (same estimate, same matches)."""
+    sh, X, idx, y, pose, start = ict_problem
+    outline = jaw_outline(sh, X, pose)
     mask = jnp.ones(len(idx), bool)
-    fit = fit_identity(sh, idx, y, mask, start, outline=outline)
-    assert fit.outline_index.shape == (len(jaw[::3]),)
-    assert float(jnp.median(fit.outline_errors_px)) < 3.0
+    one = fit_identity(sh, idx, y, mask, start, outline=outline)
+    stack = jax.tree.map(lambda a: jnp.asarray(a)[None], start)
+    m = outline.shape[0]
+    # Padded with three masked outline rows, as fit_views pads a view's shorter outline.
+    pad = jnp.concatenate([outline, jnp.full((3, 2), 1e4)])[None]
+    omask = (jnp.arange(m + 3) < m)[None]
+    views = fit_views_shape(sh, idx, y[None], mask[None], stack, outlines=pad, outline_mask=omask)
+    assert views.result == optx.RESULTS.successful
+    np.testing.assert_allclose(views.z, one.z, atol=1e-6)
+    np.testing.assert_allclose(views.pose.rotvec[0], one.pose.rotvec, atol=1e-8)
+    np.testing.assert_allclose(views.pose.t[0], one.pose.t, atol=1e-5)
+    assert float(views.noise_px) == pytest.approx(float(one.noise_px), rel=1e-6)
+    np.testing.assert_array_equal(views.outline_index[0, :m], one.outline_index)
+    np.testing.assert_allclose(views.outline_errors_px[0, :m], one.outline_errors_px, atol=1e-6)
+    assert not np.any(np.asarray(views.outline_errors_px[0, m:]))
+    # The outline moved the fit: without it the estimate differs.
+    bare = fit_views_shape(sh, idx, y[None], mask[None], stack)
+    assert bare.outline_index.shape == (1, 0)
+    assert float(jnp.max(jnp.abs(bare.z - views.z))) > 1e-3
+
+
+def profile_line(ict, sh, X, pose, step=6.0):
+    """The drawn profile: in each band of image rows from the brow to the chin, the contour
+    vertex of the true shape that stands out furthest toward the face (its silhouette)."""
+    cand = np.asarray(sh.contour)[np.asarray(contour_vertices(X, sh, pose))]
+    q = np.asarray(project(pose, X[cand]))
+    ends = np.asarray(
+        project(pose, X[jnp.asarray([ict.fdp[n] for n in ("4.1", "2.1", "9.3", "10.1")])])
+    )
+    facing = np.sign(ends[2, 0] - ends[3, 0])
+    line = []
+    for row in np.arange(ends[0, 1], ends[1, 1], step):
+        band = (q[:, 1] >= row) & (q[:, 1] < row + step)
+        if band.any():
+            line.append(cand[band][np.argmax(facing * q[band, 0])])
+    return np.asarray(line)
+
+
+def line_distance(vertices, sh, pose, outline):
+    """Each outline point's distance across the silhouette of ``vertices`` (to the tangent
+    line at its closest contour vertex)."""
+    m = match_outline(vertices, sh, pose, outline, jnp.ones(outline.shape[0], bool))
+    q = project(pose, vertices[m.vertex_index])
+    return np.abs(np.sum(np.asarray(m.normal) * np.asarray(q - outline), axis=1))
+
+
+@pytest.fixture(scope="module")
+def profile_problem(ict, ict_problem):
+    """The ict_problem face also seen in profile: its visible inner points and profile line."""
+    sh, X, idx, *_ = ict_problem
+    side = Pose.from_yaw_pitch_roll(80.0, 0.0, 0.0, t=(300.0, 300.0), scale=2000.0)
+    line = profile_line(ict, sh, X, side)
+    seen = jnp.asarray(np.asarray(X)[idx, 0] < 0.01)  # the side toward this camera
+    y_side = project(side, X[idx]) + 0.5 * np.random.default_rng(1).standard_normal((len(idx), 2))
+    start_side = Pose.from_yaw_pitch_roll(75.0, 2.0, 0.0, t=(303.0, 298.0), scale=1960.0)
+    return side, line, project(side, X[line]), seen, jnp.asarray(y_side), start_side
+
+
+def test_outline_normals_cross_the_silhouette(ict, ict_problem, profile_problem):
+    sh, X, *_ = ict_problem
+    side, line, outline, *_ = profile_problem
+    assert len(line) > 25
+    m = match_outline(X, sh, side, outline, jnp.ones(len(line), bool))
+    np.testing.assert_array_equal(m.vertex_index, line)  # the truth's own silhouette vertices
+    # Independent reference: the silhouette's tangent from its neighbouring points (finite
+    # differences along the drawn line); the normal is perpendicular to it.
+    o = np.asarray(outline)
+    tangent = o[2:] - o[:-2]
+    tangent /= np.linalg.norm(tangent, axis=1, keepdims=True)
+    cos = np.abs(np.sum(np.asarray(m.normal)[1:-1] * tangent, axis=1))
+    assert np.median(cos) < 0.2
+    np.testing.assert_allclose(np.linalg.norm(m.normal, axis=1), 1.0, atol=1e-9)
+
+
+def test_a_profile_outline_improves_the_identity(ict, ict_problem, profile_problem):
+    """The outline is fitted across the silhouette, not to its vertices: the fitted face's
+    profile meets the drawn line, from one view and as one of two views, and the face stays
+    as close to the truth (a point-to-vertex residual also pulls along the line: it left the
+    line 1.4 px off and made this kind of face 1.5-3x worse)."""
+    sh, X, idx, y, _, start = ict_problem
+    _, line, outline, seen, y_side, start_side = profile_problem
+    face = ict.regions["face_part"]
+    m = len(line)
+
+    def err(v):
+        return aligned_error(np.asarray(v)[face], np.asarray(X)[face])
+
+    one = fit_identity(sh, idx, y_side, seen, start_side, outline=outline)
+    bare = fit_identity(sh, idx, y_side, seen, start_side)
+    assert err(one.vertices) < 1.1 * err(bare.vertices)
+    off = np.median(line_distance(bare.vertices, sh, bare.pose, outline))
+    assert np.median(line_distance(one.vertices, sh, one.pose, outline)) < min(0.5, 0.5 * off)
+    np.testing.assert_allclose(
+        one.outline_errors_px, line_distance(one.vertices, sh, one.pose, outline), atol=1e-6
+    )
+    # Two views, the outline drawn in the profile only.
+    poses = jax.tree.map(
+        lambda a, b: jnp.stack([jnp.asarray(a), jnp.asarray(b)]), start, start_side
+    )
+    ys, masks = jnp.stack([y, y_side]), jnp.stack([jnp.ones(len(idx), bool), seen])
+    outlines = jnp.stack([jnp.zeros((m, 2)), outline])
+    omask = jnp.stack([jnp.zeros(m, bool), jnp.ones(m, bool)])
+    both = fit_views_shape(sh, idx, ys, masks, poses, outlines=outlines, outline_mask=omask)
+    points_only = fit_views_shape(sh, idx, ys, masks, poses)
+    assert both.result == optx.RESULTS.successful
+    assert not np.any(np.asarray(both.outline_errors_px[0]))  # the front drew none
+    assert np.median(both.outline_errors_px[1]) < 0.5  # the fitted rows (joint poses)
+    # Under the final poses (after the bundle adjustment), against the points-only fit.
+    in_side = jax.tree.map(lambda a: a[1], both.pose)
+    bare_side = jax.tree.map(lambda a: a[1], points_only.pose)
+    assert np.median(line_distance(both.vertices, sh, in_side, outline)) < 0.7 * np.median(
+        line_distance(points_only.vertices, sh, bare_side, outline)
+    )
+    assert err(both.vertices) < 1.1 * err(points_only.vertices)
 
 
 # ------------------------------------------------------------------------------- stereo

@@ -21,7 +21,10 @@ jointly over the pose θ (rotation vector, image translation, log scale) and ``z
                + \\sum_j \\frac{(u_j·r_0)^2}{s^2 + S_j^2} + \\frac{\\lVert r_0\\rVert^2
                - \\sum_j (u_j·r_0)^2}{s^2}
 
-    (``N`` = 2 × valid points, ``r`` = rank), minimised over a log grid of ``s``.
+    (``N`` = the data rows: 2 per valid point, 1 per outline point; ``r`` = rank), minimised
+    over a log grid of ``s``. (Until this was mended ``N`` counted points, not rows, which
+    weighed ``log s²`` half and picked ``s`` about 1.5× too large: 0.63–0.84 px for a true
+    0.5 px on in-model ICT faces, 0.41–0.53 px now.)
 ``rule="gcv"``
     generalised cross-validation of the ridge problem (Golub, Heath & Wahba 1979; Orr's
     formulas in ``reference/rbf.md``): ``GCV(λ) = N ‖r₀ − J ẑ_λ‖² / (N − Σ S²/(S²+λ))²``.
@@ -30,8 +33,9 @@ jointly over the pose θ (rotation vector, image translation, log scale) and ``z
 
 The fit alternates (a fixed number of rounds, so it is jit and vmap safe): match the outline
 points to the occluding contour (:func:`match_outline`), solve the MAP problem at the current
-``s``, re-choose ``s``. Outline points enter as point-to-vertex residuals like the feature
-points, with their matched contour vertices.
+``s``, re-choose ``s``. An outline point enters as its distance across the silhouette,
+``n̂ · (P_θ(X_c(z)) − o)`` with ``X_c`` its matched contour vertex and ``n̂`` the silhouette's
+image normal there (:mod:`._outline`): one data row.
 """
 
 from __future__ import annotations
@@ -48,7 +52,7 @@ from jaxtyping import Array, ArrayLike, Bool, Float, Int
 from .._blas import blas_limited
 from ..camera import Pose, _project_rt, rotvec_to_matrix
 from ._head import ShapeHead
-from ._outline import match_outline
+from ._outline import line_projector, match_outline
 
 __all__ = ["IdentityFit", "IdentitySettings", "choose_noise", "fit_identity"]
 
@@ -117,7 +121,8 @@ class IdentityFit(eqx.Module):
     z : (K,) whitened identity coefficients (prior N(0, I)).
     vertices : (V, 3) the fitted identity, model space (neutral + Σ z σ B).
     errors_px : (n,) reprojection error of each feature point (0 where masked).
-    outline_errors_px : (m,) distance of each outline point to its matched contour vertex.
+    outline_errors_px : (m,) distance of each outline point to the silhouette's tangent line
+        at its matched contour vertex (the fitted residual, :mod:`._outline`).
     outline_index : (m,) the matched contour vertices.
     noise_px : () the chosen point noise ``s`` (``λ = s²``).
     result : ``optimistix.RESULTS`` of the last round's solve.
@@ -182,6 +187,7 @@ class _Args(eqx.Module):
     modes: Array  # (K, n + m, 3) their σ-scaled modes
     y: Array  # (n + m, 2)
     w: Array  # (n + m,) weights (mask × outline weight)
+    proj: Array  # (n + m, 2, 2) residual projectors: I for a point, n̂n̂ᵀ for an outline point
     pose0: Pose
     radius: Array
     fit_pose: Array
@@ -207,7 +213,7 @@ def _points(x: Array, a: _Args) -> Array:
 
 
 def _residuals(x: Array, a: _Args):
-    r = (_points(x, a) - a.y) * (a.w / a.noise)[:, None]
+    r = jnp.einsum("nij,nj->ni", a.proj, _points(x, a) - a.y) * (a.w / a.noise)[:, None]
     return r, x[6:]
 
 
@@ -256,7 +262,8 @@ def fit_identity(
     pose = jax.tree_util.tree_map(lambda a: jnp.asarray(a, dtype), pose)
 
     w_pts = mask.astype(dtype)
-    n_valid = jnp.sum(mask) + jnp.sum(outline_mask)
+    # Data rows: two per point, one per outline point (its distance across the silhouette).
+    n_valid = 2 * jnp.sum(mask) + jnp.sum(outline_mask)
     centre = (w_pts @ y) / jnp.maximum(jnp.sum(w_pts), 1.0)
     radius = jnp.sqrt((w_pts @ jnp.sum((y - centre) ** 2, axis=1)) / jnp.maximum(w_pts.sum(), 1))
     radius = jnp.where(radius > 0, radius, 1.0)
@@ -265,16 +272,20 @@ def fit_identity(
 
     def make_args(x: Array, noise: Array, rw: Array) -> tuple[_Args, Array, Array]:
         o_index, o_mask = jnp.zeros((m,), jnp.int32), outline_mask
+        o_proj = jnp.zeros((m, 2, 2), dtype)
         if m:  # re-match the outline to the contour of the current shape and pose
             cur = _to_pose(x, pose, radius, settings.fit_pose)
             match = match_outline(head.shape(x[6:]), head, cur, outline, outline_mask)
             o_index, o_mask = match.vertex_index, match.mask
+            o_proj = line_projector(match.normal.astype(dtype))
         idx = jnp.concatenate([vertex_index, o_index])
+        eye = jnp.broadcast_to(jnp.eye(2, dtype=dtype), (n, 2, 2))
         args = _Args(
             base=head.vertices[idx],
             modes=scaled[:, idx],
             y=jnp.concatenate([y, jnp.where(o_mask[:, None], outline, 0.0)]),
             w=jnp.concatenate([w_pts, o_mask.astype(dtype) * settings.outline_weight]) * rw,
+            proj=jnp.concatenate([eye, o_proj]),
             pose0=pose,
             radius=radius,
             fit_pose=settings.fit_pose,
@@ -292,12 +303,14 @@ def fit_identity(
         if settings.rule != "fixed" and k:
             # Linearise the projection in z (pixels per unit of z) at the estimate.
             J = jax.jacfwd(lambda z: _points(jnp.concatenate([x[:6], z]), args))(x[6:])
-            J = (J * args.w[:, None, None]).reshape(-1, k)
-            r0 = ((args.y - _points(x, args)) * args.w[:, None]).reshape(-1) + J @ x[6:]
+            J = jnp.einsum("nij,njk->nik", args.proj, J * args.w[:, None, None]).reshape(-1, k)
+            r0 = jnp.einsum("nij,nj->ni", args.proj, (args.y - _points(x, args)) * args.w[:, None])
+            r0 = r0.reshape(-1) + J @ x[6:]
             noise = choose_noise(J, r0, n_valid, grid, settings.rule)
         # Student-t reweighting (IRLS): unit weights when ν is infinite.
         nu = jnp.asarray(settings.robust_dof, dtype)
-        r2 = jnp.sum((_points(x, args) - args.y) ** 2, axis=1) / noise**2
+        e = jnp.einsum("nij,nj->ni", args.proj, _points(x, args) - args.y)
+        r2 = jnp.sum(e**2, axis=1) / noise**2
         finite = jnp.isfinite(nu)
         nu_f = jnp.where(finite, nu, 1.0)
         rw = jnp.where(finite, (nu_f + 2.0) / (nu_f + r2), 1.0)
@@ -314,7 +327,7 @@ def fit_identity(
     args, o_index, o_mask = make_args(x, noise, rw)
     fitted = _to_pose(x, pose, radius, settings.fit_pose)
     q = _points(x, args)
-    err = jnp.linalg.norm(q - args.y, axis=1)
+    err = jnp.linalg.norm(jnp.einsum("nij,nj->ni", args.proj, q - args.y), axis=1)
     if throw:
         x = result.error_if(x, result != optx.RESULTS.successful)
     return IdentityFit(

@@ -12,7 +12,11 @@ targets of the given points for one multilevel RBF deformation of one head:
               + \\lVert z \\rVert^2
 
    by ``optimistix`` least squares; ``s`` (``λ = s²``) is chosen by the evidence or GCV over
-   all views' rows, exactly as for one view (:func:`~kabuki_jax.shape.choose_noise`).
+   all views' rows, exactly as for one view (:func:`~kabuki_jax.shape.choose_noise`). Each
+   view's drawn outline points (issue 9 §3) add rows ``w_o (n̂_vj · (P_{θ_v}(X_{c(j)}(z)) −
+   o_vj))² / s²``, ``c(j)`` the view's occluding-contour vertex closest to ``o_vj`` and ``n̂_vj``
+   the silhouette's image normal there, re-matched every round
+   (:func:`~kabuki_jax.shape.match_outline`), as for one view.
 2. **Targets from the summed normal equations.** Each point's displacement ``D_i`` solves
    the symmetry-stereo system of :func:`~kabuki_jax.shape.symmetric_targets` with the normal
    equations of every view that sees it summed,
@@ -54,6 +58,7 @@ from ..camera import Pose, _project_rt, project, rotvec_to_matrix
 from ..deform import unproject_at_depth
 from ._head import ShapeHead
 from ._identity import IdentitySettings, _noise_grid, _pose_params, _to_pose, choose_noise
+from ._outline import line_projector, match_outline
 from ._stereo import StereoSettings, mirror_partners
 
 __all__ = ["ViewsShape", "fit_views_shape"]
@@ -82,6 +87,10 @@ class ViewsShape(eqx.Module):
     paired : (n,) points whose mirror partner is given too (in some view).
     errors_px : (V, n) reprojection error of each target in each view (0 where not seen).
     identity_errors_px : (V, n) the same for the fitted identity before any displacement.
+    outline_errors_px : (V, m) distance of each view's outline point to the silhouette's
+        tangent line at its matched contour vertex, for the fitted identity under the joint
+        fit's poses (step 1, like ``identity_errors_px``; 0 where not given or not matched).
+    outline_index : (V, m) the matched contour vertices.
     noise_px : () the chosen point noise ``s``.
     result : ``optimistix.RESULTS`` of the joint pose-and-identity solve (its first failing
         round); the bundle adjustment's step limit is not a failure.
@@ -98,6 +107,8 @@ class ViewsShape(eqx.Module):
     paired: Bool[Array, " n"]
     errors_px: Float[Array, "V n"]
     identity_errors_px: Float[Array, "V n"]
+    outline_errors_px: Float[Array, "V m"]
+    outline_index: Int[Array, "V m"]
     noise_px: Float[Array, ""]
     result: optx.RESULTS
     num_steps: Int[Array, ""]
@@ -129,6 +140,11 @@ class _JointArgs(eqx.Module):
     radius: Array  # (V,)
     fit_pose: Array
     noise: Array
+    o_base: Array  # (V, m, 3) each view's matched contour vertices
+    o_modes: Array  # (K, V, m, 3) their σ-scaled modes
+    o_y: Array  # (V, m, 2) the outline points
+    o_w: Array  # (V, m) matched × outline weight
+    o_proj: Array  # (V, m, 2, 2) n̂n̂ᵀ: the distance across the silhouette
 
 
 def _joint_points(x: Array, a: _JointArgs) -> Array:
@@ -137,10 +153,19 @@ def _joint_points(x: Array, a: _JointArgs) -> Array:
     return _project_views(x[: 6 * nv].reshape(nv, 6), a.pose0, a.radius, a.fit_pose, p)
 
 
+def _outline_points(x: Array, a: _JointArgs) -> Array:
+    """(V, m, 2) projections of each view's matched contour vertices."""
+    nv = a.y.shape[0]
+    p = a.o_base + jnp.einsum("k,kvmd->vmd", x[6 * nv :], a.o_modes)
+    return _project_views(x[: 6 * nv].reshape(nv, 6), a.pose0, a.radius, a.fit_pose, p)
+
+
 def _joint_residuals(x: Array, a: _JointArgs):
     nv = a.y.shape[0]
     r = (_joint_points(x, a) - a.y) * (a.w / a.noise)[..., None]
-    return r, x[6 * nv :]
+    r_o = jnp.einsum("vmij,vmj->vmi", a.o_proj, _outline_points(x, a) - a.o_y)
+    r_o = r_o * (a.o_w / a.noise)[..., None]
+    return r, r_o, x[6 * nv :]
 
 
 class _BAArgs(eqx.Module):
@@ -244,6 +269,8 @@ def fit_views_shape(
     identity: IdentitySettings | None = None,
     stereo: StereoSettings | None = None,
     *,
+    outlines: Float[Array, "V m 2"] | None = None,
+    outline_mask: Bool[Array, "V m"] | None = None,
     pairs: bool = True,
     throw: bool = True,
 ) -> ViewsShape:
@@ -258,10 +285,13 @@ def fit_views_shape(
         (rows not shown may be NaN).
     poses : the starting pose of every view (leaves with a leading ``V`` axis), e.g. each
         view's rigid registration.
-    identity : :class:`IdentitySettings` (rule, rounds, solver; ``fit_pose`` holds the poses);
-        outline points are not used here.
+    identity : :class:`IdentitySettings` (rule, rounds, solver, outline weight; ``fit_pose``
+        holds the poses).
     stereo : :class:`StereoSettings` (its ``noise_px`` is replaced by the chosen noise;
         ``plane_weight = 0`` frees the plane points).
+    outlines, outline_mask : (V, m, 2) each view's drawn outline points and (V, m) which are
+        given (pad a view's shorter outline with masked rows), or None. They constrain the
+        poses and identity (step 1), not the point targets.
     pairs : couple left/right pairs by the mirror constraint (False: a point seen in one view
         keeps its depth, the paper's constant-depth move).
     throw : raise if a solve fails; otherwise report it in ``result``.
@@ -274,32 +304,78 @@ def fit_views_shape(
     y = jnp.where(mask[..., None], image_points, 0.0).astype(dtype)
     poses = jax.tree.map(lambda a: jnp.asarray(a, dtype), poses)
     w = mask.astype(dtype)
-    n_valid = jnp.sum(mask)
+    n_valid = 2 * jnp.sum(mask)  # rows: two per point
     count = jnp.maximum(jnp.sum(w, axis=1), 1.0)
     centre = jnp.einsum("vn,vnd->vd", w, y) / count[:, None]
     radius = jnp.sqrt(jnp.einsum("vn,vn->v", w, jnp.sum((y - centre[:, None]) ** 2, -1)) / count)
     radius = jnp.where(radius > 0, radius, 1.0)
     grid = _noise_grid(jnp.sqrt(jnp.mean(radius**2)))
     base = head.vertices[vertex_index]
-    modes = (head.modes * head.std[:, None, None])[:, vertex_index]
+    scaled = head.modes * head.std[:, None, None]
+    modes = scaled[:, vertex_index]
     fit_pose = identity.fit_pose
+    if outlines is None:
+        outlines = jnp.zeros((nv, 0, 2), dtype)
+        outline_mask = jnp.zeros((nv, 0), bool)
+    o_y = jnp.where(outline_mask[..., None], outlines, 0.0).astype(dtype)
+    n_valid = n_valid + jnp.sum(outline_mask)  # one row per outline point
 
-    def joint_args(noise):
-        return _JointArgs(base, modes, y, w, poses, radius, fit_pose, noise)
+    def joint_args(x, noise):
+        """The joint problem at the estimate ``x``: each view's outline re-matched to the
+        occluding contour of the current shape in the current pose."""
+        m = o_y.shape[1]
+        if m:  # (a static size: without outlines nothing is matched)
+            x6 = x[: 6 * nv].reshape(nv, 6)
+            cur = jax.vmap(lambda xv, pv, rv: _to_pose(xv, pv, rv, fit_pose))(x6, poses, radius)
+            shaped = head.shape(x[6 * nv :])
+            match = jax.vmap(lambda pose, o, om: match_outline(shaped, head, pose, o, om))(
+                cur, o_y, outline_mask
+            )
+            o_index, o_mask, normal = match.vertex_index, match.mask, match.normal
+        else:
+            o_index, o_mask = jnp.zeros((nv, 0), jnp.int32), jnp.zeros((nv, 0), bool)
+            normal = jnp.zeros((nv, 0, 2), dtype)
+        o_w = o_mask.astype(dtype) * identity.outline_weight.astype(dtype)
+        args = _JointArgs(
+            base,
+            modes,
+            y,
+            w,
+            poses,
+            radius,
+            fit_pose,
+            noise,
+            head.vertices[o_index],
+            scaled[:, o_index],
+            o_y,
+            o_w,
+            jax.vmap(line_projector)(normal.astype(dtype)),
+        )
+        return args, (o_index, o_mask)
 
     def round_(carry, _):
         x, noise, steps, result = carry
-        args = joint_args(noise)
+        args, _ = joint_args(x, noise)
         sol = optx.least_squares(
             _joint_residuals, identity.solver, x, args, max_steps=identity.max_steps, throw=False
         )
         x = sol.value
         if identity.rule != "fixed" and k:
-            J = jax.jacfwd(lambda z: _joint_points(jnp.concatenate([x[: 6 * nv], z]), args))(
-                x[6 * nv :]
-            )
-            J = (J * w[..., None, None]).reshape(-1, k)
-            r0 = ((y - _joint_points(x, args)) * w[..., None]).reshape(-1) + J @ x[6 * nv :]
+            # Linearise every row (points, then outline) in z at the estimate.
+            def rows(z):
+                xz = jnp.concatenate([x[: 6 * nv], z])
+                o = jnp.einsum("vmij,vmj->vmi", args.o_proj, _outline_points(xz, args))
+                return jnp.concatenate(
+                    [
+                        (_joint_points(xz, args) * w[..., None]).reshape(-1),
+                        (o * args.o_w[..., None]).reshape(-1),
+                    ]
+                )
+
+            J = jax.jacfwd(rows)(x[6 * nv :])
+            o_t = jnp.einsum("vmij,vmj->vmi", args.o_proj, o_y) * args.o_w[..., None]
+            target = jnp.concatenate([(y * w[..., None]).reshape(-1), o_t.reshape(-1)])
+            r0 = target - rows(x[6 * nv :]) + J @ x[6 * nv :]
             noise = choose_noise(J, r0, n_valid, grid, identity.rule)
         result = optx.RESULTS.where(result == optx.RESULTS.successful, sol.result, result)
         return (x, noise, steps + sol.stats["num_steps"], result), None
@@ -316,7 +392,10 @@ def fit_views_shape(
     z = x[6 * nv :]
     shaped = head.shape(z)
     points = shaped[vertex_index]
-    id_err = jnp.where(mask, jnp.linalg.norm(_joint_points(x, joint_args(noise)) - y, axis=-1), 0)
+    args, (o_index, o_mask) = joint_args(x, noise)
+    id_err = jnp.where(mask, jnp.linalg.norm(_joint_points(x, args) - y, axis=-1), 0)
+    o_err = jnp.einsum("vmij,vmj->vmi", args.o_proj, _outline_points(x, args) - o_y)
+    o_err = jnp.linalg.norm(o_err, axis=-1)
 
     # Step 2: the stereo / triangulation targets under the joint poses.
     seen = jnp.any(mask, axis=0)
@@ -376,6 +455,8 @@ def fit_views_shape(
         paired=paired,
         errors_px=jnp.where(mask, err, 0.0),
         identity_errors_px=id_err,
+        outline_errors_px=jnp.where(o_mask, o_err, 0.0),
+        outline_index=o_index,
         noise_px=noise,
         result=result,
         num_steps=steps,

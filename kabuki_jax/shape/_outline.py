@@ -6,6 +6,15 @@ where the surface turns away from the viewer, ``n · v ≈ 0`` with ``v`` the vi
 in model space. Each outline point is matched to the closest (in the image) contour vertex; the
 fit re-chooses the matches as the pose and shape change, as eos does for the jaw line
 (Huber et al., "A multiresolution 3D morphable face model and fitting framework", 2016).
+
+A drawn outline is a curve, and its points need not sit at the head's vertices: the residual of
+an outline point is its distance to the silhouette's tangent line at the matched vertex,
+``n̂ · (P(X_c) − o)`` with ``n̂`` the silhouette's normal in the image (the surface normal at
+an occluding-contour vertex is perpendicular to the view, so its image is the contour's normal).
+A point-to-vertex residual would also pull along the curve, by up to half the vertex spacing,
+and drag the face sideways: measured on an ICT face seen in profile through its 51 inner iBUG
+points, a 43-point profile line fitted point to vertex raised the 3D error from 1.2 to 3.7 mm
+(fixed noise) where point to line lowers it.
 """
 
 from __future__ import annotations
@@ -32,11 +41,14 @@ class OutlineMatch(eqx.Module):
     vertex_index : (m,) the matched head vertex of each outline point (0 where masked).
     distance_px : (m,) image distance from each point to its vertex (0 where masked).
     mask : (m,) which outline points were matched (given, and some contour vertex exists).
+    normal : (m, 2) the unit normal of the silhouette in the image at the matched vertex
+        (pixel axes; zero where not matched).
     """
 
     vertex_index: Int[Array, " m"]
     distance_px: Float[Array, " m"]
     mask: Bool[Array, " m"]
+    normal: Float[Array, "m 2"]
 
 
 def contour_vertices(
@@ -47,6 +59,11 @@ def contour_vertices(
     The view direction in model space is the camera's z axis (the third row of ``R``) for the
     orthographic camera; for a pinhole camera it is the ray to each vertex.
     """
+    return _contour(vertices, head, pose, cos_max)[0]
+
+
+def _contour(vertices, head: ShapeHead, pose: Pose, cos_max: float):
+    """(C,) on-contour flags of the candidates and (C, 3) their normals in the camera frame."""
     normals = vertex_normals(vertices, head.faces)[head.contour]
     R = pose.matrix().astype(vertices.dtype)
     cam = vertices[head.contour] @ R.T
@@ -55,8 +72,9 @@ def contour_vertices(
     T = jnp.where(pose.is_perspective, pose.translation_3d(), 0.0).astype(vertices.dtype)
     ray = jnp.where(pose.is_perspective, cam + T, jnp.array([0.0, 0.0, -1.0], vertices.dtype))
     ray = ray / jnp.linalg.norm(ray, axis=-1, keepdims=True)
-    cos = jnp.abs(jnp.sum((normals @ R.T) * ray, axis=-1))
-    return cos < cos_max
+    cam_normals = normals @ R.T
+    cos = jnp.abs(jnp.sum(cam_normals * ray, axis=-1))
+    return cos < cos_max, cam_normals
 
 
 def match_outline(
@@ -79,8 +97,9 @@ def match_outline(
 
     jit and vmap safe; the choice is an ``argmin`` over a fixed candidate set.
     """
-    on = contour_vertices(vertices, head, pose, cos_max)
+    on, cam_normals = _contour(vertices, head, pose, cos_max)
     q = project(pose, vertices[head.contour])  # (C, 2)
+    normal = _image_normals(cam_normals)
     o = jnp.where(mask[:, None], outline, 0.0)
     d2 = squared_distances(o, q)  # (m, C)
     d2 = jnp.where(on[None, :], d2, jnp.inf)
@@ -91,4 +110,21 @@ def match_outline(
         vertex_index=jnp.where(found, head.contour[best], 0),
         distance_px=jnp.where(found, dist, 0.0),
         mask=found,
+        normal=jnp.where(found[:, None], normal[best], 0.0),
     )
+
+
+def _image_normals(cam_normals):
+    """(C, 2) unit image-space normals from camera-frame surface normals: y flipped to the
+    pixel rows' direction (:func:`kabuki_jax.camera.project`), normalised (a normal along the
+    view, only ever off the contour, gives (1, 0))."""
+    n2 = jnp.stack([cam_normals[:, 0], -cam_normals[:, 1]], axis=-1)
+    length = jnp.linalg.norm(n2, axis=-1, keepdims=True)
+    fallback = jnp.array([1.0, 0.0], n2.dtype)
+    return jnp.where(length > 1e-12, n2 / jnp.where(length > 1e-12, length, 1.0), fallback)
+
+
+def line_projector(normal: Float[Array, "m 2"]) -> Float[Array, "m 2 2"]:
+    """``n̂ n̂ᵀ`` per outline point: applied to a 2D residual it keeps the part across the
+    silhouette (the point-to-line distance, module docstring)."""
+    return normal[:, :, None] * normal[:, None, :]
