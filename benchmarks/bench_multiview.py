@@ -67,10 +67,9 @@ def points_at(gt, gt_head, yaw, rng):
     return FeaturePoints(names, y[mask], view="front" if yaw < 20 else "left")
 
 
-def profile_line(gt, gt_head, yaw, step=8.0):
-    """The true face's silhouette at ``yaw`` as a drawn line: per band of image rows from the
-    brow (4.1) to the chin (2.1), the skin vertex that stands out furthest toward the face."""
-    pose = Pose.from_yaw_pitch_roll(yaw, 0.0, 0.0, t=(400.0, 400.0), scale=SCALE)  # observe's
+def profile_line(gt, gt_head, pose, step=8.0):
+    """The true face's silhouette under ``pose`` as a drawn line: per band of image rows from
+    the brow (4.1) to the chin (2.1), the skin vertex that stands out furthest toward the face."""
     q = np.asarray(project(pose, gt))
     ends = q[[gt_head.fdp[n] for n in ("4.1", "2.1", "9.3", "10.1")]]
     facing = np.sign(ends[2, 0] - ends[3, 0])
@@ -81,6 +80,11 @@ def profile_line(gt, gt_head, yaw, step=8.0):
         if band.any():
             line.append(q[band][np.argmax(facing * q[band, 0])])
     return np.asarray(line)
+
+
+def observed_pose(yaw):
+    """The camera of ``bench_fidelity.observe`` at ``yaw``."""
+    return Pose.from_yaw_pitch_roll(yaw, 0.0, 0.0, t=(400.0, 400.0), scale=SCALE)
 
 
 def with_outline(points, outline):
@@ -117,7 +121,7 @@ def main(argv=None):
     for set_name, (gt_head, faces) in sets.items():
         for gt in faces:
             points = {v: points_at(gt, gt_head, yaw, rng) for v, yaw in VIEWS.items()}
-            line = profile_line(gt, gt_head, VIEWS["profile"])
+            line = profile_line(gt, gt_head, observed_pose(VIEWS["profile"]))
             for prior in PRIORS:
                 if prior == PRIORS[2]:
                     points = {**points, "profile": with_outline(points["profile"], line)}
@@ -131,7 +135,7 @@ def main(argv=None):
     truth = demo.demo_face().astype(np.float64)
     drawings = {v: demo.draw_kabuki(v) for v in VIEWS}
     demo_points = {v: d.points for v, d in drawings.items()}
-    line = profile_line(truth, mh, VIEWS["profile"])
+    line = profile_line(truth, mh, drawings["profile"].pose)  # the drawing's own camera
     for prior in PRIORS:
         if prior == PRIORS[2]:
             demo_points = {**demo_points, "profile": with_outline(demo_points["profile"], line)}
