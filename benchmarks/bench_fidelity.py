@@ -21,6 +21,11 @@ ground-truth face (``face_part`` vertices) to the fitted surface after a similar
 alignment on the 19 points' 3D positions (the issue's protocol), in mm; ratios are against the
 rigid generic (MakeHuman) head at the same yaw.
 
+Methods: the rigid head; the MRBF (default and old default); the identity prior (noise by the
+evidence) then the MRBF, with constant-depth or symmetry-stereo targets; and the prior with a
+landmark-definition spread of 4.2 mm (``IdentitySettings(landmark_std=4.2e-3)``, the RMS
+disagreement of the two heads' 19 crosswalk points), which floors its noise.
+
 Also the Sharaku print's own held-out points: fit on 17 annotated points and predict the held-out
 eyelids, brow middles, nostril, nose base and lip middles (pixels), and the time per drawing.
 
@@ -194,6 +199,10 @@ def rigid_pose(head, y, mask, yaw_hint):
 
 
 OLD = DeformationSettings(kernel="gaussian", lambda_floor=1e-4)  # the default before this run
+# The two heads' 19 crosswalk points disagree by this much (RMS per coordinate after a
+# similarity): the landmark-definition spread of IdentitySettings(landmark_std=).
+LANDMARK_STD = 4.2e-3
+DEFINED = IdentitySettings(landmark_std=LANDMARK_STD)
 METHODS = (
     "rigid",
     "MRBF (old default)",
@@ -202,6 +211,8 @@ METHODS = (
     "prior+MRBF (old default)",
     "prior+MRBF",
     "prior+stereo+MRBF",
+    "prior 4.2 mm+MRBF",
+    "prior 4.2 mm+stereo+MRBF",
 )
 
 
@@ -232,10 +243,9 @@ class Fitter:
         self.sh = shape_head(head, num_modes) if head.identity is not None else None
         self.idx = jnp.asarray([head.fdp[n] for n in NAMES19])
 
-    def prior(self, pose, y, mask):
-        fit = fit_identity(
-            self.sh, self.idx, jnp.asarray(y), jnp.asarray(mask), pose, IdentitySettings()
-        )
+    def prior(self, pose, y, mask, settings=None):
+        settings = IdentitySettings() if settings is None else settings
+        fit = fit_identity(self.sh, self.idx, jnp.asarray(y), jnp.asarray(mask), pose, settings)
         return np.asarray(fit.vertices, np.float64), fit.pose, float(fit.noise_px)
 
     def all(self, y, mask, yaw):
@@ -250,7 +260,10 @@ class Fitter:
         out["prior+MRBF (old default)"], e4 = mrbf(pv, h, ppose, y, mask, self.idx, OLD)
         out["prior+MRBF"], e2 = mrbf(pv, h, ppose, y, mask, self.idx)
         out["prior+stereo+MRBF"], e3 = mrbf(pv, h, ppose, y, mask, self.idx, noise=noise)
-        return out, max(e0, e1, e2, e3, e4), noise
+        dv, dpose, dnoise = self.prior(pose, y, mask, DEFINED)
+        out["prior 4.2 mm+MRBF"], e5 = mrbf(dv, h, dpose, y, mask, self.idx)
+        out["prior 4.2 mm+stereo+MRBF"], e6 = mrbf(dv, h, dpose, y, mask, self.idx, noise=dnoise)
+        return out, max(e0, e1, e2, e3, e4, e5, e6), noise
 
 
 # ------------------------------------------------------------------------------ Sharaku
@@ -290,6 +303,13 @@ def sharaku(fitters):
             rows[(label, "prior+MRBF")] = err(mrbf(pv, h, fit.pose, y, mask, idx)[0], fit.pose)
             sv = mrbf(pv, h, fit.pose, y, mask, idx, noise=float(fit.noise_px))[0]
             rows[(label, "prior+stereo+MRBF")] = err(sv, fit.pose)
+            fit = fit_identity(f.sh, idx, jnp.asarray(y), jnp.asarray(mask), reg.pose, DEFINED)
+            dv = np.asarray(fit.vertices, np.float64)
+            rows[(label, "prior 4.2 mm+MRBF")] = err(
+                mrbf(dv, h, fit.pose, y, mask, idx)[0], fit.pose
+            )
+            sv = mrbf(dv, h, fit.pose, y, mask, idx, noise=float(fit.noise_px))[0]
+            rows[(label, "prior 4.2 mm+stereo+MRBF")] = err(sv, fit.pose)
     return rows
 
 

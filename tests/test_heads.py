@@ -147,3 +147,18 @@ def test_ict_head_specifics():
     jaw = h.blend_shapes["jawOpen"][h.fdp["2.1"]]
     assert jaw[1] < -0.01  # opening the jaw lowers the chin
     assert (DATA / "LICENSE_ICT.md").read_text().count("MIT") >= 1
+
+
+def test_the_heads_landmark_disagreement():
+    """IdentitySettings.landmark_std's documented value: the two heads' 19 crosswalk points
+    after a least-squares similarity (Umeyama) differ by 4.2 mm RMS per coordinate."""
+    names = list(IBUG68_TO_MPEG4.values())
+    mh, ict = load_head("makehuman"), load_head("ict")
+    a = np.array([pos(mh, n) for n in names])
+    b = np.array([pos(ict, n) for n in names])
+    ma, mb = a.mean(0), b.mean(0)
+    u, s, vt = np.linalg.svd((b - mb).T @ (a - ma))
+    d = np.diag([1.0, 1.0, np.sign(np.linalg.det(u @ vt))])
+    k = np.trace(np.diag(s) @ d) / np.sum((a - ma) ** 2)
+    moved = k * (a - ma) @ (u @ d @ vt).T + mb
+    assert np.sqrt(np.mean((moved - b) ** 2)) == pytest.approx(4.2e-3, abs=5e-5)

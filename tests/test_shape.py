@@ -168,6 +168,29 @@ def test_identity_settings_errors():
         IdentitySettings(rule="aic")
     with pytest.raises(ValueError, match="`rounds` should be an int"):
         IdentitySettings(rounds=0)
+    with pytest.raises(ValueError, match="`landmark_std` should be >= 0"):
+        IdentitySettings(landmark_std=-1e-3)
+
+
+def test_landmark_std_floors_the_chosen_noise(ict_problem):
+    """Below the landmark-definition spread the evidence may not go: the noise is at least
+    landmark_std × the fitted pose's scale (px per metre), in one view and in several; a
+    larger noise means a stronger prior, so the identity moves less."""
+    sh, _, idx, y, _, start = ict_problem
+    mask = jnp.ones(len(idx), bool)
+    free = fit_identity(sh, idx, y, mask, start)
+    floored = fit_identity(sh, idx, y, mask, start, IdentitySettings(landmark_std=2e-3))
+    assert float(free.noise_px) < 1.0  # the clicks' 0.5 px, below the floor
+    assert float(floored.noise_px) == pytest.approx(2e-3 * float(floored.pose.scale), rel=1e-6)
+    assert float(jnp.linalg.norm(floored.z)) < float(jnp.linalg.norm(free.z))
+    # A floor under the evidence's own choice changes nothing.
+    low = fit_identity(sh, idx, y, mask, start, IdentitySettings(landmark_std=1e-5))
+    np.testing.assert_allclose(low.z, free.z, atol=1e-9)
+    stack = jax.tree.map(lambda a: jnp.asarray(a)[None], start)
+    views = fit_views_shape(
+        sh, idx, y[None], mask[None], stack, IdentitySettings(landmark_std=2e-3)
+    )
+    assert float(views.noise_px) == pytest.approx(float(floored.noise_px), rel=1e-6)
 
 
 def test_shape_head_errors(mh):

@@ -73,6 +73,15 @@ class IdentitySettings(eqx.Module):
         finite ν reweights each point between rounds by ``(ν + 2) / (ν + ‖r_i‖² / s²)``
         (the EM / IRLS step of the t distribution), so a point whose landmark definition
         disagrees with the head's stops pulling the identity.
+    landmark_std : () the spread (model units: metres) between where a drawing puts a landmark
+        and the head's definition of it, which no identity explains; the chosen noise is
+        at least ``landmark_std × pose scale`` pixels (the evidence or GCV maximised over
+        ``s`` at or above it). Default 0: the noise is the data's alone. Our two heads' 19
+        iBUG-crosswalk points disagree by 4.2e-3 m RMS per coordinate after a similarity
+        (10–13 mm at the brows); with ``landmark_std=4.2e-3`` the ICT prior's 3D error on 20
+        cross-model (Surrey) faces went 0.76/0.76/0.77× → 0.71/0.69/0.74× the rigid MakeHuman
+        head at 0/45/90° (``benchmarks/RESULTS_fidelity.md``); for points known to follow the
+        head's own definitions (synthetic faces of its model) leave it at 0.
     rounds : outer rounds (outline re-matching and noise re-estimation).
     solver : the least-squares solver of each round.
     max_steps : its step limit.
@@ -85,6 +94,7 @@ class IdentitySettings(eqx.Module):
     fit_pose: Bool[Array, ""] = eqx.field(default=True, converter=jnp.asarray)
     outline_weight: Float[Array, ""] = eqx.field(default=1.0, converter=jnp.asarray)
     robust_dof: Float[Array, ""] = eqx.field(default=math.inf, converter=jnp.asarray)
+    landmark_std: Float[Array, ""] = eqx.field(default=0.0, converter=jnp.asarray)
     rounds: int = eqx.field(static=True, default=4)
     # The damped steps solve the normal equations by Cholesky: the prior rows make them
     # positive definite, and on CPU they are 50–80× faster than lineax's default QR at
@@ -108,6 +118,10 @@ class IdentitySettings(eqx.Module):
             jnp.all(self.robust_dof > 0)
         ):
             raise ValueError(f"`robust_dof` should be > 0 (inf: Gaussian), not {self.robust_dof}.")
+        if not isinstance(self.landmark_std, jax.core.Tracer) and not bool(
+            jnp.all(self.landmark_std >= 0)
+        ):
+            raise ValueError(f"`landmark_std` should be >= 0 (metres), not {self.landmark_std}.")
         if not (isinstance(self.rounds, int) and self.rounds >= 1):
             raise ValueError(f"`rounds` should be an int >= 1, not {self.rounds!r}.")
 
@@ -307,6 +321,11 @@ def fit_identity(
             r0 = jnp.einsum("nij,nj->ni", args.proj, (args.y - _points(x, args)) * args.w[:, None])
             r0 = r0.reshape(-1) + J @ x[6:]
             noise = choose_noise(J, r0, n_valid, grid, settings.rule)
+            floor = (
+                settings.landmark_std.astype(dtype)
+                * _pose_params(x, pose, radius, settings.fit_pose)[2]
+            )
+            noise = jnp.maximum(noise, floor)
         # Student-t reweighting (IRLS): unit weights when ν is infinite.
         nu = jnp.asarray(settings.robust_dof, dtype)
         e = jnp.einsum("nij,nj->ni", args.proj, _points(x, args) - args.y)

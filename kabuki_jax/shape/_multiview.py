@@ -377,6 +377,10 @@ def fit_views_shape(
             target = jnp.concatenate([(y * w[..., None]).reshape(-1), o_t.reshape(-1)])
             r0 = target - rows(x[6 * nv :]) + J @ x[6 * nv :]
             noise = choose_noise(J, r0, n_valid, grid, identity.rule)
+            scale = jax.vmap(lambda xv, pv, rv: _pose_params(xv, pv, rv, fit_pose)[2])(
+                x[: 6 * nv].reshape(nv, 6), poses, radius
+            )
+            noise = jnp.maximum(noise, identity.landmark_std.astype(dtype) * jnp.mean(scale))
         result = optx.RESULTS.where(result == optx.RESULTS.successful, sol.result, result)
         return (x, noise, steps + sol.stats["num_steps"], result), None
 
