@@ -413,10 +413,9 @@ def main(argv=None):
     fdp_left["3.5"] = pupil
     fdp_left["11.4"] = int(top)
 
-    # Rules where the warp is too coarse (the two heads' ears differ most): the ear's top,
-    # lobe bottom and back are the extremes of the ear region; the nose tip is the frontmost
-    # skin vertex on the plane.
-    # The ear region is the warped one joined with the flap found from the ear's shape.
+    # Rules where the warp is too coarse (the two heads' ears differ most): the ear's top and
+    # lobe bottom are the extremes of the ear region (the warped one joined with the flap
+    # found from the ear's shape); the nose tip is the frontmost skin vertex on the plane.
     skin_left = parts["skin"] & (p[:, 0] > 0)
     warped_ears = skin_left & regions_from_mh(p, parts, mirror, mh, warp)["ears"]
     flap = pinna(p, faces, weld, skin_left, warped_ears)

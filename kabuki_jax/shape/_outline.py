@@ -99,7 +99,6 @@ def match_outline(
     """
     on, cam_normals = _contour(vertices, head, pose, cos_max)
     q = project(pose, vertices[head.contour])  # (C, 2)
-    normal = _image_normals(cam_normals)
     o = jnp.where(mask[:, None], outline, 0.0)
     d2 = squared_distances(o, q)  # (m, C)
     d2 = jnp.where(on[None, :], d2, jnp.inf)
@@ -110,12 +109,12 @@ def match_outline(
         vertex_index=jnp.where(found, head.contour[best], 0),
         distance_px=jnp.where(found, dist, 0.0),
         mask=found,
-        normal=jnp.where(found[:, None], normal[best], 0.0),
+        normal=jnp.where(found[:, None], _image_normals(cam_normals[best]), 0.0),
     )
 
 
 def _image_normals(cam_normals):
-    """(C, 2) unit image-space normals from camera-frame surface normals: y flipped to the
+    """(m, 2) unit image-space normals from camera-frame surface normals: y flipped to the
     pixel rows' direction (:func:`kabuki_jax.camera.project`), normalised (a normal along the
     view, only ever off the contour, gives (1, 0))."""
     n2 = jnp.stack([cam_normals[:, 0], -cam_normals[:, 1]], axis=-1)
