@@ -53,6 +53,7 @@ from kabuki_jax.register import register
 from kabuki_jax.shape import (
     IdentitySettings,
     fit_identity,
+    outline_constraints,
     shape_head,
     vertex_normals,
 )
@@ -191,6 +192,30 @@ def observe(gt, gt_head, yaw, rng):
     return y, mask
 
 
+def drawn_outline(gt, gt_head, yaw, step=8.0):
+    """The true face's silhouette as a printmaker draws it: per band of image rows, the
+    outermost ``face_part`` vertex, on both sides from the eye corners to the chin in the front
+    view (jaw and cheeks), and toward the face from the brow to the chin otherwise (the far
+    cheek, or the profile line at 90°)."""
+    pose = Pose.from_yaw_pitch_roll(yaw, 0.0, 0.0, t=(400.0, 400.0), scale=SCALE)
+    q = np.asarray(project(pose, jnp.asarray(gt)))
+    front = yaw < 20
+    top = q[gt_head.fdp["3.12" if front else "4.1"], 1]
+    bottom = q[gt_head.fdp["2.1"], 1]
+    face = gt_head.regions["face_part"]
+    toward = np.sign(q[gt_head.fdp["9.3"], 0] - q[face, 0].mean())
+    line = []
+    for row in np.arange(top, bottom, step):
+        band = face & (q[:, 1] >= row) & (q[:, 1] < row + step)
+        if band.any():
+            qb = q[band]
+            if front:
+                line += [qb[np.argmin(qb[:, 0])], qb[np.argmax(qb[:, 0])]]
+            else:
+                line.append(qb[np.argmax(toward * qb[:, 0])])
+    return np.asarray(line)
+
+
 def rigid_pose(head, y, mask, yaw_hint):
     """The rigid registration (Huber loss, the default), with the pipeline's view hint."""
     model = head.fdp_positions(NAMES19).astype(np.float64)
@@ -213,15 +238,33 @@ METHODS = (
     "prior+stereo+MRBF",
     "prior 4.2 mm+MRBF",
     "prior 4.2 mm+stereo+MRBF",
+    "MRBF+outline",
+    "prior 4.2 mm+outline+MRBF+outline",
 )
 
 
-def mrbf(vertices, head, pose, y, mask, idx, settings=None, noise=None):
+def mrbf(vertices, head, pose, y, mask, idx, settings=None, noise=None, outline=None, sh=None):
     """The multilevel RBF deformation (``deform_arrays``; default settings unless given).
 
     With ``noise`` (the prior's point noise) its targets are the symmetry-stereo ones
-    (:func:`kabuki_jax.shape.symmetric_targets`), as in the pipeline when the prior ran.
+    (:func:`kabuki_jax.shape.symmetric_targets`), as in the pipeline when the prior ran. With
+    ``outline`` (drawn pixels) its points are constraints too (:func:`kabuki_jax.shape.
+    outline_constraints`, default spacing), as in the pipeline.
     """
+    rows = None
+    if outline is not None:
+        spacing = DeformationSettings().outline_spacing
+        o = jnp.asarray(outline)
+        rows = outline_constraints(
+            jnp.asarray(vertices),
+            sh,
+            pose,
+            o,
+            jnp.ones(len(o), bool),
+            idx,
+            jnp.asarray(mask),
+            spacing,
+        )
     d = deform_arrays(
         jnp.asarray(vertices),
         idx,
@@ -231,6 +274,7 @@ def mrbf(vertices, head, pose, y, mask, idx, settings=None, noise=None):
         pose,
         settings,
         noise_px=noise,
+        outline=rows,
     )
     return np.asarray(d.vertices), float(jnp.max(d.error_px))
 
@@ -241,14 +285,18 @@ class Fitter:
     def __init__(self, head, num_modes=None):
         self.head = head
         self.sh = shape_head(head, num_modes) if head.identity is not None else None
+        self.contour = shape_head(head, 0)  # contour candidates for the outline rows
         self.idx = jnp.asarray([head.fdp[n] for n in NAMES19])
 
-    def prior(self, pose, y, mask, settings=None):
+    def prior(self, pose, y, mask, settings=None, outline=None):
         settings = IdentitySettings() if settings is None else settings
-        fit = fit_identity(self.sh, self.idx, jnp.asarray(y), jnp.asarray(mask), pose, settings)
+        o = None if outline is None else jnp.asarray(outline)
+        fit = fit_identity(
+            self.sh, self.idx, jnp.asarray(y), jnp.asarray(mask), pose, settings, outline=o
+        )
         return np.asarray(fit.vertices, np.float64), fit.pose, float(fit.noise_px)
 
-    def all(self, y, mask, yaw):
+    def all(self, y, mask, yaw, line):
         h = self.head
         pose = rigid_pose(h, y, mask, yaw)
         out = {"rigid": h.vertices.astype(np.float64)}
@@ -263,7 +311,13 @@ class Fitter:
         dv, dpose, dnoise = self.prior(pose, y, mask, DEFINED)
         out["prior 4.2 mm+MRBF"], e5 = mrbf(dv, h, dpose, y, mask, self.idx)
         out["prior 4.2 mm+stereo+MRBF"], e6 = mrbf(dv, h, dpose, y, mask, self.idx, noise=dnoise)
-        return out, max(e0, e1, e2, e3, e4, e5, e6), noise
+        c = self.contour
+        out["MRBF+outline"], e7 = mrbf(v0, h, pose, y, mask, self.idx, outline=line, sh=c)
+        ov, opose, _ = self.prior(pose, y, mask, DEFINED, outline=line)
+        out["prior 4.2 mm+outline+MRBF+outline"], e8 = mrbf(
+            ov, h, opose, y, mask, self.idx, outline=line, sh=c
+        )
+        return out, max(e0, e1, e2, e3, e4, e5, e6, e7, e8), noise
 
 
 # ------------------------------------------------------------------------------ Sharaku
@@ -272,6 +326,7 @@ class Fitter:
 def sharaku(fitters):
     data = json.loads((ROOT / "tests/data/sharaku_oniji_met37358.points.json").read_text())
     pts = data["points"]
+    line = np.asarray(data["outline"], float)
     fit_names = [n for n in pts if n not in SHARAKU_HELD_OUT]
     rows = {}
     for label, f in fitters.items():
@@ -310,6 +365,17 @@ def sharaku(fitters):
             )
             sv = mrbf(dv, h, fit.pose, y, mask, idx, noise=float(fit.noise_px))[0]
             rows[(label, "prior 4.2 mm+stereo+MRBF")] = err(sv, fit.pose)
+            c = f.contour
+            ov = mrbf(v0, h, reg.pose, y, mask, idx, outline=line, sh=c)[0]
+            rows[(label, "MRBF+outline")] = err(ov, reg.pose)
+            o = jnp.asarray(line)
+            fit = fit_identity(
+                f.sh, idx, jnp.asarray(y), jnp.asarray(mask), reg.pose, DEFINED, outline=o
+            )
+            ov = mrbf(
+                np.asarray(fit.vertices, np.float64), h, fit.pose, y, mask, idx, outline=line, sh=c
+            )
+            rows[(label, "prior 4.2 mm+outline+MRBF+outline")] = err(ov[0], fit.pose)
     return rows
 
 
@@ -349,6 +415,7 @@ def main(argv=None):
         for yaw in YAWS:
             for gt in faces:
                 y, mask = observe(gt, gt_head, yaw, rng)
+                line = drawn_outline(gt, gt_head, yaw)
                 if set_name == "surrey":  # eos on its own model: an in-model reference
                     key = (set_name, "eos (in-model)", "linear shape fit", yaw)
                     table.setdefault(key, []).append(
@@ -356,7 +423,7 @@ def main(argv=None):
                     )
                 for label in heads:
                     f = fitters[label]
-                    out, px, noise = f.all(y, mask, yaw)
+                    out, px, noise = f.all(y, mask, yaw, line)
                     worst_px = max(worst_px, px)
                     noises.append(noise)
                     for method, verts in out.items():

@@ -54,7 +54,14 @@ from .register import (
     _solver_for,
     register_core,
 )
-from .shape import IdentityFit, IdentitySettings, fit_identity, shape_head
+from .shape import (
+    MAX_OUTLINE_ROWS,
+    IdentityFit,
+    IdentitySettings,
+    fit_identity,
+    outline_constraints,
+    shape_head,
+)
 
 __all__ = ["DEFAULT_CHUNK", "BatchItem", "KabukiViewWarning", "fit_drawings", "iter_fit_drawings"]
 
@@ -120,10 +127,15 @@ def _one_drawing(
     solver,
     steps,
     constraints,
-    prior=None,
+    shape=None,
+    identity=None,
+    outline=None,
 ):
     """Registration, identity prior and deformation of one drawing, traced (the chunk vmaps
-    it). ``prior`` is ``None`` or ``(shape_head, IdentitySettings, outline, outline_mask)``."""
+    it). ``shape`` is the head's :class:`~kabuki_jax.shape.ShapeHead` (with its modes when
+    ``identity``, the :class:`IdentitySettings`, is given) or ``None``; ``outline`` is ``None``
+    or the drawing's ``(outline, outline_mask)``, fitted by the prior and, with
+    ``deformation.outline``, made constraints of the deformation."""
     dtype = vertices.dtype
     n_fix = reg_arrays.fix_values.shape[0]
     reg = register_core(
@@ -151,12 +163,24 @@ def _one_drawing(
         reg.pose,
         _frontal_pose(reg.pose, xy, mask),
     )
-    if prior is not None:
+    if identity is not None:
         reg, safe, vertices, idfit, result = _identity_stage(
-            reg, safe, vertices, vidx, xy, mask, result, prior
+            reg,
+            safe,
+            vertices,
+            vidx,
+            xy,
+            mask,
+            result,
+            (shape, identity, *(outline or (None, None))),
         )
         noise = idfit.noise_px
     if deformation is not None:
+        rows = None
+        if outline is not None and deformation.outline:
+            rows = outline_constraints(
+                vertices, shape, safe, *outline, vidx, mask, deformation.outline_spacing
+            )
         defm = deform_arrays(
             vertices,
             vidx,
@@ -167,6 +191,7 @@ def _one_drawing(
             deformation,
             noise_px=noise,
             constraints=constraints,
+            outline=rows,
         )
         result = FitResult.where(
             (result == FitResult.successful) & ~_finite_tree(defm.vertices),
@@ -266,11 +291,10 @@ def _geometry_chunk(
     vertices, mirror = head_arrays
     if live is None:
         live = jnp.ones(batched[0].shape[0], bool)
-    if prior is None:
-        shared, per_row = None, (*batched, live)
-    else:  # (shape head, identity settings) shared; (outline, outline mask) per drawing
-        sh, identity, outlines, outline_masks = prior
-        shared, per_row = (sh, identity), (*batched, live, outlines, outline_masks)
+    # ``prior``: (shape head, identity settings or None, outlines or None, masks or None); the
+    # head and settings are shared, the outline and its mask per drawing.
+    sh, identity, outlines, outline_masks = (None,) * 4 if prior is None else prior
+    per_row = (*batched, live) if outlines is None else (*batched, live, outlines, outline_masks)
 
     def one(row):
         *inputs, is_live = row[:5]
@@ -283,7 +307,6 @@ def _geometry_chunk(
         return jax.lax.cond(is_live, traced, lambda *_: skipped, *args, *consts)
 
     def fit(vidx, xy, mask, view, *outline):
-        drawing_prior = None if shared is None else (*shared, *outline)
         return _one_drawing(
             vertices,
             mirror,
@@ -296,7 +319,9 @@ def _geometry_chunk(
             solver,
             steps,
             constraints,
-            drawing_prior,
+            sh,
+            identity,
+            outline or None,
         )
 
     rows = per_row[0].shape[0]
@@ -335,7 +360,7 @@ class _Prepared(NamedTuple):
     xy: np.ndarray
     kumadori: KumadoriInput | None
     constraints: int
-    outline: int  # the outline points the fit uses: 0 without the identity prior
+    outline: int  # the outline points the fit uses: 0 when neither the prior nor the RBF does
 
     @property
     def key(self) -> tuple[int, int, int]:
@@ -344,9 +369,10 @@ class _Prepared(NamedTuple):
         return _bucket(len(self.names)), _bucket(self.constraints), outline
 
 
-def _prepare(index, image, points, head, kumadori, prior: bool) -> _Prepared:
-    """Host-side checks of one drawing (raise ``KabukiInputError``). Only the identity prior
-    (``prior``) fits the drawn outline, so only then does it count in the shape bucket."""
+def _prepare(index, image, points, head, kumadori, prior: bool, deform_outline: bool) -> _Prepared:
+    """Host-side checks of one drawing (raise ``KabukiInputError``). The drawn outline counts
+    in the shape bucket only when the identity prior (``prior``) or the deformation
+    (``deform_outline``) uses it, and in the constraints only for the deformation."""
     if not isinstance(points, FeaturePoints):
         raise KabukiInputError(f"`points` should be FeaturePoints, not {type(points).__name__}")
     size = None
@@ -358,8 +384,10 @@ def _prepare(index, image, points, head, kumadori, prior: bool) -> _Prepared:
             f"`kumadori` should be a KumadoriInput, not {type(kumadori).__name__}"
         )
     names, vidx, xy = resolve_points(head, points, size)
-    constraints = constraint_count(head.vertices, head.mirror, vidx)
-    outline = len(points.outline) if prior else 0
+    m = len(points.outline)
+    rows = min(m, MAX_OUTLINE_ROWS) if deform_outline else 0
+    constraints = constraint_count(head.vertices, head.mirror, vidx, outline=rows)
+    outline = m if prior or deform_outline else 0
     return _Prepared(index, image, points, names, vidx, xy, kumadori, constraints, outline)
 
 
@@ -549,8 +577,14 @@ def iter_fit_drawings(
         jnp.asarray(np.asarray(head.vertices, np.float64), dtype),
         jnp.asarray(head.mirror),
     )
-    # The head's identity modes as arrays, built once per call (outside the compiled program).
-    shape = None if identity is None else shape_head(head, identity.num_modes, dtype)
+    # The head's identity modes (or, for the outline alone, none) as arrays, built once per
+    # call outside the compiled program.
+    deform_outline = deformation is not None and deformation.outline
+    shape = None
+    if identity is not None:
+        shape = shape_head(head, identity.num_modes, dtype)
+    elif deform_outline and any(isinstance(p, FeaturePoints) and len(p.outline) for p in points):
+        shape = shape_head(head, 0, dtype)
 
     def fit_chunk(ready: list[_Prepared]) -> dict[int, FaceFit]:
         """Fit one chunk of drawings of one shape bucket; their items by index."""
@@ -571,9 +605,15 @@ def iter_fit_drawings(
         t0 = time.perf_counter()
         vidx, xy, mask, view = _stack(ready, rows, dtype)
         prior = None
-        if identity is not None:
+        if identity is not None or ready[0].outline:
             ol, om = _stack_outlines(ready, rows, dtype)
-            prior = (shape, identity, jnp.asarray(ol), jnp.asarray(om))
+            used = ready[0].outline > 0
+            prior = (
+                shape,
+                identity,
+                jnp.asarray(ol) if used else None,
+                jnp.asarray(om) if used else None,
+            )
         geometry = _geometry_chunk(
             head_arrays,
             (jnp.asarray(vidx), jnp.asarray(xy), jnp.asarray(mask), jnp.asarray(view)),
@@ -633,6 +673,7 @@ def iter_fit_drawings(
                     head,
                     None if kumadori is None else kumadori[i],
                     identity is not None,
+                    deform_outline,
                 )
             except KabukiInputError as err:
                 if throw:

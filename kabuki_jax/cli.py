@@ -93,6 +93,12 @@ def _add_fit_options(p: argparse.ArgumentParser) -> None:
     g.add_argument("--shrink", type=float, default=0.6, help="radius shrink per level, (0, 1)")
     g.add_argument("--no-symmetry", action="store_true", help="do not mirror hidden points")
     g.add_argument(
+        "--outline-deform",
+        action="store_true",
+        help="the drawn outline constrains the deformation exactly, as the feature points do "
+        "(experimental; it always shapes the identity prior and the texture)",
+    )
+    g.add_argument(
         "--head", choices=("makehuman", "ict"), default="makehuman", help="the generic head"
     )
     g.add_argument(
@@ -276,6 +282,7 @@ def _fit_kwargs(args: argparse.Namespace) -> dict:
             shrink=args.shrink,
             max_levels=args.max_levels,
             symmetric=not args.no_symmetry,
+            outline=args.outline_deform,
         )
     texture = None
     if args.texture_size and not args.no_texture:

@@ -114,6 +114,22 @@ class DeformationSettings(eqx.Module):
         as the paper's step 7 does. On faces this has not fired yet: the residual at a
         rejected level was above 1 % in every fit measured (benchmarks/RESULTS.md), so the
         deformation equals the every-level one.
+    outline
+        Whether a drawing's outline points (the points file's ``"outline"``, a ``.pts`` file's
+        jaw 1–17) constrain the deformation (issue 9 §3; the paper matches the outline, its
+        figure 6). ``True``: each is matched to the closest occluding-contour vertex of the
+        registered head, which the RBF moves across the silhouette onto the drawn line,
+        exactly as it moves a feature point (:func:`kabuki_jax.shape.outline_constraints`).
+        Default ``False``, where the outline shapes only the identity prior (when it runs) and
+        the texture: measured (``benchmarks/RESULTS_fidelity.md``), exact outline rows help
+        where the drawn line is the head's silhouette (synthetic faces), but on the Sharaku
+        print, whose outline follows the hairline and the jaw 15–70 px off any silhouette of
+        the generic head, they fold the cheeks and the jaw. Not used by :func:`~kabuki_jax.
+        fit_views`.
+    outline_spacing
+        The least distance (model units; the heads are in metres) between two outline
+        constraints, and between one and a given feature point or the mirror image of
+        either; default 0.01 (1 cm). Outline points closer than that are dropped in order.
 
     The numbers are arrays: a new ``shrink``, ``tol``, λ or floor reuses the compiled fit.
     ``DeformationSettings(kernel="gaussian", lambda_floor=1e-4)`` is the previous default.
@@ -125,9 +141,11 @@ class DeformationSettings(eqx.Module):
     ridge: str | Float[Array, ""]
     lambda_floor: Float[Array, ""]
     symmetric: Bool[Array, ""]
+    outline_spacing: Float[Array, ""]
     max_levels: int = eqx.field(static=True)
     stereo: bool | None = eqx.field(static=True)
     skip_rejected: bool = eqx.field(static=True)
+    outline: bool = eqx.field(static=True)
 
     def __init__(
         self,
@@ -140,6 +158,8 @@ class DeformationSettings(eqx.Module):
         symmetric: bool = True,
         stereo: bool | None = None,
         skip_rejected: bool = True,
+        outline: bool = False,
+        outline_spacing: float = 0.01,
     ):
         from .rbf import KERNELS
 
@@ -199,6 +219,15 @@ class DeformationSettings(eqx.Module):
                 f"`skip_rejected` should be True or False, not {skip_rejected!r}"
             )
         self.skip_rejected = bool(skip_rejected)
+        if not isinstance(outline, bool | np.bool_):
+            raise KabukiInputError(f"`outline` should be True or False, not {outline!r}")
+        self.outline = bool(outline)
+        gap = _number(outline_spacing, "outline_spacing")
+        if not (math.isfinite(gap) and gap > 0):
+            raise KabukiInputError(
+                f"`outline_spacing` should be finite and > 0 (model units), not {gap!r}"
+            )
+        self.outline_spacing = jnp.asarray(gap, dtype)
 
     @property
     def score_label(self) -> str:
@@ -222,6 +251,8 @@ class DeformationSettings(eqx.Module):
             "symmetric": bool(self.symmetric),
             "stereo": self.stereo,
             "skip_rejected": self.skip_rejected,
+            "outline": self.outline,
+            "outline_spacing": float(self.outline_spacing),
         }
 
 
@@ -280,6 +311,7 @@ def deform_arrays(
     *,
     noise_px: Float[ArrayLike, ""] | None = None,
     constraints: int | None = None,
+    outline: Any = None,
 ) -> Deformation:
     """Deform ``vertices`` so that the masked-in feature vertices project onto ``image_points``.
 
@@ -303,6 +335,11 @@ def deform_arrays(
         points factorises 48 × 48 designs instead of 192 × 192 (each level's SVD costs the
         cube). :func:`constraint_count` gives the number a drawing needs; if more are used
         than fit, the deformation is NaN (and a batch reports it as failed).
+    outline : :class:`~kabuki_jax.shape.OutlineConstraints` (outline points matched to the
+        head's contour), or ``None``: its rows are constrained like given points (in the image
+        plane at constant depth, mirrored onto the hidden side), but ``projected`` and
+        ``error_px`` report the feature points only. Count them in ``constraints``
+        (:func:`constraint_count`'s ``outline``).
     """
     # The noise is traced (an array), so a new value reuses the compiled fit: a Python float
     # would be a static argument of the jit and recompile it (4 s) for every drawing.
@@ -317,12 +354,23 @@ def deform_arrays(
         settings,
         noise_px=noise,
         constraints=constraints,
+        outline=outline,
     )
 
 
 @eqx.filter_jit
 def _deform_arrays(
-    vertices, vertex_index, image_points, mask, mirror, pose, settings, *, noise_px, constraints
+    vertices,
+    vertex_index,
+    image_points,
+    mask,
+    mirror,
+    pose,
+    settings,
+    *,
+    noise_px,
+    constraints,
+    outline=None,
 ):
     settings = DeformationSettings() if settings is None else settings
     dtype = vertices.dtype
@@ -340,12 +388,22 @@ def _deform_arrays(
         )
     else:
         D = _in_plane_displacements(p, q, mask, on_plane, pose, symmetric)
+    if outline is not None:  # outline rows: in the image plane at constant depth
+        o_index, o_mask = outline.vertex_index, outline.mask
+        po, pmo = vertices[o_index], vertices[mirror[o_index]]
+        qo = jnp.where(o_mask[:, None], outline.image_points, 0.0).astype(dtype)
+        Do = _in_plane_displacements(po, qo, o_mask, jnp.all(pmo == po, axis=1), pose, symmetric)
+        p, pm, D = (jnp.concatenate(a) for a in ((p, po), (pm, pmo), (D, Do)))
+        on_plane = jnp.all(pm == p, axis=1)
+        given = jnp.concatenate([mask, o_mask])
+    else:
+        given = mask
     same = jnp.all(pm[:, None, :] == p[None, :, :], axis=-1)
-    partner_given = jnp.any(same & mask[None, :], axis=1)
-    mirrored_mask = symmetric & mask & ~partner_given & ~on_plane
+    partner_given = jnp.any(same & given[None, :], axis=1)
+    mirrored_mask = symmetric & given & ~partner_given & ~on_plane
     centres = jnp.concatenate([p, pm], axis=0)
     targets = jnp.concatenate([D, D * jnp.asarray(_MIRROR, dtype)], axis=0)
-    cmask = jnp.concatenate([mask, mirrored_mask])
+    cmask = jnp.concatenate([given, mirrored_mask])
     if constraints is not None and constraints < cmask.shape[0]:
         # Used rows first (stable, so given points keep their order), then a fixed size.
         order = jnp.argsort(~cmask, stable=True)[:constraints]
@@ -367,23 +425,30 @@ def _deform_arrays(
 
 
 def constraint_count(
-    vertices: np.ndarray, mirror: np.ndarray, vertex_index: np.ndarray, symmetric: bool = True
+    vertices: np.ndarray,
+    mirror: np.ndarray,
+    vertex_index: np.ndarray,
+    symmetric: bool = True,
+    outline: int = 0,
 ) -> int:
     """The number of RBF constraints :func:`deform_arrays` uses for these given points (host
     side, NumPy): each given point, plus the mirrored partner of each given point whose
-    partner is not given and which is not on the symmetry plane (with ``symmetric``)."""
+    partner is not given and which is not on the symmetry plane (with ``symmetric``); and
+    for ``outline`` outline points at most two rows each (which of them are kept is only known
+    in the fit)."""
     vertices = np.asarray(vertices)
     vertex_index = np.asarray(vertex_index)
     n = len(vertex_index)
+    extra = (2 if symmetric else 1) * int(outline)
     if not symmetric or n == 0:
-        return n
+        return n + extra
     p = vertices[vertex_index]
     pm = vertices[np.asarray(mirror)[vertex_index]]
     on_plane = np.all(pm == p, axis=1)
     # Positions, not indices, as in deform_arrays (UV seams split a vertex into copies).
     same = np.all(pm[:, None, :] == p[None, :, :], axis=-1)
     partner_given = np.any(same, axis=1)
-    return n + int(np.sum(~partner_given & ~on_plane))
+    return n + int(np.sum(~partner_given & ~on_plane)) + extra
 
 
 def _stereo_displacements(p, q, mask, vertices, vertex_index, mirror, pose, symmetric, noise_px):

@@ -227,7 +227,7 @@ def test_sharded_over_two_host_devices(head, collection, batch_items):
     # two good drawings of one shape bucket (64 points, 64 constraints): one compilation in
     # the fresh process (the third good drawing, another bucket, would add a second).
     good = [0, 4]
-    keys = {batch._prepare(0, None, collection[i], head, None, False).key for i in good}
+    keys = {batch._prepare(0, None, collection[i], head, None, False, True).key for i in good}
     assert keys == {(64, 64, 0)}
     points = [[list(p.names), p.xy.tolist(), p.view] for p in (collection[i] for i in good)]
     env = dict(os.environ, XLA_FLAGS="--xla_force_host_platform_device_count=2")
@@ -252,19 +252,19 @@ def test_sharded_over_two_host_devices(head, collection, batch_items):
         np.testing.assert_allclose(out["given"][k], fit.image_points, atol=1e-2)
 
 
-def test_the_outline_splits_buckets_only_when_the_prior_fits_it(head, collection):
-    """Only the identity prior matches the drawn outline; without it a drawing with an
-    outline shares a bucket (and a compiled program) with one without."""
+@pytest.mark.parametrize(("prior", "deform"), [(False, False), (True, False), (False, True)])
+def test_the_outline_splits_buckets_only_when_a_stage_fits_it(head, collection, prior, deform):
+    """The identity prior and the deformation (``DeformationSettings(outline=True)``) match
+    the drawn outline; with neither, a drawing with an outline shares a bucket (and a compiled
+    program) with one without. Only the deformation adds constraint rows for it."""
     plain = collection[0]
     outlined = FeaturePoints(
         plain.names, plain.xy, view=plain.view, outline=[(200.0, 300.0), (210.0, 420.0)] * 5
     )
-    keys = {
-        prior: [batch._prepare(0, None, p, head, None, prior).key for p in (plain, outlined)]
-        for prior in (False, True)
-    }
-    assert keys[False][0] == keys[False][1] and keys[False][1][2] == 0
-    assert keys[True][0][2] == 0 and keys[True][1][2] == 32  # ten points, bucket of 32
+    a, b = (batch._prepare(0, None, p, head, None, prior, deform) for p in (plain, outlined))
+    assert a.key[2] == 0
+    assert b.key[2] == (32 if prior or deform else 0)  # ten points, bucket of 32
+    assert b.constraints == a.constraints + (20 if deform else 0)  # two rows each at most
 
 
 def test_compiled_fits_run_with_one_blas_thread():

@@ -515,3 +515,15 @@ def test_fix_options_are_parsed():
 
     assert _parse_fix([]) is None
     assert _parse_fix(["yaw_deg=-30", "scale=2400.5"]) == {"yaw_deg": -30.0, "scale": 2400.5}
+
+
+def test_outline_deform_flag_reaches_the_settings(tmp_path):
+    from kabuki_jax.cli import _fit_kwargs, build_parser
+
+    def settings(*flags):
+        argv = ["fit", "d.png", "--points", "p.json", "--out", str(tmp_path), *flags]
+        args = build_parser().parse_args(argv)
+        return _fit_kwargs(args)["deformation"]
+
+    assert settings().outline is False
+    assert settings("--outline-deform").outline is True

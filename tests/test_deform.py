@@ -133,6 +133,8 @@ def test_settings_record_and_label(problem):
         "symmetric": True,
         "stereo": None,
         "skip_rejected": True,
+        "outline": False,
+        "outline_spacing": pytest.approx(0.01),
     }
     fixed = DeformationSettings(ridge=1e-6, max_levels=1)
     out = _run(problem, problem["vidx"], problem["xy"], np.ones(len(NAMES), bool), fixed)

@@ -196,6 +196,13 @@ SETTINGS_ERRORS = [
     (lambda: DeformationSettings(lambda_floor=2.0), r"`lambda_floor` should lie in"),
     (lambda: DeformationSettings(symmetric=1), r"`symmetric` should be True or False"),
     (lambda: DeformationSettings(skip_rejected=1), r"`skip_rejected` should be True or False"),
+    (lambda: DeformationSettings(outline=1), r"`outline` should be True or False"),
+    (
+        lambda: DeformationSettings(outline_spacing=0.0),
+        r"`outline_spacing` should be finite and > 0",
+    ),
+    (lambda: DeformationSettings(outline_spacing=float("inf")), r"`outline_spacing` should be"),
+    (lambda: DeformationSettings(outline_spacing="1cm"), r"`outline_spacing` should be a real number"),
     (lambda: RegistrationSettings(loss="huber"), r"`loss` should be L2\(\), Huber"),
     (lambda: RegistrationSettings(camera="ortho"), r"`camera` should be"),
     (lambda: RegistrationSettings(solver="lm"), r"`solver` should be an optimistix"),

@@ -22,9 +22,12 @@ from ._landmarks import IBUG68_OUTLINE as IBUG68_OUTLINE
 from ._landmarks import IBUG68_PLANE as IBUG68_PLANE
 from ._multiview import ViewsShape as ViewsShape
 from ._multiview import fit_views_shape as fit_views_shape
+from ._outline import MAX_OUTLINE_ROWS as MAX_OUTLINE_ROWS
+from ._outline import OutlineConstraints as OutlineConstraints
 from ._outline import OutlineMatch as OutlineMatch
 from ._outline import contour_vertices as contour_vertices
 from ._outline import match_outline as match_outline
+from ._outline import outline_constraints as outline_constraints
 from ._stereo import StereoSettings as StereoSettings
 from ._stereo import SymmetricTargets as SymmetricTargets
 from ._stereo import mirror_partners as mirror_partners

@@ -20,17 +20,31 @@ points, a 43-point profile line fitted point to vertex raised the 3D error from 
 from __future__ import annotations
 
 import equinox as eqx
+import jax
 import jax.numpy as jnp
-from jaxtyping import Array, Bool, Float, Int
+from jaxtyping import Array, ArrayLike, Bool, Float, Int
 
 from ..camera import Pose, project
 from ..rbf import squared_distances
 from ._head import ShapeHead, vertex_normals
 
-__all__ = ["OutlineMatch", "contour_vertices", "match_outline"]
+__all__ = [
+    "MAX_OUTLINE_ROWS",
+    "OutlineConstraints",
+    "OutlineMatch",
+    "contour_vertices",
+    "match_outline",
+    "outline_constraints",
+]
 
 #: |n · v| below which a vertex counts as on the occluding contour (about 78° from the view).
 CONTOUR_COS = 0.2
+
+#: The most outline points :func:`outline_constraints` considers: a longer outline is sampled
+#: evenly along its order. At the default 1 cm spacing a face's outline keeps about 20–50 rows,
+#: so this loses nothing drawn, and it bounds the RBF design (up to 10,000 outline points may be
+#: read, which as constraints would be a 20,000-row SVD).
+MAX_OUTLINE_ROWS = 128
 
 
 class OutlineMatch(eqx.Module):
@@ -127,3 +141,90 @@ def line_projector(normal: Float[Array, "m 2"]) -> Float[Array, "m 2 2"]:
     """``n̂ n̂ᵀ`` per outline point: applied to a 2D residual it keeps the part across the
     silhouette (the point-to-line distance, module docstring)."""
     return normal[:, :, None] * normal[:, None, :]
+
+
+class OutlineConstraints(eqx.Module):
+    """Drawn outline points as deformation constraints (issue 9 §3): matched contour vertices
+    and the pixels they should project to.
+
+    Attributes
+    ----------
+    vertex_index : (m,) the matched contour vertex of each outline point (0 where unused).
+    image_points : (m, 2) where each should project: its current projection moved across the
+        silhouette onto the drawn point's tangent line, ``P + n̂ n̂ᵀ (o − P)``. Along the
+        silhouette it stays put (a drawn line says nothing there).
+    mask : (m,) which rows constrain the deformation: matched, and at least ``spacing`` (model
+        units) from every given feature vertex, from an earlier kept row and from the mirror
+        images of both (rows are kept greedily in the order given).
+    across_px : (m,) the signed distance across the silhouette before the deformation,
+        ``n̂ · (o − P)`` (0 where unused).
+    """
+
+    vertex_index: Int[Array, " m"]
+    image_points: Float[Array, "m 2"]
+    mask: Bool[Array, " m"]
+    across_px: Float[Array, " m"]
+
+
+def outline_constraints(
+    vertices: Float[Array, "V 3"],
+    head: ShapeHead,
+    pose: Pose,
+    outline: Float[Array, "m 2"],
+    outline_mask: Bool[Array, " m"],
+    vertex_index: Int[Array, " n"],
+    mask: Bool[Array, " n"],
+    spacing: Float[ArrayLike, ""],
+) -> OutlineConstraints:
+    """The outline points of a drawing as constraints of the exact deformation.
+
+    Each outline point is matched to the closest occluding-contour vertex (:func:`match_outline`)
+    of ``vertices`` in ``pose``; that vertex is to move across the silhouette by the point's
+    distance to it, so the deformed head's outline passes through the drawn one (the paper's
+    outline matching, its figure 6). Rows are thinned to one per ``spacing``: two rows at one
+    vertex would make the RBF design singular, two close ones with different targets a ripple;
+    a row next to a feature point would fight the point's exact constraint. The given feature
+    points (``vertex_index``, ``mask``) and every kept row also reserve their mirror images,
+    where the symmetric deformation puts a mirrored constraint. An outline of more than
+    ``MAX_OUTLINE_ROWS`` points (given ones first, as the batch pads them) is sampled evenly to
+    that many, and the result has ``min(m, MAX_OUTLINE_ROWS)`` rows.
+
+    jit and vmap safe (a fixed-length scan over the rows).
+    """
+    dtype = vertices.dtype
+    if outline.shape[0] > MAX_OUTLINE_ROWS:
+        given = jnp.sum(outline_mask)
+        pick = (jnp.arange(MAX_OUTLINE_ROWS) * given) // MAX_OUTLINE_ROWS
+        outline, outline_mask = outline[pick], jnp.arange(MAX_OUTLINE_ROWS) < given
+    match = match_outline(vertices, head, pose, outline, outline_mask)
+    c = vertices[match.vertex_index]
+    cm = vertices[head.mirror[match.vertex_index]]
+    fdp = vertices[vertex_index]
+    fdp_m = vertices[head.mirror[vertex_index]]
+    spacing = jnp.asarray(spacing, dtype)
+
+    def gap(a, b, valid):  # (m,) nearest distance of each a to the valid rows of b
+        d = jnp.sqrt(squared_distances(a, b))
+        return jnp.min(jnp.where(valid[None, :], d, jnp.inf), axis=1, initial=jnp.inf)
+
+    free = (gap(c, fdp, mask) >= spacing) & (gap(c, fdp_m, mask) >= spacing)
+    d_rows = jnp.minimum(
+        jnp.sqrt(squared_distances(c, c)), jnp.sqrt(squared_distances(c, cm))
+    )  # (m, m)
+
+    def keep_row(kept, i):
+        near = jnp.any(kept & (d_rows[i] < spacing))
+        ok = match.mask[i] & free[i] & ~near
+        return kept.at[i].set(ok), None
+
+    m = outline.shape[0]
+    kept, _ = jax.lax.scan(keep_row, jnp.zeros(m, bool), jnp.arange(m))
+    p = project(pose, c)
+    o = jnp.where(match.mask[:, None], outline, p)
+    across = jnp.sum(match.normal * (o - p), axis=1)
+    return OutlineConstraints(
+        vertex_index=jnp.where(kept, match.vertex_index, 0),
+        image_points=jnp.where(kept[:, None], p + across[:, None] * match.normal, 0.0),
+        mask=kept,
+        across_px=jnp.where(kept, across, 0.0),
+    )
