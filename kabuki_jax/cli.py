@@ -108,6 +108,15 @@ def _add_fit_options(p: argparse.ArgumentParser) -> None:
         help="fit the head's identity prior with the pose before the RBF (default: off)",
     )
     g.add_argument(
+        "--landmark-std",
+        type=float,
+        default=None,
+        metavar="METRES",
+        help="with --prior: the spread between the drawing's and the head's landmark "
+        "definitions, a floor under the chosen point noise (default 0; 0.0042 is the two "
+        "heads' measured disagreement)",
+    )
+    g.add_argument(
         "--texture-size",
         type=int,
         default=1024,
@@ -239,6 +248,8 @@ def _add_batch_parsers(sub) -> None:
 
 def _fit_kwargs(args: argparse.Namespace) -> dict:
     """The settings Modules the fit flags describe (checked with the flags' names first)."""
+    import math
+
     from .io import KabukiInputError, quoted
 
     if not 0 < args.shrink < 1:
@@ -290,12 +301,22 @@ def _fit_kwargs(args: argparse.Namespace) -> dict:
     from .face import load_head
     from .shape import IdentitySettings
 
+    identity = None
+    if args.landmark_std is not None:
+        if not args.prior:
+            raise KabukiInputError("--landmark-std is only used with --prior")
+        if not (math.isfinite(args.landmark_std) and args.landmark_std >= 0):
+            raise KabukiInputError(
+                f"--landmark-std should be a finite number ≥ 0 (metres), got {args.landmark_std}"
+            )
+    if args.prior:
+        identity = IdentitySettings(landmark_std=args.landmark_std or 0.0)
     return dict(
         registration=registration,
         deformation=deformation,
         texture=texture,
         head=load_head(args.head),
-        identity=IdentitySettings() if args.prior else None,
+        identity=identity,
     )
 
 

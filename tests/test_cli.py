@@ -272,6 +272,18 @@ ERROR_CASES = {
         r"argument --max-levels: invalid int",
     ),
     "kernel": (lambda i: i.fit("--kernel", "sinc"), r"unknown --kernel 'sinc'.*gaussian"),
+    "landmark-std-without-prior": (
+        lambda i: i.fit("--landmark-std", "0.004"),
+        r"--landmark-std is only used with --prior",
+    ),
+    "landmark-std-negative": (
+        lambda i: i.fit("--prior", "--landmark-std", "-1"),
+        r"--landmark-std should be a finite number ≥ 0",
+    ),
+    "landmark-std-nan": (
+        lambda i: i.fit("--prior", "--landmark-std", "nan"),
+        r"--landmark-std should be a finite number ≥ 0",
+    ),
     "camera": (lambda i: i.fit("--camera", "fisheye"), r"argument --camera: invalid choice"),
     "perspective-without-focal": (
         lambda i: i.fit("--camera", "perspective"),
@@ -527,3 +539,17 @@ def test_outline_deform_flag_reaches_the_settings(tmp_path):
 
     assert settings().outline is False
     assert settings("--outline-deform").outline is True
+
+
+def test_prior_flags_reach_the_identity_settings(tmp_path):
+    from kabuki_jax.cli import _fit_kwargs, build_parser
+
+    def identity(*flags):
+        argv = ["fit", "d.png", "--points", "p.json", "--out", str(tmp_path), *flags]
+        return _fit_kwargs(build_parser().parse_args(argv))["identity"]
+
+    assert identity() is None
+    assert float(identity("--prior").landmark_std) == 0.0
+    assert float(identity("--prior", "--landmark-std", "0.0042").landmark_std) == pytest.approx(
+        0.0042
+    )

@@ -202,7 +202,10 @@ SETTINGS_ERRORS = [
         r"`outline_spacing` should be finite and > 0",
     ),
     (lambda: DeformationSettings(outline_spacing=float("inf")), r"`outline_spacing` should be"),
-    (lambda: DeformationSettings(outline_spacing="1cm"), r"`outline_spacing` should be a real number"),
+    (
+        lambda: DeformationSettings(outline_spacing="1cm"),
+        r"`outline_spacing` should be a real number",
+    ),
     (lambda: RegistrationSettings(loss="huber"), r"`loss` should be L2\(\), Huber"),
     (lambda: RegistrationSettings(camera="ortho"), r"`camera` should be"),
     (lambda: RegistrationSettings(solver="lm"), r"`solver` should be an optimistix"),
