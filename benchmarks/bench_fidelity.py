@@ -41,6 +41,7 @@ import pathlib
 import platform
 import time
 
+import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -254,17 +255,7 @@ def mrbf(vertices, head, pose, y, mask, idx, settings=None, noise=None, outline=
     rows = None
     if outline is not None:
         spacing = DeformationSettings().outline_spacing
-        o = jnp.asarray(outline)
-        rows = outline_constraints(
-            jnp.asarray(vertices),
-            sh,
-            pose,
-            o,
-            jnp.ones(len(o), bool),
-            idx,
-            jnp.asarray(mask),
-            spacing,
-        )
+        rows = _constraints(jnp.asarray(vertices), sh, pose, *padded(outline), idx, mask, spacing)
     d = deform_arrays(
         jnp.asarray(vertices),
         idx,
@@ -279,6 +270,21 @@ def mrbf(vertices, head, pose, y, mask, idx, settings=None, noise=None, outline=
     return np.asarray(d.vertices), float(jnp.max(d.error_px))
 
 
+OUTLINE_ROWS = 64  # every drawn outline padded to this, so one compilation serves them all
+
+
+def padded(outline):
+    """(OUTLINE_ROWS, 2) outline pixels and their mask (given rows first)."""
+    m = len(outline)
+    assert m <= OUTLINE_ROWS, m
+    o = np.zeros((OUTLINE_ROWS, 2))
+    o[:m] = outline
+    return jnp.asarray(o), jnp.asarray(np.arange(OUTLINE_ROWS) < m)
+
+
+_constraints = eqx.filter_jit(outline_constraints)
+
+
 class Fitter:
     """One head's methods, compiled once (19 padded points, masks for visibility)."""
 
@@ -290,9 +296,16 @@ class Fitter:
 
     def prior(self, pose, y, mask, settings=None, outline=None):
         settings = IdentitySettings() if settings is None else settings
-        o = None if outline is None else jnp.asarray(outline)
+        o, om = (None, None) if outline is None else padded(outline)
         fit = fit_identity(
-            self.sh, self.idx, jnp.asarray(y), jnp.asarray(mask), pose, settings, outline=o
+            self.sh,
+            self.idx,
+            jnp.asarray(y),
+            jnp.asarray(mask),
+            pose,
+            settings,
+            outline=o,
+            outline_mask=om,
         )
         return np.asarray(fit.vertices, np.float64), fit.pose, float(fit.noise_px)
 
@@ -368,9 +381,16 @@ def sharaku(fitters):
             c = f.contour
             ov = mrbf(v0, h, reg.pose, y, mask, idx, outline=line, sh=c)[0]
             rows[(label, "MRBF+outline")] = err(ov, reg.pose)
-            o = jnp.asarray(line)
+            o, om = padded(line)
             fit = fit_identity(
-                f.sh, idx, jnp.asarray(y), jnp.asarray(mask), reg.pose, DEFINED, outline=o
+                f.sh,
+                idx,
+                jnp.asarray(y),
+                jnp.asarray(mask),
+                reg.pose,
+                DEFINED,
+                outline=o,
+                outline_mask=om,
             )
             ov = mrbf(
                 np.asarray(fit.vertices, np.float64), h, fit.pose, y, mask, idx, outline=line, sh=c
