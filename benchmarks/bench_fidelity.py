@@ -270,7 +270,7 @@ def mrbf(vertices, head, pose, y, mask, idx, settings=None, noise=None, outline=
     return np.asarray(d.vertices), float(jnp.max(d.error_px))
 
 
-OUTLINE_ROWS = 64  # every drawn outline padded to this, so one compilation serves them all
+OUTLINE_ROWS = 96  # every drawn outline padded to this, so one compilation serves them all
 
 
 def padded(outline):
