@@ -96,6 +96,33 @@ _UNCHECKED = {
 }
 
 
+# Every compiled program keeps its machine code in memory maps until JAX's caches drop it, and
+# a Linux process may hold at most vm.max_map_count (65,530 by default) of them. One module of
+# fits holds thousands (test_outline_deform: 8,400; test_deform: 8,600), so a worker that runs
+# half the suite can reach the limit, where XLA's compiler fails or crashes the worker
+# (a segfault in backend_compile, seen once). Past MAX_MAPS the caches are cleared between
+# modules (8,400 → 1,150 measured); below it, modules keep sharing compiled programs.
+MAX_MAPS = 30_000
+
+
+def _map_count() -> int:
+    try:
+        with open("/proc/self/maps") as f:
+            return sum(1 for _ in f)
+    except OSError:  # not Linux: no such limit to watch
+        return 0
+
+
+@pytest.fixture(autouse=True, scope="module")
+def _bounded_memory_maps():
+    yield
+    if _map_count() > MAX_MAPS:
+        import gc
+
+        jax.clear_caches()
+        gc.collect()
+
+
 def pytest_collection_modifyitems(items):
     for item in items:
         if f"{item.path.name}::{item.originalname}" in _UNCHECKED:
