@@ -98,11 +98,12 @@ _UNCHECKED = {
 
 # Every compiled program keeps its machine code in memory maps until JAX's caches drop it, and
 # a Linux process may hold at most vm.max_map_count (65,530 by default) of them. One module of
-# fits holds thousands (test_outline_deform: 8,400; test_deform: 8,600), so a worker that runs
-# half the suite can reach the limit, where XLA's compiler fails or crashes the worker
-# (a segfault in backend_compile, seen once). Past MAX_MAPS the caches are cleared between
-# modules (8,400 → 1,150 measured); below it, modules keep sharing compiled programs.
-MAX_MAPS = 30_000
+# fits holds thousands (test_outline_deform: 8,400; test_deform: 8,600; test_rbf: 29,800), so
+# a worker that runs half the suite can reach the limit, where XLA's compiler fails or crashes
+# the worker (a segfault in backend_compile, seen once). Past MAX_MAPS the caches are cleared
+# between modules (8,400 → 1,150 measured), so a worker holds at most MAX_MAPS plus one
+# module's; below it, modules keep sharing compiled programs.
+MAX_MAPS = 10_000
 
 
 def _map_count() -> int:
