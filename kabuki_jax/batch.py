@@ -165,14 +165,7 @@ def _one_drawing(
     )
     if identity is not None:
         reg, safe, vertices, idfit, result = _identity_stage(
-            reg,
-            safe,
-            vertices,
-            vidx,
-            xy,
-            mask,
-            result,
-            (shape, identity, *(outline or (None, None))),
+            reg, safe, vertices, vidx, xy, mask, result, shape, identity, outline
         )
         noise = idfit.noise_px
     if deformation is not None:
@@ -201,15 +194,16 @@ def _one_drawing(
     return _Geometry(reg, defm, result, idfit, reg.pose.yaw_pitch_roll_deg()[0])
 
 
-def _identity_stage(reg, safe, vertices, vidx, xy, mask, result, prior):
+def _identity_stage(reg, safe, vertices, vidx, xy, mask, result, sh, settings, outline):
     """The identity prior (issue 9 §1) after the rigid registration, inside the vmap.
 
     Pose and identity are fitted together from the rigid pose (:func:`~kabuki_jax.shape.
     fit_identity`, λ from the point noise by the evidence or GCV). Where the solve fails or
     gives non-finite numbers the rigid head and pose are kept, so the rest of the batch is
-    unharmed, and the drawing's result says ``identity_failed``.
+    unharmed, and the drawing's result says ``identity_failed``. ``outline`` is ``None`` or
+    the drawing's ``(outline, outline_mask)``.
     """
-    sh, settings, outline, outline_mask = prior
+    outline, outline_mask = (None, None) if outline is None else outline
     fit = fit_identity(
         sh,
         vidx,
@@ -268,7 +262,7 @@ def _geometry_chunk(
     solver,
     steps,
     n_devices,
-    prior=None,
+    shape_args=None,
     constraints=None,
     group=None,
     live=None,
@@ -291,9 +285,10 @@ def _geometry_chunk(
     vertices, mirror = head_arrays
     if live is None:
         live = jnp.ones(batched[0].shape[0], bool)
-    # ``prior``: (shape head, identity settings or None, outlines or None, masks or None); the
-    # head and settings are shared, the outline and its mask per drawing.
-    sh, identity, outlines, outline_masks = (None,) * 4 if prior is None else prior
+    # ``shape_args``: (shape head, identity settings or None, outlines or None, masks or None),
+    # for the identity prior and the outline; the head and settings are shared, the outline and
+    # its mask per drawing.
+    sh, identity, outlines, outline_masks = (None,) * 4 if shape_args is None else shape_args
     per_row = (*batched, live) if outlines is None else (*batched, live, outlines, outline_masks)
 
     def one(row):
@@ -604,16 +599,12 @@ def iter_fit_drawings(
             say(f"{what} {len(ready)} drawings")
         t0 = time.perf_counter()
         vidx, xy, mask, view = _stack(ready, rows, dtype)
-        prior = None
-        if identity is not None or ready[0].outline:
+        shape_args = None
+        if ready[0].outline:  # the chunk's drawings share its outline bucket (its key)
             ol, om = _stack_outlines(ready, rows, dtype)
-            used = ready[0].outline > 0
-            prior = (
-                shape,
-                identity,
-                jnp.asarray(ol) if used else None,
-                jnp.asarray(om) if used else None,
-            )
+            shape_args = (shape, identity, jnp.asarray(ol), jnp.asarray(om))
+        elif identity is not None:
+            shape_args = (shape, identity, None, None)
         geometry = _geometry_chunk(
             head_arrays,
             (jnp.asarray(vidx), jnp.asarray(xy), jnp.asarray(mask), jnp.asarray(view)),
@@ -622,7 +613,7 @@ def iter_fit_drawings(
             solver,
             steps,
             n_dev,
-            prior,
+            shape_args,
             ready[0].key[1],
             default_group(),
         )
