@@ -24,7 +24,10 @@ rigid generic (MakeHuman) head at the same yaw.
 Methods: the rigid head; the MRBF (default and old default); the identity prior (noise by the
 evidence) then the MRBF, with constant-depth or symmetry-stereo targets; and the prior with a
 landmark-definition spread of 4.2 mm (``IdentitySettings(landmark_std=4.2e-3)``, the RMS
-disagreement of the two heads' 19 crosswalk points), which floors its noise.
+disagreement of the two heads' 19 crosswalk points), which floors its noise. The "+outline"
+rows also get the true face's silhouette as a drawn outline (:func:`drawn_outline`: more data
+than the 19 points), fitted by the prior and made exact deformation constraints
+(``DeformationSettings(outline=True)``); on the Sharaku print, its annotated outline.
 
 Also the Sharaku print's own held-out points: fit on 17 annotated points and predict the held-out
 eyelids, brow middles, nostril, nose base and lip middles (pixels), and the time per drawing.
