@@ -26,8 +26,9 @@ evidence) then the MRBF, with constant-depth or symmetry-stereo targets; and the
 landmark-definition spread of 4.2 mm (``IdentitySettings(landmark_std=4.2e-3)``, the RMS
 disagreement of the two heads' 19 crosswalk points), which floors its noise. The "+outline"
 rows also get the true face's silhouette as a drawn outline (:func:`drawn_outline`: more data
-than the 19 points), fitted by the prior and made exact deformation constraints
-(``DeformationSettings(outline=True)``); on the Sharaku print, its annotated outline.
+than the 19 points), fitted by the prior and made deformation constraints
+(``DeformationSettings(outline=True)``: in the two widest RBF levels, the default; "exact":
+``outline_levels=None``, every level); on the Sharaku print, its annotated outline.
 
 Also the Sharaku print's own held-out points: fit on 17 annotated points and predict the held-out
 eyelids, brow middles, nostril, nose base and lip middles (pixels), and the time per drawing.
@@ -243,8 +244,12 @@ METHODS = (
     "prior 4.2 mm+MRBF",
     "prior 4.2 mm+stereo+MRBF",
     "MRBF+outline",
+    "MRBF+outline exact",
     "prior 4.2 mm+outline+MRBF+outline",
+    "prior 4.2 mm+outline+MRBF+outline exact",
 )
+# The outline rows in every RBF level (met exactly), against the default two widest levels.
+EXACT = DeformationSettings(outline=True, outline_levels=None)
 
 
 def mrbf(vertices, head, pose, y, mask, idx, settings=None, noise=None, outline=None, sh=None):
@@ -329,11 +334,17 @@ class Fitter:
         out["prior 4.2 mm+stereo+MRBF"], e6 = mrbf(dv, h, dpose, y, mask, self.idx, noise=dnoise)
         c = self.contour
         out["MRBF+outline"], e7 = mrbf(v0, h, pose, y, mask, self.idx, outline=line, sh=c)
+        out["MRBF+outline exact"], e9 = mrbf(
+            v0, h, pose, y, mask, self.idx, EXACT, outline=line, sh=c
+        )
         ov, opose, _ = self.prior(pose, y, mask, DEFINED, outline=line)
         out["prior 4.2 mm+outline+MRBF+outline"], e8 = mrbf(
             ov, h, opose, y, mask, self.idx, outline=line, sh=c
         )
-        return out, max(e0, e1, e2, e3, e4, e5, e6, e7, e8), noise
+        out["prior 4.2 mm+outline+MRBF+outline exact"], e10 = mrbf(
+            ov, h, opose, y, mask, self.idx, EXACT, outline=line, sh=c
+        )
+        return out, max(e0, e1, e2, e3, e4, e5, e6, e7, e8, e9, e10), noise
 
 
 # ------------------------------------------------------------------------------ Sharaku
@@ -384,6 +395,8 @@ def sharaku(fitters):
             c = f.contour
             ov = mrbf(v0, h, reg.pose, y, mask, idx, outline=line, sh=c)[0]
             rows[(label, "MRBF+outline")] = err(ov, reg.pose)
+            ov = mrbf(v0, h, reg.pose, y, mask, idx, EXACT, outline=line, sh=c)[0]
+            rows[(label, "MRBF+outline exact")] = err(ov, reg.pose)
             o, om = padded(line)
             fit = fit_identity(
                 f.sh,
@@ -395,10 +408,11 @@ def sharaku(fitters):
                 outline=o,
                 outline_mask=om,
             )
-            ov = mrbf(
-                np.asarray(fit.vertices, np.float64), h, fit.pose, y, mask, idx, outline=line, sh=c
-            )
+            pv = np.asarray(fit.vertices, np.float64)
+            ov = mrbf(pv, h, fit.pose, y, mask, idx, outline=line, sh=c)
             rows[(label, "prior 4.2 mm+outline+MRBF+outline")] = err(ov[0], fit.pose)
+            ov = mrbf(pv, h, fit.pose, y, mask, idx, EXACT, outline=line, sh=c)
+            rows[(label, "prior 4.2 mm+outline+MRBF+outline exact")] = err(ov[0], fit.pose)
     return rows
 
 

@@ -95,8 +95,16 @@ def _add_fit_options(p: argparse.ArgumentParser) -> None:
     g.add_argument(
         "--outline-deform",
         action="store_true",
-        help="the drawn outline constrains the deformation exactly, as the feature points do "
-        "(experimental; it always shapes the identity prior and the texture)",
+        help="the drawn outline constrains the deformation (experimental; it always shapes "
+        "the identity prior and the texture)",
+    )
+    g.add_argument(
+        "--outline-levels",
+        metavar="N|exact",
+        default=None,
+        help="with --outline-deform: the outline takes part in the N widest RBF levels "
+        "(default 2: it shapes the head smoothly and is approached), or 'exact': in every "
+        "level, met like a feature point",
     )
     g.add_argument(
         "--head", choices=("makehuman", "ict"), default="makehuman", help="the generic head"
@@ -286,6 +294,19 @@ def _fit_kwargs(args: argparse.Namespace) -> dict:
         solver=None if args.method == "lm" else default_solver("cg"),
         fix=_parse_fix(args.fix),
     )
+    outline_levels = 2
+    if args.outline_levels is not None:
+        if not args.outline_deform:
+            raise KabukiInputError("--outline-levels is only used with --outline-deform")
+        text = args.outline_levels.strip().lower()
+        if text == "exact":
+            outline_levels = None
+        elif text.isdigit() and int(text) >= 1:
+            outline_levels = int(text)
+        else:
+            raise KabukiInputError(
+                f"--outline-levels should be an integer ≥ 1 or 'exact', got {args.outline_levels!r}"
+            )
     deformation = None
     if not args.rigid:
         deformation = DeformationSettings(
@@ -294,6 +315,7 @@ def _fit_kwargs(args: argparse.Namespace) -> dict:
             max_levels=args.max_levels,
             symmetric=not args.no_symmetry,
             outline=args.outline_deform,
+            outline_levels=outline_levels,
         )
     texture = None
     if args.texture_size and not args.no_texture:

@@ -118,18 +118,28 @@ class DeformationSettings(eqx.Module):
         Whether a drawing's outline points (the points file's ``"outline"``, a ``.pts`` file's
         jaw 1–17) constrain the deformation (issue 9 §3; the paper matches the outline, its
         figure 6). ``True``: each is matched to the closest occluding-contour vertex of the
-        registered head, which the RBF moves across the silhouette onto the drawn line,
-        exactly as it moves a feature point (:func:`kabuki_jax.shape.outline_constraints`).
+        registered head, which the RBF moves across the silhouette toward the drawn line
+        (:func:`kabuki_jax.shape.outline_constraints`; how firmly: ``outline_levels``).
         Default ``False``, where the outline shapes only the identity prior (when it runs) and
-        the texture: measured (``benchmarks/RESULTS_fidelity.md``), exact outline rows help
-        where the drawn line is the head's silhouette (synthetic faces), but on the Sharaku
-        print, whose outline follows the hairline and the jaw 15–70 px off any silhouette of
-        the generic head, they fold the cheeks and the jaw. Not used by :func:`~kabuki_jax.
-        fit_views`.
+        the texture: measured (``benchmarks/RESULTS_fidelity.md``), outline rows help where
+        the drawn line is the head's silhouette (synthetic faces), but the Sharaku print's
+        outline follows the hairline, and the head's contour vertices nearest to it lie on the
+        skull and the ear side: pulled onto it, even softly, the skull comes out squared.
+        Not used by :func:`~kabuki_jax.fit_views`.
     outline_spacing
         The least distance (model units; the heads are in metres) between two outline
         constraints, and between one and a given feature point or the mirror image of
         either; default 0.01 (1 cm). Outline points closer than that are dropped in order.
+    outline_levels
+        In how many of the widest levels the outline rows take part (``row_levels`` of
+        :func:`kabuki_jax.rbf.fit_multilevel`): there the ridge fits them with the feature
+        points, λ by GCV; the narrower levels, which make the feature points exact, leave them
+        out, so the outline shapes the head smoothly and is approached, not met. Default 2.
+        ``None``: every level, so the outline is met exactly like a feature point. Measured
+        (``benchmarks/RESULTS_fidelity.md``): on synthetic faces whose drawn outline is the
+        true silhouette the two give about the same 3D error; on the Sharaku print the exact
+        rows fold the cheek beside the nose and tear the jaw, the soft ones do not. A traced
+        array: a new value reuses the compiled fit.
 
     The numbers are arrays: a new ``shrink``, ``tol``, λ or floor reuses the compiled fit.
     ``DeformationSettings(kernel="gaussian", lambda_floor=1e-4)`` is the previous default.
@@ -142,6 +152,7 @@ class DeformationSettings(eqx.Module):
     lambda_floor: Float[Array, ""]
     symmetric: Bool[Array, ""]
     outline_spacing: Float[Array, ""]
+    outline_levels: Int[Array, ""]
     max_levels: int = eqx.field(static=True)
     stereo: bool | None = eqx.field(static=True)
     skip_rejected: bool = eqx.field(static=True)
@@ -160,6 +171,7 @@ class DeformationSettings(eqx.Module):
         skip_rejected: bool = True,
         outline: bool = False,
         outline_spacing: float = 0.01,
+        outline_levels: int | None = 2,
     ):
         from .rbf import KERNELS
 
@@ -228,6 +240,18 @@ class DeformationSettings(eqx.Module):
                 f"`outline_spacing` should be finite and > 0 (model units), not {gap!r}"
             )
         self.outline_spacing = jnp.asarray(gap, dtype)
+        if outline_levels is None:
+            self.outline_levels = jnp.asarray(MAX_LEVELS, jnp.int32)
+        elif (
+            isinstance(outline_levels, bool)
+            or not isinstance(outline_levels, int | np.integer)
+            or outline_levels < 1
+        ):
+            raise KabukiInputError(
+                f"`outline_levels` should be None or an int ≥ 1, not {outline_levels!r}"
+            )
+        else:
+            self.outline_levels = jnp.asarray(min(int(outline_levels), MAX_LEVELS), jnp.int32)
 
     @property
     def score_label(self) -> str:
@@ -253,6 +277,9 @@ class DeformationSettings(eqx.Module):
             "skip_rejected": self.skip_rejected,
             "outline": self.outline,
             "outline_spacing": float(self.outline_spacing),
+            "outline_levels": (
+                None if int(self.outline_levels) >= MAX_LEVELS else int(self.outline_levels)
+            ),
         }
 
 
@@ -396,21 +423,39 @@ def _deform_arrays(
         p, pm, D = (jnp.concatenate(a) for a in ((p, po), (pm, pmo), (D, Do)))
         on_plane = jnp.all(pm == p, axis=1)
         given = jnp.concatenate([mask, o_mask])
+        levels = jnp.concatenate(
+            [
+                jnp.full(mask.shape, MAX_LEVELS, jnp.int32),
+                jnp.broadcast_to(settings.outline_levels, o_mask.shape),
+            ]
+        )
     else:
         given = mask
+        levels = None  # every row in every level
     same = jnp.all(pm[:, None, :] == p[None, :, :], axis=-1)
     partner_given = jnp.any(same & given[None, :], axis=1)
     mirrored_mask = symmetric & given & ~partner_given & ~on_plane
     centres = jnp.concatenate([p, pm], axis=0)
     targets = jnp.concatenate([D, D * jnp.asarray(_MIRROR, dtype)], axis=0)
     cmask = jnp.concatenate([given, mirrored_mask])
+    if levels is not None:
+        levels = jnp.concatenate([levels, levels])
     if constraints is not None and constraints < cmask.shape[0]:
         # Used rows first (stable, so given points keep their order), then a fixed size.
         order = jnp.argsort(~cmask, stable=True)[:constraints]
         overflow = jnp.sum(cmask) > constraints
         centres, targets, cmask = centres[order], targets[order], cmask[order]
         out = _fit_and_apply(
-            vertices, vertex_index, q, mask, pose, settings, centres, targets, cmask
+            vertices,
+            vertex_index,
+            q,
+            mask,
+            pose,
+            settings,
+            centres,
+            targets,
+            cmask,
+            None if levels is None else levels[order],
         )
         # Dropped constraints would be a silent wrong answer: say it with NaN vertices.
         return eqx.tree_at(
@@ -421,7 +466,9 @@ def _deform_arrays(
                 jnp.where(overflow, jnp.nan, out.displacement),
             ),
         )
-    return _fit_and_apply(vertices, vertex_index, q, mask, pose, settings, centres, targets, cmask)
+    return _fit_and_apply(
+        vertices, vertex_index, q, mask, pose, settings, centres, targets, cmask, levels
+    )
 
 
 def constraint_count(
@@ -487,6 +534,7 @@ def fit_constraints(
     targets: Float[Array, "m 3"],
     cmask: Bool[Array, " m"],
     settings: DeformationSettings,
+    row_levels: Int[Array, " m"] | None = None,
 ) -> MultilevelRBF:
     """The multilevel RBF of ``settings`` (§3.2) through constraint displacements ``targets``
     at ``centres`` (rows where ``cmask`` is False are ignored), in the dtype of ``centres``."""
@@ -502,12 +550,15 @@ def fit_constraints(
         mask=cmask,
         lambda_floor=settings.lambda_floor.astype(dtype),
         skip_rejected=settings.skip_rejected,
+        row_levels=row_levels,
     )
 
 
-def _fit_and_apply(vertices, vertex_index, q, mask, pose, settings, centres, targets, cmask):
+def _fit_and_apply(
+    vertices, vertex_index, q, mask, pose, settings, centres, targets, cmask, row_levels
+):
     """Step 3: the multilevel RBF through the constraints, applied to every vertex."""
-    rbf = fit_constraints(centres, targets, cmask, settings)
+    rbf = fit_constraints(centres, targets, cmask, settings, row_levels)
     displacement = rbf(vertices)
     new_vertices = vertices + displacement
     projected = project(pose, new_vertices[vertex_index])

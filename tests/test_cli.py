@@ -29,7 +29,7 @@ from kabuki_jax import export
 from kabuki_jax.cli import MAX_TEXTURE_SIZE, main
 from kabuki_jax.demo import draw_kabuki
 from kabuki_jax.export import OUTPUT_FILES
-from kabuki_jax.io import write_image, write_points
+from kabuki_jax.io import KabukiInputError, write_image, write_points
 
 SCRIPT = Path(sys.executable).with_name("kabuki-jax")
 PROGRESS_LINE = re.compile(r"^\[\s*\d+\.\ds\] \S")
@@ -539,6 +539,17 @@ def test_outline_deform_flag_reaches_the_settings(tmp_path):
 
     assert settings().outline is False
     assert settings("--outline-deform").outline is True
+    assert int(settings("--outline-deform").outline_levels) == 2
+    assert int(settings("--outline-deform", "--outline-levels", "3").outline_levels) == 3
+    exact = settings("--outline-deform", "--outline-levels", "exact")
+    assert exact.to_json()["outline_levels"] is None
+    for flags, match in [
+        (("--outline-levels", "3"), "only used with --outline-deform"),
+        (("--outline-deform", "--outline-levels", "0"), "integer ≥ 1 or 'exact'"),
+        (("--outline-deform", "--outline-levels", "soft"), "integer ≥ 1 or 'exact'"),
+    ]:
+        with pytest.raises(KabukiInputError, match=match):
+            settings(*flags)
 
 
 def test_prior_flags_reach_the_identity_settings(tmp_path):

@@ -135,7 +135,10 @@ def test_settings_record_and_label(problem):
         "skip_rejected": True,
         "outline": False,
         "outline_spacing": pytest.approx(0.01),
+        "outline_levels": 2,
     }
+    assert DeformationSettings(outline_levels=None).to_json()["outline_levels"] is None
+    assert DeformationSettings(outline_levels=3).to_json()["outline_levels"] == 3
     fixed = DeformationSettings(ridge=1e-6, max_levels=1)
     out = _run(problem, problem["vidx"], problem["xy"], np.ones(len(NAMES), bool), fixed)
     assert int(out.rbf.n_levels) == 1

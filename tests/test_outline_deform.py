@@ -71,14 +71,20 @@ def drawing(head, sh, truth, yaw):
     return FeaturePoints(NAMES, xy, view="front" if front else "left", outline=line)
 
 
+MODES = {
+    "off": kj.DeformationSettings(),
+    "exact": kj.DeformationSettings(outline=True, outline_levels=None),
+    "soft": kj.DeformationSettings(outline=True),  # the two widest levels (the default)
+}
+
+
 @pytest.fixture(scope="module")
 def fits(head, sh, truth):
     """Front (0°) and three-quarter (40°) drawings fitted with and without the outline, and
     both in one batch."""
     points = {yaw: drawing(head, sh, truth, yaw) for yaw in (0.0, 40.0)}
     out = {"points": points}
-    for ol in (False, True):
-        settings = kj.DeformationSettings(outline=ol)
+    for ol, settings in MODES.items():
         for yaw, p in points.items():
             out[yaw, ol] = kj.fit_drawing(None, p, texture=None, deformation=settings)
     on = kj.DeformationSettings(outline=True)
@@ -136,24 +142,34 @@ def test_outline_constraints_are_thinned_and_on_the_drawn_line(head, sh, truth):
 
 @pytest.mark.parametrize("yaw", [0.0, 40.0])
 def test_the_outline_pulls_the_silhouette_onto_the_drawn_line(head, sh, truth, fits, yaw):
-    """With the outline the fitted head's silhouette meets the drawn one and the 19 points
-    stay exact; in the front view (the jaw and cheeks drawn on both sides) the face is also
-    closer to the truth than without it."""
+    """With the outline exact the fitted head's silhouette meets the drawn one, with it soft
+    it comes close, and the 19 points stay exact; in the front view (the jaw and cheeks drawn
+    on both sides) the face is closer to the truth than without the outline, either way."""
     line = fits["points"][yaw].outline
     gap = {
-        ol: np.median(across(fits[yaw, ol].vertices, sh, fits[yaw, ol].pose, line))
-        for ol in (False, True)
+        ol: np.median(across(fits[yaw, ol].vertices, sh, fits[yaw, ol].pose, line)) for ol in MODES
     }
-    assert gap[True] < min(0.5, 0.3 * gap[False])
-    assert float(np.max(fits[yaw, True].deformation.error_px)) < 1e-3
-    assert fits[yaw, True].deformation_settings.to_json()["outline"] is True
+    assert gap["exact"] < min(0.5, 0.3 * gap["off"])
+    # Soft (the outline in the two widest levels only): approached, not met. In front the
+    # generic silhouette is within a pixel already (measured 0.72 px; soft 1.37, exact 0.08);
+    # turned 40°, it is 9.4 px off (soft 1.04, exact 0.49).
+    assert gap["soft"] > gap["exact"]
+    if yaw == 40.0:
+        assert gap["soft"] < 0.2 * gap["off"]
+    for ol in ("exact", "soft"):
+        assert float(np.max(fits[yaw, ol].deformation.error_px)) < 1e-3
+        assert fits[yaw, ol].deformation_settings.to_json()["outline"] is True
+    assert fits[yaw, "exact"].deformation_settings.to_json()["outline_levels"] is None
+    assert fits[yaw, "soft"].deformation_settings.to_json()["outline_levels"] == 2
     if yaw == 0.0:
         face = head.regions["face_part"]
 
         def err(f):
             return np.linalg.norm(f.vertices[face] - truth[face], axis=1).mean()
 
-        assert err(fits[0.0, True]) < 0.8 * err(fits[0.0, False])
+        # Measured: 1.49 mm without the outline, 0.89 exact, 0.90 soft.
+        assert err(fits[0.0, "exact"]) < 0.8 * err(fits[0.0, "off"])
+        assert err(fits[0.0, "soft"]) < 0.8 * err(fits[0.0, "off"])
 
 
 def test_the_outline_off_is_the_fit_without_one(fits):
@@ -162,7 +178,7 @@ def test_the_outline_off_is_the_fit_without_one(fits):
     points = fits["points"][40.0]
     bare = FeaturePoints(points.names, points.xy, view=points.view)
     np.testing.assert_array_equal(
-        fits[40.0, False].vertices,
+        fits[40.0, "off"].vertices,
         kj.fit_drawing(
             None, bare, texture=None, deformation=kj.DeformationSettings(outline=True)
         ).vertices,
@@ -174,7 +190,7 @@ def test_a_batch_fits_outlines_as_single_drawings_do(fits):
     items = fits["batch"]
     assert [it.status for it in items] == ["successful", "successful"]
     for item, yaw in zip(items, (0.0, 40.0), strict=True):
-        np.testing.assert_allclose(item.fit.vertices, fits[yaw, True].vertices, atol=1e-6)
+        np.testing.assert_allclose(item.fit.vertices, fits[yaw, "soft"].vertices, atol=1e-6)
 
 
 def test_a_long_outline_is_sampled_to_a_bounded_number_of_rows(head, sh, truth):

@@ -313,6 +313,58 @@ def test_vmap_with_masks_equals_loop(ridge, atol):
         np.testing.assert_allclose(batched[b], np.asarray(single), rtol=0, atol=atol)
 
 
+def np_multilevel_rows(x, y, radii0, shrink, lam, levels, row_levels, xq):
+    """The multilevel RBF with per-row levels, written out: at scale s only the rows with
+    row_levels > s are centres and data (centred on the means of all rows, as the engine does);
+    each level's ridge weights fit what the levels before left at those rows."""
+    xm, ym = x.mean(0), y.mean(0)
+    xc, res = x - xm, y - ym
+    out = np.zeros((len(xq), y.shape[1])) + ym
+    for s in range(levels):
+        rows = row_levels > s
+        radii = radii0[rows] * shrink**s
+        H = np_design("wendland_c2", xc[rows], xc[rows], radii)
+        W = np_ridge(H, res[rows], lam)
+        res[rows] -= H @ W
+        out += np_design("wendland_c2", xq - xm, xc[rows], radii) @ W
+    return out
+
+
+def test_row_levels_match_numpy_and_leave_soft_rows_unmet(noisy):
+    x, y = noisy
+    rng = np.random.default_rng(11)
+    row_levels = rng.choice([1, 2, 5], size=len(x))
+    radii0 = np.full(len(x), 0.9)
+    xq = np.r_[x, rng.uniform(size=(8, 2))]
+    kw = dict(kernel="wendland_c2", radii=radii0, shrink=0.6, max_levels=5, tol=0.0)
+    model = rbf.fit_multilevel(x, y, ridge=1e-6, lambda_floor=0.0, row_levels=row_levels, **kw)
+    want = np_multilevel_rows(x, y, radii0, 0.6, 1e-6, 5, row_levels, xq)
+    np.testing.assert_allclose(np.asarray(model(xq)), want, rtol=0, atol=1e-9)
+    # By GCV: the rows in every level are met, the soft ones only approached.
+    exact = rbf.fit_multilevel(x, y, max_levels=12, row_levels=np.where(row_levels == 5, 12, 2))
+    err = np.linalg.norm(np.asarray(exact(x)) - y, axis=1)
+    assert err[row_levels == 5].max() < 1e-8
+    assert err[row_levels != 5].min() > 1e-4
+    # Every row in every level is the fit without row levels, to the bit.
+    plain = rbf.fit_multilevel(x, y, max_levels=6)
+    full = rbf.fit_multilevel(x, y, max_levels=6, row_levels=np.full(len(x), 6))
+    np.testing.assert_array_equal(np.asarray(full(xq)), np.asarray(plain(xq)))
+
+
+def test_row_levels_under_vmap_equal_single_fits(noisy):
+    x, y = noisy
+    levels = np.stack([np.full(len(x), 8), np.where(np.arange(len(x)) < 10, 1, 8)])
+    xq = x[:9] + 0.01
+
+    def one(r):
+        return rbf.fit_multilevel(x, y, max_levels=8, ridge=1e-6, row_levels=r)(xq)
+
+    batched = np.asarray(jax.jit(jax.vmap(one))(levels))
+    for b in range(2):
+        single = rbf.fit_multilevel(x, y, max_levels=8, ridge=1e-6, row_levels=levels[b])(xq)
+        np.testing.assert_allclose(batched[b], np.asarray(single), rtol=0, atol=1e-9)
+
+
 def test_chunked_evaluation_equals_whole(noisy):
     x, y = noisy
     model = rbf.fit_multilevel(x, y, max_levels=6)
@@ -454,6 +506,9 @@ def test_property_exact_at_data_points(pts, vals):
         (dict(radii=np.ones(3)), "radii"),
         (dict(radii=-np.ones(6)), "radii"),
         (dict(skip_rejected="yes"), "skip_rejected"),
+        (dict(row_levels=np.ones(5, int)), "row_levels"),
+        (dict(row_levels=np.ones(6)), "row_levels"),
+        (dict(row_levels=np.zeros(6, int)), "row_levels"),
     ],
 )
 def test_fit_errors(kwargs, match):

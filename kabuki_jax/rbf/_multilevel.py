@@ -513,6 +513,21 @@ def _check_inputs(x, y, mask, shrink, tol, max_levels, ridge, radii, solver="aut
 # ----------------------------------------------------------------------------- fitting
 
 
+def _check_row_levels(row_levels, n):
+    """``row_levels`` as an (n,) int32 array (or None); the values checked when concrete."""
+    if row_levels is None:
+        return None
+    arr = jnp.asarray(row_levels)
+    if arr.shape != (n,) or not jnp.issubdtype(arr.dtype, jnp.integer):
+        raise ValueError(
+            f"`row_levels` should be an integer array of shape ({n},), "
+            f"got {arr.dtype} {tuple(arr.shape)}"
+        )
+    if not _is_traced(arr) and np.any(np.asarray(arr) < 1):
+        raise ValueError("`row_levels` should be ≥ 1 (a row takes part in at least one level)")
+    return arr.astype(jnp.int32)
+
+
 def _default_tol(y, mask):
     """Summed-error threshold: 100·eps per point, relative to the data's scale."""
     dtype = y.dtype
@@ -589,6 +604,7 @@ def _fit_core(
     lambda_floor,
     solver="auto",
     skip_rejected=True,
+    row_levels=None,
 ):
     dtype = x.dtype
     n = x.shape[0]
@@ -618,7 +634,15 @@ def _fit_core(
     zero = jnp.zeros((), dtype)
     scales = jnp.arange(max_levels)
     data_range = jnp.max(jnp.linalg.norm(target, axis=1))  # masked rows of `target` are 0
-    n_valid = jnp.sum(mask).astype(dtype)
+
+    def rows_at(scale):
+        # The rows that take part at this scale: a row with `row_levels` r joins scales < r.
+        return mask if row_levels is None else mask & (scale < row_levels)
+
+    def only(rows, a):
+        # A row out of this level must enter it as a decoupled row with a zero target (as a
+        # masked one does); without `row_levels` those are the masked rows, already 0.
+        return a if row_levels is None else jnp.where(rows[:, None], a, 0.0)
 
     # Which scales interpolate stably (see `_DOMINANCE`); only a λ chosen from the data
     # (GCV, global ridge, LOOCV) can reject a level, and only when such a scale is left.
@@ -626,50 +650,54 @@ def _fit_core(
     if jump:
         radii_s = jax.lax.stop_gradient(radii0)
         shrink_s = jax.lax.stop_gradient(shrink)
+        # Over all valid rows: a scale's design without some of them (`row_levels`) has
+        # smaller off-diagonal row sums, so it is dominant whenever this one is.
         dom = jax.lax.map(
             lambda s: _dominance(kernel, xc, radii_s * shrink_s**s, mask), scales.astype(dtype)
         )
         stable = dom <= _DOMINANCE
 
-    def skip_level(radii, residual):
+    def skip_level(radii, residual, rows):
         return jnp.zeros((n, k), dtype), zero, zero, zero, residual, jnp.zeros((), bool)
 
-    def fit_level(radii, residual):
-        H = _masked_design(kernel, xc, radii, mask)
+    def fit_level(radii, residual, rows):
+        H = _masked_design(kernel, xc, radii, rows)
         sol = ridge_solve(
             H,
-            residual,
+            only(rows, residual),
             ridge=ridge,
-            valid=mask,
+            valid=rows,
             lambda_floor=lambda_floor,
             symmetric=common,
             solver=solver,
         )
         return sol.weights, sol.lam, sol.score, sol.gamma, sol.residual, sol.at_upper
 
-    def interpolate(radii, residual):
+    def interpolate(radii, residual, rows):
         # An exact solve of the diagonally dominant design by Jacobi iteration,
         # w ← D⁻¹(r − (H − D)w): with ‖D⁻¹(H − D)‖_∞ ≤ ½ the error halves at least every
         # step, so `_JACOBI_STEPS` reach rounding in float64 (2⁻⁶⁴ < eps/100). n² per step
         # and a small graph: LU compiled 0.8 s slower into the first call. Masked rows are
         # identity rows with zero targets, so their weights stay 0.
-        H = _masked_design(kernel, xc, radii, mask)
+        H = _masked_design(kernel, xc, radii, rows)
         d = jnp.diagonal(H)
         off = H - jnp.diag(d)
         d = d[:, None]
-        w = jax.lax.fori_loop(0, _JACOBI_STEPS, lambda _, w: (residual - off @ w) / d, residual / d)
-        return w, residual - H @ w
+        r = only(rows, residual)
+        w = jax.lax.fori_loop(0, _JACOBI_STEPS, lambda _, w: (r - off @ w) / d, r / d)
+        return w, r - H @ w
 
-    def no_interpolation(radii, residual):
+    def no_interpolation(radii, residual, rows):
         return jnp.zeros((n, k), dtype), residual
 
     def step(carry, _):
         residual, done, scale = carry
         radii = radii0 * shrink ** scale.astype(dtype)
+        rows = rows_at(scale)
         # Skip the level's SVD when every problem (of a vmapped batch) has converged; the
         # problems that converged earlier than others get zero weights.
         w, lam, score, gamma, fitted_residual, at_upper = jax.lax.cond(
-            unvmap_all(done), skip_level, fit_level, radii, residual
+            unvmap_all(done), skip_level, fit_level, radii, residual, rows
         )
         next_scale = scale + 1
         if jump:
@@ -683,19 +711,27 @@ def _fit_core(
             # the cost of a factorisation.
             target_scale = jnp.argmax(later)
             target_radii = radii0 * shrink ** target_scale.astype(dtype)
+            target_rows = rows_at(target_scale)
             w_i, res_i = jax.lax.cond(
-                unvmap_any(rejected), interpolate, no_interpolation, target_radii, residual
+                unvmap_any(rejected),
+                interpolate,
+                no_interpolation,
+                target_radii,
+                residual,
+                target_rows,
             )
             w = jnp.where(rejected, w_i, w)
             fitted_residual = jnp.where(rejected, res_i, fitted_residual)
             radii = jnp.where(rejected, target_radii, radii)
+            rows = jnp.where(rejected, target_rows, rows)
             lam, score = (jnp.where(rejected, zero, v) for v in (lam, score))
-            gamma = jnp.where(rejected, n_valid, gamma)
+            gamma = jnp.where(rejected, jnp.sum(rows).astype(dtype), gamma)
             next_scale = jnp.where(rejected, target_scale + 1, next_scale)
-        w = jnp.where(mask[:, None] & ~done, w, 0.0)
+        w = jnp.where(rows[:, None] & ~done, w, 0.0)
         lam, score, gamma = (jnp.where(done, 0.0, v) for v in (lam, score, gamma))
-        # ridge_solve's own Y − HW is the new residual (masked rows are 0 there).
-        new_residual = jnp.where(mask[:, None] & ~done, fitted_residual, residual)
+        # ridge_solve's own Y − HW is the new residual (masked rows are 0 there); a row that
+        # no longer takes part (its `row_levels` passed) is left out from here on.
+        new_residual = jnp.where(rows[:, None] & ~done, fitted_residual, only(rows, residual))
         err = jnp.linalg.norm(new_residual, axis=1)
         esum, emax = jnp.sum(err), jnp.max(err)
         out = (radii, w, lam, score, gamma, esum, emax, ~done)
@@ -740,6 +776,7 @@ def fit_multilevel(
     lambda_floor: Float[ArrayLike, ""] | None = None,
     solver: RidgeSolver = "auto",
     skip_rejected: bool = True,
+    row_levels: Int[ArrayLike, " n"] | None = None,
 ) -> MultilevelRBF:
     """Fit the paper's multilevel RBF network (§3.2, steps 1–8) to data ``y`` at ``x``.
 
@@ -780,6 +817,13 @@ def fit_multilevel(
         level follows the last accepted one (``lam`` 0, ``score`` 0, ``gamma`` the number of
         valid points). ``False`` runs every level of step 7 as the paper does (the
         reference; benchmarks/RESULTS.md compares the two).
+    row_levels : (n,) int, or None (default: every row in every level). A row with value r
+        takes part in the scales 0 … r − 1 only, i.e. in the r widest levels: there it is
+        fitted like any point (a centre with its value), from scale r on it is neither a
+        centre nor data, and what the wide levels left of it stays. So a row with r ≥ 1 is a
+        soft constraint that shapes the smooth part of the fit, and the rows with r ≥
+        ``max_levels`` are met exactly. A traced array (a new value never recompiles);
+        ``residual_sum``/``residual_max`` and ``tol`` count the rows taking part at each level.
 
     Returns
     -------
@@ -808,6 +852,7 @@ def fit_multilevel(
     )
     if not isinstance(skip_rejected, bool):
         raise ValueError(f"`skip_rejected` should be True or False, got {skip_rejected!r}")
+    row_levels = _check_row_levels(row_levels, x.shape[0])
     kernel = resolve_kernel(kernel)
     if not _is_traced(shrink):
         shrink = jnp.asarray(shrink, x.dtype)
@@ -816,8 +861,9 @@ def fit_multilevel(
     if not isinstance(ridge, str) and not _is_traced(ridge):
         ridge = jnp.asarray(ridge, x.dtype)
     args = (kernel, x, y, mask, radii, common, shrink, tol, int(max_levels), ridge, lambda_floor)
-    if any(_is_traced(a) for a in jax.tree.leaves((x, y, mask, radii, shrink, tol, ridge))):
-        return _fit_core(*args, solver, skip_rejected)
+    traced = (x, y, mask, radii, shrink, tol, ridge, row_levels)
+    if any(_is_traced(a) for a in jax.tree.leaves(traced)):
+        return _fit_core(*args, solver, skip_rejected, row_levels)
     # Called eagerly: run the compiled fit with one BLAS thread and wait for it. Each level's
     # SVD/eigh runs in SciPy's OpenBLAS, whose own threads spin while they wait; on a 2-core
     # machine with other work running, two of them made one 1089 × 1089 SVD 4–10× slower
@@ -826,7 +872,7 @@ def fit_multilevel(
     # OpenBLAS keeps its threads (see `kabuki_jax._blas`). Under a caller's jit or vmap this
     # cannot apply here; wrap the call in ``threadpoolctl.threadpool_limits(1, "blas")`` there.
     with eager_fit_threads(x.shape[0]):
-        return jax.block_until_ready(_fit_core(*args, solver, skip_rejected))
+        return jax.block_until_ready(_fit_core(*args, solver, skip_rejected, row_levels))
 
 
 def fit_ridge(
