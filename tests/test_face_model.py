@@ -535,6 +535,10 @@ def test_with_feature_points_errors(head):
 def test_constructor_validates(head):
     with pytest.raises(ValueError, match=r"uvs must have shape"):
         dataclasses.replace(head, uvs=head.uvs[:10])
+    with pytest.raises(ValueError, match=r"uvs must lie in \[0, 1\].* 0.00\d+ to 1\.49"):
+        dataclasses.replace(head, uvs=head.uvs + np.array([0.5, 0.0], np.float32))
+    with pytest.raises(ValueError, match=r"uvs must lie in \[0, 1\]"):
+        dataclasses.replace(head, uvs=np.where(head.uvs > 0.5, np.nan, head.uvs))
     with pytest.raises(ValueError, match=r"vertices must have shape \(V, 3\)"):
         dataclasses.replace(head, vertices=head.vertices[:, :2])
     with pytest.raises(ValueError, match="faces must index"):

@@ -131,6 +131,47 @@ def test_face_model_checks_identity_and_ibug():
         dataclasses.replace(h, ibug68=np.zeros(67, int))
 
 
+def uv_cover(uvs, faces, size=512, margin=0.05):
+    """How many triangles hold each texel centre of a ``size``² texture, strictly inside
+    (every barycentric coordinate > ``margin``, so neighbours sharing an edge count once)."""
+    count = np.zeros((size, size), np.int32)
+    for a, b, c in uvs[faces].astype(np.float64) * size - 0.5:
+        T = np.array([b - a, c - a]).T
+        if abs(np.linalg.det(T)) < 1e-12:
+            continue
+        lo = np.clip(np.floor(np.minimum(np.minimum(a, b), c)).astype(int), 0, size - 1)
+        hi = np.clip(np.ceil(np.maximum(np.maximum(a, b), c)).astype(int), 0, size - 1)
+        xs, ys = np.meshgrid(np.arange(lo[0], hi[0] + 1), np.arange(lo[1], hi[1] + 1))
+        lam = np.linalg.solve(T, (np.c_[xs.ravel(), ys.ravel()] - a).T).T
+        inside = np.all(np.c_[1 - lam.sum(1), lam] > margin, axis=1)
+        count[ys.ravel()[inside], xs.ravel()[inside]] += 1
+    return count
+
+
+def test_uv_islands_lie_in_one_atlas_and_do_not_overlap(head):
+    """The texture bake writes one [0, 1]² atlas: a texel held by two triangles takes the
+    colour of one of them only. The skin (and the teeth) hold each texel once; the eyes, the
+    skin and the teeth hold disjoint texels, and so do the two eyes (the ICT eyeballs' iris
+    and sclera layers share texels within one eye, where the bake paints the eye itself)."""
+    uv, f, x = head.uvs, head.faces, head.vertices[:, 0]
+    assert uv.min() >= 0.0 and uv.max() <= 1.0
+    islands = {}
+    for name, part in head.parts.items():
+        tri = f[part[f].all(1)]
+        if name == "eyes":
+            for side, sign in (("left eye", 1), ("right eye", -1)):
+                islands[side] = uv_cover(uv, tri[sign * x[tri].mean(1) > 0]) > 0
+        elif len(tri):
+            cover = uv_cover(uv, tri)
+            assert cover.max() <= 1, f"{name}: {int((cover > 1).sum())} texels held twice"
+            islands[name] = cover > 0
+    names = sorted(islands)
+    for i, a in enumerate(names):
+        for b in names[i + 1 :]:
+            both = int((islands[a] & islands[b]).sum())
+            assert both == 0, f"{head.name}: {a} and {b} share {both} texels"
+
+
 def test_ict_head_specifics():
     h = load_head("ict")
     assert 10_000 < len(h.vertices) < 20_000

@@ -146,6 +146,39 @@ def surface_samples(v: np.ndarray, f: np.ndarray, per_edge: int = 6):
 # ------------------------------------------------------------------------------ mesh
 
 
+# Where each upstream UV tile (UDIM: u in [k, k + 1)) goes in the package's one [0, 1]² atlas,
+# as (u offset, v offset, scale): the face tile gets three quarters of each side, the rest of
+# the head (mouth and eye sockets, back of the scalp, neck), each eyeball and the teeth a
+# quarter. Upstream both eyeballs share one full tile, which also overlaps the face's tile 0:
+# baked as it was, eyeball texels took the place of face texels (a speckled face).
+ATLAS = {
+    "face": (0.0, 0.25, 0.75),  # skin in tile 0
+    "head": (0.75, 0.75, 0.25),  # skin in tile 1
+    "eye_left": (0.75, 0.5, 0.25),  # eyes (tile 0), subject's left (x > 0)
+    "eye_right": (0.75, 0.25, 0.25),  # eyes (tile 0), subject's right (x < 0)
+    "teeth": (0.0, 0.0, 0.25),  # teeth in tile 3
+}
+
+
+def atlas_uvs(uvs, parts, positions, faces):
+    """The upstream UDIM UVs packed into one [0, 1]² atlas (``ATLAS``), islands disjoint."""
+    tile = np.floor(uvs[:, 0]).astype(int)
+    local = np.c_[uvs[:, 0] - tile, uvs[:, 1]]
+    key = np.full(len(uvs), "", object)
+    key[parts["skin"] & (tile == 0)] = "face"
+    key[parts["skin"] & (tile == 1)] = "head"
+    key[parts["eyes"] & (tile == 0) & (positions[:, 0] > 0)] = "eye_left"
+    key[parts["eyes"] & (tile == 0) & (positions[:, 0] < 0)] = "eye_right"
+    key[parts["teeth"] & (tile == 3)] = "teeth"
+    assert np.all(key != ""), "a vertex outside the expected UV tiles"
+    assert np.all(key[faces] == key[faces][:, :1]), "a triangle spans two atlas islands"
+    out = np.empty_like(uvs)
+    for name, (u0, v0, scale) in ATLAS.items():
+        sel = key == name
+        out[sel] = np.array([u0, v0]) + scale * local[sel]
+    return out
+
+
 def build_mesh(v_src, uv_src, polys):
     keep_polys = []
     part_of_poly = []
@@ -507,7 +540,7 @@ def main(argv=None):
     arrays = dict(
         vertices=p.astype(np.float32),
         faces=faces.astype(np.int32),
-        uvs=m["uvs"].astype(np.float32),
+        uvs=atlas_uvs(m["uvs"], parts, p, faces).astype(np.float32),
         weld=weld.astype(np.int32),
         mirror=mirror.astype(np.int32),
         part_names=np.array(list(parts)),

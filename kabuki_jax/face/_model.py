@@ -183,6 +183,12 @@ class FaceModel:
             set_(name, _readonly(a, dtype))
         if self.mirror.min() < 0 or self.mirror.max() >= n:
             raise ValueError(f"mirror must index the {n} vertices")
+        if not (np.all(np.isfinite(self.uvs)) and self.uvs.min() >= 0 and self.uvs.max() <= 1):
+            # The texture is one [0, 1]² atlas; UDIM tiles (u ≥ 1) would be cut off or wrap.
+            raise ValueError(
+                "uvs must lie in [0, 1] (one texture atlas), got the range "
+                f"{float(np.nanmin(self.uvs)):.3g} to {float(np.nanmax(self.uvs)):.3g}"
+            )
         for name, trailing, dtype in (
             ("parts", (), bool),
             ("regions", (), bool),
