@@ -364,9 +364,9 @@ def deform_arrays(
         than fit, the deformation is NaN (and a batch reports it as failed).
     outline : :class:`~kabuki_jax.shape.OutlineConstraints` (outline points matched to the
         head's contour), or ``None``: its rows are constrained like given points (in the image
-        plane at constant depth, mirrored onto the hidden side), but ``projected`` and
-        ``error_px`` report the feature points only. Count them in ``constraints``
-        (:func:`constraint_count`'s ``outline``).
+        plane at constant depth, mirrored onto the hidden side) in the ``settings.
+        outline_levels`` widest levels, but ``projected`` and ``error_px`` report the feature
+        points only. Count them in ``constraints`` (:func:`constraint_count`'s ``outline``).
     """
     # The noise is traced (an array), so a new value reuses the compiled fit: a Python float
     # would be a static argument of the jit and recompile it (4 s) for every drawing.

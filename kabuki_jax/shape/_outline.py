@@ -176,7 +176,8 @@ def outline_constraints(
     mask: Bool[Array, " n"],
     spacing: Float[ArrayLike, ""],
 ) -> OutlineConstraints:
-    """The outline points of a drawing as constraints of the exact deformation.
+    """The outline points of a drawing as constraints of the deformation (exact, or in the wide
+    levels only: ``DeformationSettings(outline_levels=)``).
 
     Each outline point is matched to the closest occluding-contour vertex (:func:`match_outline`)
     of ``vertices`` in ``pose``; that vertex is to move across the silhouette by the point's
