@@ -272,6 +272,64 @@ save(fig, "fig4_franke")
 # between the points is set by the first levels. (In float64 at N = 1089 the same Gaussian
 # defaults reach an RMS of about 2e-6; see `benchmarks/RESULTS.md`.)
 #
+# ## Soft rows: data that only the wide levels see
+#
+# `row_levels` gives each data row the number of levels it takes part in: a row with value r
+# is a centre and a datum in the r widest levels, and then leaves the fit. Such rows shape the
+# smooth part and are approached, not met, while the other rows are still met exactly. The
+# deformation uses this for a drawing's outline (`DeformationSettings(outline_levels=2)`).
+# Here: six exact points of sin 2πx, and 40 noisy samples of the same curve (σ = 0.05) that
+# should guide the curve between them without being interpolated.
+
+# %%
+rng = np.random.default_rng(4)
+x_hard = np.linspace(0.05, 0.95, 6, dtype=np.float32)
+x_soft = np.sort(rng.uniform(0.0, 1.0, 40)).astype(np.float32)
+y_hard = np.sin(2 * np.pi * x_hard)
+y_soft = (np.sin(2 * np.pi * x_soft) + 0.05 * rng.standard_normal(40)).astype(np.float32)
+x_all, y_all = np.r_[x_hard, x_soft], np.r_[y_hard, y_soft]
+levels = np.r_[np.full(6, 16), np.full(40, 2)]
+x_line = np.linspace(0.0, 1.0, 400, dtype=np.float32)
+fits = {
+    "6 points only": rbf.fit_multilevel(x_hard, y_hard, kernel="wendland_c2"),
+    "all 46 exact": rbf.fit_multilevel(x_all, y_all, kernel="wendland_c2"),
+    "40 soft (2 widest levels)": rbf.fit_multilevel(
+        x_all, y_all, kernel="wendland_c2", row_levels=levels
+    ),
+}
+curves = {k: np.asarray(m(x_line))[:, 0] for k, m in fits.items()}
+truth_line = np.sin(2 * np.pi * x_line)
+soft_model = fits["40 soft (2 widest levels)"]
+soft_hard_err = np.abs(np.asarray(soft_model(x_hard))[:, 0] - y_hard).max()
+for key, name in (("only", "6 points only"), ("exact", "all 46 exact"),
+                  ("soft", "40 soft (2 widest levels)")):  # fmt: skip
+    rms = np.sqrt(np.mean((curves[name] - truth_line) ** 2))
+    wiggle = np.abs(np.diff(curves[name], 2)).sum()  # total |second difference|
+    print(f"soft_rows_rms_{key} = {rms:.4f}")
+    print(f"soft_rows_wiggle_{key} = {wiggle:.4f}")
+print(f"soft_rows_hard_max_error = {soft_hard_err:.2e}")
+
+# %%
+fig, (ax, ax2) = plt.subplots(1, 2, figsize=(14, 4))
+ax.plot(x_line, truth_line, "k:", lw=1, label="sin 2πx")
+for name, c in curves.items():
+    ax.plot(x_line, c, lw=1.3, label=name)
+    ax2.plot(x_line, c - truth_line, lw=1.1, label=name)
+ax.plot(x_soft, y_soft, ".", color="grey", ms=4, label="soft rows (noisy)")
+ax.plot(x_hard, y_hard, "ko", ms=5, label="exact rows")
+ax2.plot(x_soft, y_soft - np.sin(2 * np.pi * x_soft), ".", color="grey", ms=4)
+ax2.plot(x_hard, 0 * x_hard, "ko", ms=5)
+ax.legend(fontsize=8, ncol=2, loc="lower left")
+ax.set_title("the curves")
+ax2.set_title("fit − sin 2πx (noise made exact wiggles; soft rows do not)")
+fig.suptitle("Soft rows: met by none of the narrow levels, they guide the wide ones")
+save(fig, "soft_rows")
+
+# %% [markdown]
+# The noisy samples made exact put every wiggle of the noise into the curve; made soft, they
+# pull the curve toward sin 2πx between the six points (a lower error on the line than the
+# six points alone), and the six points are still met to float32 precision.
+#
 # ## Autodiff — tuning a user-defined kernel
 #
 # A kernel is an `equinox.Module`; its array fields are shape parameters that `jax.grad`

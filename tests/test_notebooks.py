@@ -54,6 +54,12 @@ def _check_01(v):
         assert v[f"franke_rms_final_{k}"] < v[f"franke_rms_level0_{k}"]
         assert v[f"franke_residual_max_final_{k}"] < 1e-5
     assert v["tune_final_score"] < v["tune_initial_score"]
+    # soft rows (row_levels): the exact points still met, the noisy guides not interpolated
+    # (measured wiggle 0.07 soft against 0.95 exact) but closer to the curve than the points
+    # alone (RMS 0.031 against 0.072)
+    assert v["soft_rows_hard_max_error"] < 1e-4
+    assert v["soft_rows_wiggle_soft"] < 0.3 * v["soft_rows_wiggle_exact"]
+    assert v["soft_rows_rms_soft"] < 0.7 * v["soft_rows_rms_only"]
 
 
 def _check_02(v):
