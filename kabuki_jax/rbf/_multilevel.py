@@ -823,7 +823,8 @@ def fit_multilevel(
         centre nor data, and what the wide levels left of it stays. So a row with r ≥ 1 is a
         soft constraint that shapes the smooth part of the fit, and the rows with r ≥
         ``max_levels`` are met exactly. A traced array (a new value never recompiles);
-        ``residual_sum``/``residual_max`` and ``tol`` count the rows taking part at each level.
+        ``residual_sum``/``residual_max``, and the test against ``tol``, count the rows taking
+        part at each level.
 
     Returns
     -------
