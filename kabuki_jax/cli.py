@@ -301,7 +301,7 @@ def _fit_kwargs(args: argparse.Namespace) -> dict:
         text = args.outline_levels.strip().lower()
         if text == "exact":
             outline_levels = None
-        elif text.isdigit() and int(text) >= 1:
+        elif text.isascii() and text.isdigit() and int(text) >= 1:  # "²" is a digit to str
             outline_levels = int(text)
         else:
             raise KabukiInputError(

@@ -547,6 +547,7 @@ def test_outline_deform_flag_reaches_the_settings(tmp_path):
         (("--outline-levels", "3"), "only used with --outline-deform"),
         (("--outline-deform", "--outline-levels", "0"), "integer ≥ 1 or 'exact'"),
         (("--outline-deform", "--outline-levels", "soft"), "integer ≥ 1 or 'exact'"),
+        (("--outline-deform", "--outline-levels", "²"), "integer ≥ 1 or 'exact'"),
     ]:
         with pytest.raises(KabukiInputError, match=match):
             settings(*flags)
