@@ -87,9 +87,8 @@ def fits(head, sh, truth):
     for ol, settings in MODES.items():
         for yaw, p in points.items():
             out[yaw, ol] = kj.fit_drawing(None, p, texture=None, deformation=settings)
-    on = kj.DeformationSettings(outline=True)
     out["batch"] = kj.fit_drawings(
-        None, list(points.values()), texture=None, deformation=on, chunk=2
+        None, list(points.values()), texture=None, deformation=MODES["soft"], chunk=2
     )
     return out
 

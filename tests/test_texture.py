@@ -311,6 +311,10 @@ def test_drawing_texture_errors(verts, head, front_bake):
         bake_drawing_texture(verts, f, uv, pose, image.astype(np.float32), size=SIZE)
     with pytest.raises(ValueError, match="`uvs` should have shape"):
         bake_drawing_texture(verts, f, uv[:-1], pose, image, size=SIZE)
+    with pytest.raises(
+        ValueError, match=r"`uvs` should lie in \[0, 1\] \(one texture atlas\), got 2 to 3"
+    ):
+        bake_drawing_texture(verts, f, uv + np.float32(2.0), pose, image, size=SIZE)
     with pytest.raises(ValueError, match="`faces` should index"):
         bake_drawing_texture(verts[:10], f, uv[:10], pose, image, size=SIZE)
     with pytest.raises(ValueError, match="`vertices` contains NaN"):

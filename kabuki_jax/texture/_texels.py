@@ -517,6 +517,12 @@ def check_uvs(uvs, n_vertices: int) -> np.ndarray:
         raise ValueError(f"`uvs` should have shape ({n_vertices}, 2), got {arr.shape}")
     if not np.all(np.isfinite(arr)):
         raise ValueError("`uvs` contains NaN or infinite values")
+    if arr.size and (arr.min() < 0 or arr.max() > 1):
+        # One [0, 1]² atlas: texels outside it (UDIM tiles, u ≥ 1) would be cut off silently.
+        raise ValueError(
+            "`uvs` should lie in [0, 1] (one texture atlas), got "
+            f"{arr.min():.3g} to {arr.max():.3g}"
+        )
     return arr
 
 
