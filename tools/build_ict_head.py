@@ -36,7 +36,10 @@ What the build does:
    are the frontmost iris vertices; the rest (cheeks, jaw corners, ears, hairline, skull, nose
    bone, teeth) are carried over from the MakeHuman head by a landmark warp (similarity + 3D
    thin-plate spline on the shared points) and snapped to the nearest vertex of the same part
-   and side. Left points are placed; right points are their mirrors; plane points lie on x = 0.
+   and side, except where the warp is too coarse: the ear's top, back and lobe (extremes of
+   the ear found from its shape), its upper attachment 10.9 (where the helix leaves the
+   head; the warp put it in the concha) and the nose tip. Left points are placed; right
+   points are their mirrors; plane points lie on x = 0.
 5. Regions and ``face_part``: carried over from the MakeHuman head through the same warp
    (nearest warped MakeHuman vertex), then made symmetric.
 6. Dense correspondence for route (b): every MakeHuman vertex, warped into the ICT frame, is
@@ -372,6 +375,29 @@ def pinna(p, faces, weld, skin_left, seed):
     return candidate & (label[weld] == label[weld[outer]])
 
 
+def upper_attachment(p, skin_left, fdp_left):
+    """FDP 10.9, the upper contact point between the left ear and the face.
+
+    The warp puts it in the concha (the two heads' ears differ most). Here it is where the
+    front of the helix leaves the head: the frontmost vertex of the ear's upper third (between
+    its top 10.1 and lobe 10.5) that stands at least 6 mm out of the skull, the skull being a
+    thin-plate spline x(y, z) through the skin 40-55 mm from the ear's centre in profile.
+    Like the MakeHuman head's 10.9, it lies about 2 mm below 10.1 and 12 mm in front of it.
+    """
+    from scipy.interpolate import RBFInterpolator
+
+    top, back, low = (p[fdp_left[k]] for k in ("10.1", "10.3", "10.5"))
+    centre = np.array([(top[1] + low[1]) / 2, (top[2] + back[2]) / 2])
+    d = np.linalg.norm(p[:, 1:] - centre, axis=1)
+    ring = np.flatnonzero(skin_left & (d > 0.04) & (d < 0.055))
+    skull = RBFInterpolator(p[ring, 1:], p[ring, 0], kernel="thin_plate_spline", smoothing=1e-4)
+    near = np.flatnonzero(skin_left & (d < 0.05))
+    out = p[near, 0] - skull(p[near, 1:]) >= 0.006
+    upper = p[near, 1] > top[1] - (top[1] - low[1]) / 3
+    cand = near[out & upper]
+    return int(cand[np.argmax(p[cand, 2])])
+
+
 def regions_from_mh(p, parts, mirror, mh, warp):
     """Regions by nearest warped MakeHuman vertex of the same part; symmetric from the left."""
     mh_w = warp(mh.vertices.astype(float))
@@ -460,6 +486,7 @@ def main(argv=None):
     y_top, y_low = p[fdp_left["10.1"], 1], p[fdp_left["10.5"], 1]
     back = ears & (p[:, 1] < y_top) & (p[:, 1] > y_low)
     fdp_left["10.3"] = int(np.flatnonzero(back)[np.argmin(p[back, 2])])
+    fdp_left["10.9"] = upper_attachment(p, skin_left, fdp_left)
     fdp_left["9.3"] = int(np.flatnonzero(skin_plane)[np.argmax(p[skin_plane, 2])])
     fdp = {}
     for name, info in FDP_TABLE.items():
