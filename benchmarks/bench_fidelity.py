@@ -44,6 +44,7 @@ import json
 import pathlib
 import platform
 import time
+from functools import partial
 
 import equinox as eqx
 import jax
@@ -468,15 +469,23 @@ def main(argv=None):
                         table.setdefault(key, []).append(score(verts, f.head, gt, gt_head))
         print(f"{set_name} done ({time.perf_counter() - t0:.0f} s)", flush=True)
 
-    # Time per drawing (compiled): rigid + MRBF against rigid + prior + MRBF, MakeHuman head.
-    # Interleaved repeats and the median, because the machine is shared.
-    f = fitters["makehuman"]
+    # Time per drawing (compiled): rigid + MRBF against rigid + prior + MRBF, each head, all
+    # against the MakeHuman head's rigid + MRBF (the pipeline before issue 9). Interleaved
+    # repeats and the median, because the machine is shared.
     y, mask = observe(mh_target_faces(mh, 1, np.random.default_rng(1))[0], mh, 45.0, rng)
-    v0 = mh.vertices.astype(np.float64)
-    runs = {
-        "rigid+MRBF": lambda: mrbf(v0, mh, rigid_pose(mh, y, mask, 45), y, mask, f.idx),
-        "rigid+prior+MRBF": lambda: mrbf(*_prior_then(f, y, mask), y, mask, f.idx),
-    }
+    runs = {}
+    for label in ("makehuman", "ict"):
+        f = fitters[label]
+        h, v0 = f.head, f.head.vertices.astype(np.float64)
+        runs[(label, "rigid+MRBF")] = partial(
+            lambda f, h, v0: mrbf(v0, h, rigid_pose(h, y, mask, 45), y, mask, f.idx), f, h, v0
+        )
+        runs[(label, "rigid+prior+MRBF")] = partial(
+            lambda f: mrbf(*_prior_then(f, y, mask), y, mask, f.idx), f
+        )
+        runs[(label, "rigid+prior 4.2 mm+MRBF")] = partial(
+            lambda f: mrbf(*_prior_then(f, y, mask, DEFINED), y, mask, f.idx), f
+        )
     samples = {k: [] for k in runs}
     for fn in runs.values():
         fn()
@@ -496,9 +505,9 @@ def main(argv=None):
     args.out.write_text(report + ("\n" + notes if notes else ""))
 
 
-def _prior_then(f, y, mask):
+def _prior_then(f, y, mask, settings=None):
     pose = rigid_pose(f.head, y, mask, 45)
-    pv, ppose, _ = f.prior(pose, y, mask)
+    pv, ppose, _ = f.prior(pose, y, mask, settings)
     return pv, f.head, ppose
 
 
@@ -557,13 +566,16 @@ def render(table, sets, worst_px, noises, times, sh_rows, n_faces):
         lines.append(f"| {label} | {method} | {e:.2f} | {e / sh_rows[(label, 'rigid')]:.2f}× |")
     lines += [
         "",
-        "## Time per drawing (compiled, MakeHuman head, 45°, median of 9 interleaved runs)",
+        "## Time per drawing (compiled, 45°, median of 9 interleaved runs)",
         "",
-        "| pipeline | s | ratio |",
-        "| --- | --- | --- |",
+        "Ratio against the MakeHuman head's rigid+MRBF (the pipeline before issue 9).",
+        "",
+        "| head | pipeline | s | ratio |",
+        "| --- | --- | --- | --- |",
     ]
-    for label, t in times.items():
-        lines.append(f"| {label} | {t:.3f} | {t / times['rigid+MRBF']:.2f}× |")
+    base = times[("makehuman", "rigid+MRBF")]
+    for (head, label), t in times.items():
+        lines.append(f"| {head} | {label} | {t:.3f} | {t / base:.2f}× |")
     return "\n".join(lines) + "\n"
 
 
