@@ -10,11 +10,15 @@ from __future__ import annotations
 import json
 import pathlib
 
+import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from kabuki_jax.face import FDP_TABLE
+from kabuki_jax.camera import project
+from kabuki_jax.deform import deform_arrays
+from kabuki_jax.face import FDP_TABLE, load_head
 from kabuki_jax.io import read_image, read_points
+from kabuki_jax.register import register
 
 POINTS = pathlib.Path(__file__).parent / "data" / "sharaku_oniji_met37358.points.json"
 SIZE = (417, 624)
@@ -96,3 +100,34 @@ def test_closed_mouth_inner_lip_points_coincide(pts):
     assert 0 < t < 1
     cross = (b - a)[0] * (m - a)[1] - (b - a)[1] * (m - a)[0]
     assert abs(cross) / np.linalg.norm(b - a) < 6.0
+
+
+# The points the fit never sees: lids, brow middles, a nostril, the nose base, the lip middles.
+HELD_OUT = ("3.1", "3.2", "3.3", "3.4", "4.3", "4.4", "9.2", "9.15", "2.2", "2.3")
+
+
+@pytest.mark.parametrize("head_name", ["makehuman", "ict"])
+def test_the_deformation_predicts_held_out_points_of_the_print(pts, head_name):
+    """Issue 9's target on a real print: fitted on the other 18 annotated points, the
+    default deformation puts the 10 held-out ones at most 0.8× as far from the annotation
+    as the rigid registration does (measured, float64: 0.52× MakeHuman, 0.46× ICT; the ICT
+    head was 0.90× while its FDP 10.10 sat in the concha, ``tools/build_ict_head.py``)."""
+    head = load_head(head_name)
+    names = [n for n in pts if n not in HELD_OUT and n in head.fdp]
+    y = jnp.asarray(np.array([pts[n] for n in names], np.float32))
+    mask = jnp.ones(len(names), bool)
+    reg = register(head.fdp_positions(names), y, mask=mask, view="right")
+    held = np.array([head.fdp[n] for n in HELD_OUT])
+    truth = np.array([pts[n] for n in HELD_OUT])
+
+    def error(vertices):
+        q = np.asarray(project(reg.pose, jnp.asarray(vertices)[held]))
+        return float(np.linalg.norm(q - truth, axis=1).mean())
+
+    idx = jnp.asarray([head.fdp[n] for n in names])
+    mirror = jnp.asarray(head.mirror)
+    d = deform_arrays(jnp.asarray(head.vertices), idx, y, mask, mirror, reg.pose)
+    assert float(jnp.max(d.error_px)) < 1e-3  # the fitted points are met
+    rigid = error(head.vertices)
+    assert 10 < rigid < 20  # px: the generic head's own mismatch with the print
+    assert error(d.vertices) < 0.8 * rigid
