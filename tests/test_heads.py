@@ -69,9 +69,9 @@ def test_fdp_layout(head):
     for a, b in (("10.1", "10.3"), ("10.3", "10.5"), ("10.1", "10.5")):
         assert np.linalg.norm(pos(head, a) - pos(head, b)) > 0.015, (a, b)
     # 10.9, the upper contact point of ear and face, where the helix leaves the head: near the
-    # ear's top and in front of it (the ICT head's used to sit in the concha: 14 mm below 10.1
-    # and 6 mm in front, and its fit on the Sharaku print met the drawing's ear by stretching
-    # the face).
+    # ear's top and in front of it (the ICT head's used to sit in the concha, 14 mm below 10.1
+    # and 6 mm in front; its deformation then missed the Sharaku print's held-out points:
+    # 0.90× the rigid error, 0.46× now, test_sharaku_points).
     ear_height = pos(head, "10.1")[1] - pos(head, "10.5")[1]
     assert pos(head, "10.1")[1] - pos(head, "10.9")[1] < ear_height / 5
     assert pos(head, "10.9")[2] - pos(head, "10.1")[2] > 0.008
