@@ -100,10 +100,11 @@ class IdentitySettings(eqx.Module):
     # positive definite, and on CPU they are 50–80× faster than lineax's default QR at
     # K = 100 modes (measured: 14 ms against 0.84 s for a 19-point fit). Undamped
     # `optx.GaussNewton(..., linear_solver=lx.Normal(lx.Cholesky()))` is faster (11.7 ms
-    # against 18.3 ms, MakeHuman head, 19 points, float64) and reaches the same fit from the
-    # rigid registration (to 9e-8 in z, 40 trials), but diverged from one start 86° off where
-    # Levenberg–Marquardt converged; Gauss–Newton with a backtracking Armijo search was as
-    # safe there and saved 11 % only. Hence the damped default.
+    # against 18.3 ms, MakeHuman head, 19 points, float64) and reached the same fit (to 9e-8
+    # in z from the rigid registration) in 38 of 40 trials, 22 of them started up to 1.5 rad
+    # off it, but diverged from one start 86° off where Levenberg–Marquardt converged;
+    # Gauss–Newton with a backtracking Armijo search converged there too and saved 11 % only.
+    # Hence the damped default.
     solver: optx.AbstractLeastSquaresSolver = optx.LevenbergMarquardt(
         rtol=1e-6, atol=1e-6, linear_solver=lx.Normal(lx.Cholesky())
     )
