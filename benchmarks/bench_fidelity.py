@@ -476,16 +476,10 @@ def main(argv=None):
     runs = {}
     for label in ("makehuman", "ict"):
         f = fitters[label]
-        h, v0 = f.head, f.head.vertices.astype(np.float64)
-        runs[(label, "rigid+MRBF")] = partial(
-            lambda f, h, v0: mrbf(v0, h, rigid_pose(h, y, mask, 45), y, mask, f.idx), f, h, v0
-        )
-        runs[(label, "rigid+prior+MRBF")] = partial(
-            lambda f: mrbf(*_prior_then(f, y, mask), y, mask, f.idx), f
-        )
-        runs[(label, "rigid+prior 4.2 mm+MRBF")] = partial(
-            lambda f: mrbf(*_prior_then(f, y, mask, DEFINED), y, mask, f.idx), f
-        )
+        v0 = f.head.vertices.astype(np.float64)
+        runs[(label, "rigid+MRBF")] = partial(_rigid_then_mrbf, f, v0, y, mask)
+        for name, settings in (("rigid+prior+MRBF", None), ("rigid+prior 4.2 mm+MRBF", DEFINED)):
+            runs[(label, name)] = partial(_prior_then_mrbf, f, y, mask, settings)
     samples = {k: [] for k in runs}
     for fn in runs.values():
         fn()
@@ -505,10 +499,16 @@ def main(argv=None):
     args.out.write_text(report + ("\n" + notes if notes else ""))
 
 
-def _prior_then(f, y, mask, settings=None):
+def _rigid_then_mrbf(f, v0, y, mask):
+    """The timed pipeline before issue 9: rigid registration, then the MRBF (45° view hint)."""
+    return mrbf(v0, f.head, rigid_pose(f.head, y, mask, 45), y, mask, f.idx)
+
+
+def _prior_then_mrbf(f, y, mask, settings=None):
+    """The timed pipeline with the prior: rigid registration, identity prior, then the MRBF."""
     pose = rigid_pose(f.head, y, mask, 45)
     pv, ppose, _ = f.prior(pose, y, mask, settings)
-    return pv, f.head, ppose
+    return mrbf(pv, f.head, ppose, y, mask, f.idx)
 
 
 def render(table, sets, worst_px, noises, times, sh_rows, n_faces):
