@@ -374,6 +374,34 @@ def test_chunked_evaluation_equals_whole(noisy):
     np.testing.assert_allclose(chunked, whole, rtol=1e-13, atol=1e-14)
 
 
+class _SquaredCauchy(rbf.AbstractKernel):
+    """A user kernel of r² (overrides ``of_squared``): evaluated without a square root."""
+
+    def __call__(self, r, radius):
+        return self.of_squared(r * r, radius)
+
+    def of_squared(self, r2, radius):
+        return 1.0 / (1.0 + r2 / (radius * radius))
+
+
+@pytest.mark.parametrize(
+    "kernel, name", [("wendland_c2", "wendland_c2"), (_SquaredCauchy(), "cauchy")]
+)
+def test_one_pass_and_chunked_evaluation_equal_numpy(noisy, kernel, name):
+    # Up to 2²⁰ kernel values are one pass (the distances, or their square roots, shared by
+    # every level); beyond that, chunks. Both against an independent NumPy sum of the levels.
+    x, y = noisy
+    model = rbf.fit_multilevel(x, y, kernel=kernel, max_levels=8)
+    xq = np.random.default_rng(2).uniform(-0.1, 1.1, size=(40_000, 2))  # 1.2 M kernel values
+    xq[:5] = x[:5]  # exactly at centres: r = 0
+    reference = _np_model_eval(name, model, xq)
+    for out in (model(xq), model(xq[:30_000])):
+        np.testing.assert_allclose(np.asarray(out), reference[: len(out)], rtol=0, atol=1e-12)
+    # The shared square root keeps a zero (not NaN) derivative at the centres.
+    grad = jax.grad(lambda q: jnp.sum(model(q)))(jnp.asarray(xq[:8]))
+    assert np.all(np.isfinite(np.asarray(grad)))
+
+
 def test_float32_keeps_dtype_and_fits():
     x = grid(9).astype(np.float32)
     y = franke(x[:, 0], x[:, 1]).astype(np.float32)

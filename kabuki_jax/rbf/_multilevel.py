@@ -21,7 +21,7 @@ from equinox.internal import unvmap_all, unvmap_any
 from jaxtyping import Array, ArrayLike, Bool, Float, Int
 
 from .._blas import eager_fit_threads
-from ._kernels import AbstractKernel, resolve_kernel
+from ._kernels import AbstractKernel, resolve_kernel, shared_distances
 from ._ridge import (
     RIDGE_METHODS,
     RIDGE_SOLVERS,
@@ -40,6 +40,11 @@ __all__ = ["MultilevelRBF", "evaluate_batch", "fit_multilevel", "fit_ridge", "in
 # measured at 68 centres, 500-row chunks ran the Gaussian at ≈ 1–1.4× the time of a jitted
 # `jnp.exp` over as many elements, where 30,000-row chunks (2²¹ elements) took 3.3×.
 _CHUNK_ELEMENTS = 2**15
+# Up to this many elements the queries are evaluated as one chunk, with no loop over chunks:
+# a head's vertices against a deformation's centres (ICT head: 17,761 × 38, 16 Wendland
+# levels, float64) then take 12 ms against 19 ms in 2¹⁵-element chunks. It is not raised
+# further: 200,000 queries at 68 centres in 2²¹-element chunks took 1.8× the 2¹⁵ time.
+_ONE_CHUNK_ELEMENTS = 2**20
 _MIN_CHUNK_ROWS = 64
 # Width of the fixed neighbour lists of sparse (compact-kernel) evaluation.
 _DEFAULT_NEIGHBOURS = 24
@@ -107,11 +112,14 @@ class MultilevelRBF(eqx.Module):
     ) -> Float[Array, "m k"]:
         """Evaluate the network at query points ``xq`` (m, d) → (m, k).
 
-        Evaluation runs in chunks of ``chunk_size`` rows (default: about 2¹⁵ kernel values per
-        chunk, sized for cache), so memory stays bounded for m up to every pixel of an image.
-        The squared distances of a chunk are computed once and shared by every level. Under
-        ``vmap`` the chunk memory is multiplied by the batch size; for many models at once
-        :func:`evaluate_batch` is faster.
+        Evaluation runs in chunks of ``chunk_size`` rows, so memory stays bounded for m up to
+        every pixel of an image. By default up to 2²⁰ kernel values (m × n; 8 MB in float64,
+        a head's vertices against a deformation's centres) are one chunk, with no loop over
+        chunks; beyond that chunks hold about 2¹⁵ kernel values, sized for cache. The
+        distances of a chunk (and, for a kernel of r, their square roots) are computed once
+        and shared by every level. Under ``vmap`` the chunk memory is multiplied by the batch
+        size; for many models at once :func:`evaluate_batch` is faster and its chunks are
+        sized for the group.
 
         For a compactly supported kernel (``kernel.compact``: the Wendland kernels) with at
         least 256 centres the narrow levels are evaluated sparsely by default
@@ -186,16 +194,20 @@ def _evaluate(model: MultilevelRBF, xq, chunk_size, width=0):
     if width:
         rows = chunk_size or _SPARSE_CHUNK_ROWS
     else:
-        rows = chunk_size or max(_MIN_CHUNK_ROWS, _CHUNK_ELEMENTS // max(n, 1))
+        one = m * n <= _ONE_CHUNK_ELEMENTS
+        rows = chunk_size or (m if one else max(_MIN_CHUNK_ROWS, _CHUNK_ELEMENTS // max(n, 1)))
     rows = min(rows, m) if m > 0 else 1
     z = xq - model.x_shift
     centres = (model.centres - model.x_shift).astype(z.dtype)
     weights = jnp.where(model.mask[None, :, None], model.weights, 0.0).astype(z.dtype)
     all_radii = model.radii.astype(z.dtype)
     k = weights.shape[2]
+    # The radius-free part of the kernel (the square root of a kernel of r) is computed once
+    # per chunk and shared by every level.
+    prepare, at = shared_distances(model.kernel)
 
-    def dense_level(r2, radii, w):
-        return model.kernel.of_squared(r2, radii[None, :]).astype(z.dtype) @ w
+    def dense_level(pairs, radii, w):
+        return at(pairs, radii[None, :]).astype(z.dtype) @ w
 
     def skip_or(active, compute, rows_here):
         # `unvmap_any`: under vmap a level is skipped only when it is inactive in every
@@ -204,11 +216,11 @@ def _evaluate(model: MultilevelRBF, xq, chunk_size, width=0):
         return jax.lax.cond(unvmap_any(active), compute, lambda: jnp.zeros((rows_here, k), z.dtype))
 
     def dense_chunk(zc):
-        r2 = squared_distances(zc, centres)
+        pairs = prepare(squared_distances(zc, centres))
 
         def level(acc, lv):
             radii, w, active = lv
-            return acc + skip_or(active, lambda: dense_level(r2, radii, w), zc.shape[0]), None
+            return acc + skip_or(active, lambda: dense_level(pairs, radii, w), zc.shape[0]), None
 
         acc0 = jnp.zeros((zc.shape[0], k), z.dtype)
         out, _ = jax.lax.scan(level, acc0, (all_radii, weights, model.active))
@@ -234,18 +246,18 @@ def _evaluate(model: MultilevelRBF, xq, chunk_size, width=0):
             neg, idx = jax.lax.top_k(-q2, width + 1)
             fits = reach_sq <= -neg[width]
             idx = idx[:width]
-            r2_list = squared_distances(zc, centres[idx])
+            pairs_list = prepare(squared_distances(zc, centres[idx]))
 
             def level(acc, lv):
                 radii, w, active, fit = lv
 
                 def compute():
                     def sparse_level():
-                        h = model.kernel.of_squared(r2_list, radii[idx][None, :])
+                        h = at(pairs_list, radii[idx][None, :])
                         return h.astype(z.dtype) @ w[idx]
 
                     def dense():
-                        return dense_level(squared_distances(zc, centres), radii, w)
+                        return dense_level(prepare(squared_distances(zc, centres)), radii, w)
 
                     # `unvmap_all`: sparse only when the list fits in every problem that is
                     # vmapped together, so the cond never becomes a select.
