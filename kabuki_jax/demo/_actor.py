@@ -67,8 +67,8 @@ def demo_face(seed: int = 0) -> Float[np.ndarray, "V 3"]:
     Returns
     -------
     (V, 3) float32
-        Vertex positions in the generic head's frame and topology (metres, y up, face along +z,
-        subject's left at +x); ``load_head().fdp`` indexes its feature points.
+        Vertex positions in the MakeHuman head's frame and topology (metres, y up, face along +z,
+        subject's left at +x); ``load_head("makehuman").fdp`` indexes its feature points.
 
     Raises
     ------
@@ -81,4 +81,4 @@ def demo_face(seed: int = 0) -> Float[np.ndarray, "V 3"]:
     >>> demo.demo_face().shape
     (5021, 3)
     """
-    return load_head().morph(demo_shape_weights(seed))
+    return load_head("makehuman").morph(demo_shape_weights(seed))

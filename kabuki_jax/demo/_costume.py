@@ -25,7 +25,7 @@ _ROWS = 18
 
 def _neck_cut(vertices: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, float]:
     """The open boundary round the neck: height and horizontal radius at ``_AROUND`` angles."""
-    faces = load_head().faces
+    faces = load_head("makehuman").faces
     # Weld by position: the mesh's UV seams duplicate vertices, and a seam is not a boundary.
     _, weld = np.unique(vertices, axis=0, return_inverse=True)
     weld = weld.reshape(-1)

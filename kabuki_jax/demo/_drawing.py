@@ -107,7 +107,7 @@ def _framing_pose(vertices: np.ndarray, angles, size: tuple[int, int]) -> Pose:
     """The pose that sets the head in the picture like a bust portrait (ōkubi-e)."""
     width, height = size
     unit = np.asarray(project(Pose.from_yaw_pitch_roll(*angles), vertices), np.float64)
-    chin = unit[load_head().fdp["2.1"], 1]
+    chin = unit[load_head("makehuman").fdp["2.1"], 1]
     top = unit[:, 1].min()
     x_lo, x_hi = unit[:, 0].min(), unit[:, 0].max()
     scale = min(0.68 * height / (chin - top), 0.84 * width / (x_hi - x_lo))
@@ -143,7 +143,7 @@ def _hairline(theta: np.ndarray, fdp_y: dict[str, float], theta_side: float) -> 
 
 def _design_sheet(vertices: np.ndarray, ppm: float, kumadori: bool):
     """The painted design on the unrolled cylinder: RGBA (premultiplied) and its placement."""
-    head = load_head()
+    head = load_head("makehuman")
     u_half, v_lo, v_hi = 0.15, -0.14, 0.12
     shape = (math.ceil((v_hi - v_lo) * ppm), math.ceil(2 * u_half * ppm))
 
@@ -196,7 +196,7 @@ def _scene(vertices: np.ndarray):
     Columns: ears, eyeballs, mouth interior (head only), then the costume's
     :data:`._costume.ATTRIBUTES`.
     """
-    head = load_head()
+    head = load_head("makehuman")
     head_attrs = np.stack(
         [head.regions["ears"], head.parts["eyes"], head.parts["teeth"] | head.parts["tongue"]],
         axis=1,
@@ -237,7 +237,7 @@ _STRIPE = 0.0045
 
 def _labels(surface: np.ndarray, share: np.ndarray, vertices: np.ndarray) -> np.ndarray:
     """The region label of each surface point (see ``_PALETTE``)."""
-    head = load_head()
+    head = load_head("makehuman")
     ears, eyeball, inside, outer, inner, knot = (share[:, k] > 0.5 for k in range(6))
     depth = share[:, 6]
     garment = outer | inner
@@ -332,7 +332,7 @@ def _drop_specks(edges: np.ndarray, min_pixels: int) -> np.ndarray:
 def _visible_points(
     vertices: np.ndarray, pose: Pose, size: tuple[int, int], view: str
 ) -> FeaturePoints:
-    head = load_head()
+    head = load_head("makehuman")
     camera = render.camera_from_pose(pose, size)
     seen = render.visible_vertices(vertices, head.faces, camera, tol=_VISIBILITY_TOL)
     hint = _VIEW_HINTS[view]

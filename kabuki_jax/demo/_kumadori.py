@@ -81,7 +81,7 @@ class DemoMakeup:
 def _layout(vertices: np.ndarray, style: str, size: tuple[int, int]):
     """Sheet coordinates (x right, y down, pixels) of model points, and the layout numbers."""
     width, height = size
-    head = load_head()
+    head = load_head("makehuman")
     radius = _RADIUS if style == "oshiguma" else None
 
     def unit(p: np.ndarray) -> np.ndarray:
@@ -142,7 +142,7 @@ def draw_kumadori(*, size: tuple[int, int] = (512, 512), style: str = "sujiguma"
     size = _check_size(size)
     width, height = size
     vertices = demo_face()
-    head = load_head()
+    head = load_head("makehuman")
     to_sheet, center, scale, radius = _layout(vertices, style, size)
     pts = {n: to_sheet(vertices[i]) for n, i in head.fdp.items()}
     layers = Layers((height, width))
