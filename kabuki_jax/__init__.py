@@ -23,6 +23,7 @@ from .camera import Perspective as Perspective
 from .deform import Deformation as Deformation
 from .deform import DeformationSettings as DeformationSettings
 from .deform import deform_arrays as deform_arrays
+from .face import DEFAULT_HEAD as DEFAULT_HEAD
 from .face import load_head as load_head
 from .multiview import MultiViewFit as MultiViewFit
 from .multiview import fit_views as fit_views

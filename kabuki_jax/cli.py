@@ -11,6 +11,7 @@ import warnings
 from collections.abc import Sequence
 from pathlib import Path
 
+from .face import DEFAULT_HEAD
 from .io import MAX_IMAGE_PIXELS
 
 POINTS_HELP = """\
@@ -107,7 +108,10 @@ def _add_fit_options(p: argparse.ArgumentParser) -> None:
         "level, met like a feature point",
     )
     g.add_argument(
-        "--head", choices=("makehuman", "ict"), default="makehuman", help="the generic head"
+        "--head",
+        choices=("makehuman", "ict"),
+        default=DEFAULT_HEAD,
+        help=f"the generic head (default {DEFAULT_HEAD})",
     )
     g.add_argument(
         "--prior",

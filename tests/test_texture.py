@@ -13,6 +13,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+import scipy.optimize
 import texture_reference as reference
 import trimesh
 from PIL import Image
@@ -49,7 +50,14 @@ def _save(name: str, image: np.ndarray) -> None:
 
 @pytest.fixture(scope="module")
 def head():
-    return load_head()
+    # The MakeHuman head: the module's references are bakes of the demo, whose actor is made
+    # of MakeHuman morph targets. Tests that concern both heads take ``any_head``.
+    return load_head("makehuman")
+
+
+@pytest.fixture(scope="module", params=["makehuman", "ict"])
+def any_head(request):
+    return load_head(request.param)
 
 
 @pytest.fixture(scope="module")
@@ -249,7 +257,7 @@ def test_background_and_seam_bleeding(front_bake, texels):
 
 def front_bake_inputs(front_bake):
     pose, image, _ = front_bake
-    head = load_head()
+    head = load_head("makehuman")
     return head.vertices.astype(np.float64), head.faces, head.uvs, pose, image
 
 
@@ -1108,21 +1116,22 @@ def test_face_region_errors(verts, head, front_bake):
         bake(face_region=FaceRegion(faces=np.ones(3, bool)))
 
 
-def _fit_sharaku(image, points):
-    """The one call of the fitting API in these tests (the lead updates it at merge time)."""
+def _fit_sharaku(image, points, head):
+    """The one call of the fitting API in these tests."""
     import kabuki_jax
 
-    return kabuki_jax.fit_drawing(image, points, texture=None)
+    return kabuki_jax.fit_drawing(image, points, head=head, texture=None)
 
 
 @pytest.mark.skipif(not (PRINT / "sharaku_oniji_met37358.jpg").exists(), reason="../shared absent")
-def test_no_background_grey_on_the_sharaku_face(head):
+def test_no_background_grey_on_the_sharaku_face(any_head):
     from kabuki_jax.io import read_image, read_points
 
     image = read_image(PRINT / "sharaku_oniji_met37358.jpg")
     points = read_points(SHARAKU_POINTS)
     assert len(points.outline) >= 20
-    fit = _fit_sharaku(image, points)
+    head = any_head
+    fit = _fit_sharaku(image, points, head)
     bake = functools.partial(
         bake_drawing_texture, np.asarray(fit.vertices, np.float64), head.faces, head.uvs,
         fit.pose, image, size=SIZE, mirror=head.mirror,
@@ -1151,10 +1160,14 @@ def test_no_background_grey_on_the_sharaku_face(head):
     assert results["outline"] < 1.25 * ink, (ink, results)
 
 
-def test_painted_eyes_have_a_pupil_and_no_streaks(verts, head, front_bake):
+def test_painted_eyes_have_a_pupil_and_no_streaks(any_head):
     from kabuki_jax.texture._drawing import IRIS, IRIS_ANGLE, PUPIL, PUPIL_ANGLE, SCLERA
 
-    pose, image, _ = front_bake
+    head = any_head
+    verts = head.vertices.astype(np.float64)
+    texels = texel_surface(head.faces, head.uvs, SIZE)
+    colour = _colour_of(texels.interpolate(verts, head.faces))
+    pose, image = _drawing(verts, head, texels.scatter(np.rint(colour).astype(np.uint8), 0), 0.0)
     baked = bake_drawing_texture(
         verts, head.faces, head.uvs, pose, image, size=1024, eyes="painted", dilate=0
     )
@@ -1163,10 +1176,17 @@ def test_painted_eyes_have_a_pupil_and_no_streaks(verts, head, front_bake):
     on = eye[head.faces[texels.face]].all(axis=1)
     point = texels.interpolate(verts, head.faces)[on]
     colour = baked.texture.reshape(-1, 3)[texels.flat[on]].astype(np.float64)
-    # The pupil's direction, independently: from each ball's centroid towards +z.
+    # The pupil's direction, independently: towards +z from the centre of the sphere through
+    # each ball's vertices (by a least-squares fit of |x - c|² = r²; a whole ball's centroid, but
+    # the ICT head's eyeballs are front halves).
     for sign in (1.0, -1.0):
         ball = verts[eye & (np.sign(verts[:, 0]) == sign)]
-        centre = ball.mean(axis=0)
+
+        def radius_error(c, ball=ball):
+            d = np.linalg.norm(ball - c, axis=1)
+            return d - d.mean()
+
+        centre = scipy.optimize.least_squares(radius_error, ball.mean(axis=0)).x
         mine = np.sign(point[:, 0]) == sign
         d = point[mine] - centre
         angle = np.arccos(np.clip(d[:, 2] / np.linalg.norm(d, axis=1), -1, 1))

@@ -1,5 +1,6 @@
 """The generic MPEG-4 head model and its feature-point table."""
 
+from ._model import DEFAULT_HEAD as DEFAULT_HEAD
 from ._model import HEADS as HEADS
 from ._model import FaceModel as FaceModel
 from ._model import IdentityBasis as IdentityBasis

@@ -25,7 +25,7 @@ from jaxtyping import Bool, Float, Int
 
 from .fdp import FDP_TABLE
 
-__all__ = ["HEADS", "FaceModel", "IdentityBasis", "load_head"]
+__all__ = ["DEFAULT_HEAD", "HEADS", "FaceModel", "IdentityBasis", "load_head"]
 
 _DATA = pathlib.Path(__file__).resolve().parent / "data"
 _ASSET = _DATA / "head.npz"
@@ -37,6 +37,14 @@ HEADS: Mapping[str, str] = MappingProxyType(
         "ict": "ict_head.npz (tools/build_ict_head.py)",
     }
 )
+
+#: The head :func:`load_head` (and so the pipeline, the command and the editor) uses when none
+#: is named. The ICT head is the better of the two on both held-out tests of issue 9
+#: (``benchmarks/RESULTS_fidelity.md``: the Sharaku print's held-out points 0.46× the rigid
+#: head's error against MakeHuman's 0.52×; held-out Surrey faces 0.76/0.74/0.75× against
+#: 0.98/0.98/0.99× at 0°/45°/90°), but its animation rig does not yet keep one-sided FAPs on
+#: one side (its ARKit ``browInnerUp`` is one two-sided shape), so MakeHuman stays the default.
+DEFAULT_HEAD = "makehuman"
 
 _FAPU_DISTANCES = ("ES0", "IRISD0", "ENS0", "MNS0", "MW0")
 
@@ -452,15 +460,16 @@ def _load(path: pathlib.Path, extras: pathlib.Path | None = None, name: str = ""
 
 
 @functools.cache
-def load_head(name: str = "makehuman") -> FaceModel:
+def load_head(name: str = DEFAULT_HEAD) -> FaceModel:
     """A generic MPEG-4 head shipped with the package (loaded once, then cached).
 
     Parameters
     ----------
     name
-        ``"makehuman"`` (the default; MakeHuman HM08, CC0, with the ICT identity modes carried
-        over by dense correspondence) or ``"ict"`` (the ICT Face Model Light neutral, MIT,
-        with its own 100 identity PCA modes). See :data:`HEADS`.
+        ``"makehuman"`` (the default, :data:`DEFAULT_HEAD`: MakeHuman HM08, CC0, with the ICT
+        identity modes carried over by dense correspondence; the demo's actor is made of its
+        morph targets) or ``"ict"`` (the ICT Face Model Light neutral, MIT, with its own 100
+        identity PCA modes). See :data:`HEADS`.
 
     Returns
     -------

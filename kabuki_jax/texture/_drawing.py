@@ -182,8 +182,8 @@ def _check_region(region: FaceRegion, tris: np.ndarray, n_vertices: int):
                 f"dtype {on.dtype}"
             )
     else:
-        part = _head_arrays()[1]
-        on = part[tris].any(axis=1) if len(part) == n_vertices else np.ones(len(tris), bool)
+        part = _bundled(1, n_vertices)
+        on = np.ones(len(tris), bool) if part is None else part[tris].any(axis=1)
     return outline, on
 
 
@@ -292,24 +292,40 @@ def _region_masks(region, outline, img, face_ids, face_on, to_pixels, factor):
 
 
 @functools.cache
-def _head_arrays() -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    from ..face import load_head
+def _head_arrays() -> dict[int, tuple[np.ndarray, np.ndarray, np.ndarray]]:
+    """The bundled heads' mirror maps, face parts and eye vertices, by vertex count."""
+    from ..face import HEADS, load_head
 
-    head = load_head()
-    return head.mirror, head.regions["face_part"], np.asarray(head.parts["eyes"])
+    out = {}
+    for name in HEADS:
+        head = load_head(name)
+        out[len(head.vertices)] = (
+            head.mirror,
+            head.regions["face_part"],
+            np.asarray(head.parts["eyes"]),
+        )
+    return out
+
+
+def _bundled(which: int, n_vertices: int) -> np.ndarray | None:
+    """Array ``which`` of :func:`_head_arrays` for the bundled head with ``n_vertices``
+    vertices, or None when no bundled head has that many."""
+    arrays = _head_arrays().get(n_vertices)
+    return None if arrays is None else arrays[which]
 
 
 def head_default(value, name: str, which: int, n_vertices: int, what: str) -> np.ndarray:
-    """``value`` or, when None, the bundled head's array (only for a mesh with its vertices)."""
+    """``value`` or, when None, the array of the bundled head with ``n_vertices`` vertices."""
     if value is not None:
         return np.asarray(value)
-    default = _head_arrays()[which]
-    if len(default) != n_vertices:
+    array = _bundled(which, n_vertices)
+    if array is None:
+        counts = " or ".join(str(n) for n in sorted(_head_arrays()))
         raise ValueError(
-            f"`{name}` is needed: the mesh has {n_vertices} vertices, not the bundled head's "
-            f"{len(default)}, so the head's {what} does not apply"
+            f"`{name}` is needed: the mesh has {n_vertices} vertices, not a bundled head's "
+            f"({counts}), so no head's {what} applies"
         )
-    return default
+    return array
 
 
 def _check_mirror(mirror, n_vertices: int) -> np.ndarray:
@@ -592,8 +608,8 @@ def bake_drawing_texture(
 def _paint_eyes(tex, weight, seen, surface, verts, tris) -> None:
     """Sclera, iris and pupil on the eyeball texels (see ``eyes`` of bake_drawing_texture), in
     place; the painted texels count as not sampled from the drawing."""
-    part = _head_arrays()[2]
-    if len(part) != len(verts) or not part.any():
+    part = _bundled(2, len(verts))
+    if part is None or not part.any():
         return
     on = part[tris].all(axis=1)[surface.face]
     if not on.any():
@@ -607,7 +623,7 @@ def _paint_eyes(tex, weight, seen, surface, verts, tris) -> None:
         ball = verts[ids[side]]
         if len(ball) < 4:
             continue
-        centre = 0.5 * (ball.min(axis=0) + ball.max(axis=0))
+        centre = _sphere_centre(ball)
         # Looking ahead: the head's forward axis (+z of its model frame) through the ball's
         # centre. (The ball's mesh is too coarse for its cornea's apex to give a better one.)
         axis = np.array([0.0, 0.0, 1.0])
@@ -625,6 +641,15 @@ def _paint_eyes(tex, weight, seen, surface, verts, tris) -> None:
         plane[flat] = value
     weight[flat] = 0.0
     seen[flat] = False
+
+
+def _sphere_centre(points: np.ndarray) -> np.ndarray:
+    """Centre of the sphere through ``points`` in the least-squares sense (‖x‖² = 2c·x + k,
+    linear in c and k): a whole eyeball's (MakeHuman) or a front half's (the ICT head's,
+    whose bounding box centre lies 8 mm in front of its centre)."""
+    a = np.c_[2.0 * points, np.ones(len(points))]
+    solution = np.linalg.lstsq(a, np.sum(points * points, axis=1), rcond=None)[0]
+    return solution[:3]
 
 
 class _Pass(eqx.Module):
