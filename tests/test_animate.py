@@ -6,6 +6,7 @@ import json
 
 import numpy as np
 import pytest
+import scipy.optimize
 
 from kabuki_jax.animate import (
     FAP_TABLE,
@@ -32,6 +33,13 @@ def head():
 def rig(head):
     """The rig of the generic head itself: a symmetric face."""
     return build_rig(head, head.vertices)
+
+
+@pytest.fixture(scope="module", params=["makehuman", "ict"])
+def head_rig(request):
+    """Either bundled head and the rig of the head itself, for the FAP semantics both keep."""
+    head = load_head(request.param)
+    return head, build_rig(head, head.vertices)
 
 
 def faps(**values) -> np.ndarray:
@@ -76,8 +84,13 @@ REL_TOL = 5e-3
 
 @pytest.mark.parametrize("number", MOVE_FAPS)
 @pytest.mark.parametrize("value", [150.0, -150.0])
-def test_each_fap_moves_its_point_by_its_value_in_fapu(rig, head, number, value):
+def test_each_fap_moves_its_point_by_its_value_in_fapu(head_rig, number, value):
+    head, rig = head_rig
     info = FAP_TABLE[number]
+    if info.fdp not in head.fdp:  # the ICT head has no tongue (FDPs 6.1, 6.2)
+        assert number not in rig.gains
+        assert np.array_equal(frame(rig, faps(**{f"f{number}": value})), rig.vertices)
+        return
     moved = frame(rig, faps(**{f"f{number}": value}))
     i = head.fdp[info.fdp]
     delta = moved[i] - rig.vertices[i]
@@ -124,9 +137,11 @@ def test_head_and_eye_rotation_faps_turn_the_right_way(rig, head):
 
 
 @pytest.mark.parametrize("number", [31, 33, 6, 19])
-def test_a_one_sided_fap_leaves_the_other_side_in_place(rig, head, number):
-    """FAP 31 (left inner brow) on a head whose brow-raise shape is two-sided: the right
-    inner brow (FAP 32's point) stays where it is."""
+def test_a_one_sided_fap_leaves_the_other_side_in_place(head_rig, number):
+    """FAP 31 (left inner brow) on a head whose brow-raise shape is two-sided (MakeHuman), or
+    whose left shape lifts the right brow too (ICT): the right inner brow (FAP 32's point)
+    stays where it is."""
+    head, rig = head_rig
     info = FAP_TABLE[number]
     partner = next(
         f
@@ -233,42 +248,81 @@ def _crossings(p, q, tri) -> np.ndarray:
     return (ok & (u >= 0) & (v >= 0) & (u + v <= 1) & (t > 0) & (t < 1)).sum(1)
 
 
-def _outside_eyeballs(rig, head, v) -> np.ndarray:
-    """(V,) bool: the skin vertices near an eyeball that lie outside its closed mesh (a
-    segment from the ball's centre to the vertex crosses the surface an odd number of
-    times)."""
+def _reach(c, q, tri) -> np.ndarray:
+    """For rays from ``c`` through each q_i: the largest t > 0 at which c + t (q_i − c) meets a
+    triangle (Möller–Trumbore, independent of the library's own ray code), 0 where none."""
+    d = (q - c)[:, None, :]
+    e1 = (tri[:, 1] - tri[:, 0])[None]
+    e2 = (tri[:, 2] - tri[:, 0])[None]
+    h = np.cross(d, e2)
+    a = np.einsum("ijk,ijk->ij", e1, h)
+    ok = np.abs(a) > 1e-18
+    f = np.where(ok, 1.0 / np.where(ok, a, 1.0), 0.0)
+    s = c[None, None, :] - tri[None, :, 0]
+    u = f * np.einsum("ijk,ijk->ij", s, h)
+    qv = np.cross(s, e1)
+    v = f * np.einsum("ijk,ijk->ij", d, qv)
+    t = f * np.einsum("ijk,ijk->ij", e2, qv)
+    hit = ok & (u >= 0) & (v >= 0) & (u + v <= 1) & (t > 0)
+    return np.where(hit, t, 0.0).max(axis=1)
+
+
+def _ball_centre(points: np.ndarray) -> np.ndarray:
+    """The centre of the sphere that best fits an eyeball's vertices (a whole ball's
+    centroid; the ICT head's balls are front halves)."""
+
+    def radius_error(c):
+        d = np.linalg.norm(points - c, axis=1)
+        return d - d.mean()
+
+    return scipy.optimize.least_squares(radius_error, points.mean(axis=0)).x
+
+
+def _inside_eyeballs(rig, head, v) -> tuple[np.ndarray, np.ndarray]:
+    """(V,) bool twice: the skin vertices near an eyeball that lie inside it by more than
+    0.1 mm (the ball's surface, along the ray from its centre through the vertex, lies farther
+    out than the vertex), and those over it at all (the ray meets the ball; a front half, as
+    the ICT head's balls are, covers nothing behind it)."""
     f = np.asarray(head.faces)
     out = np.zeros(len(v), bool)
+    over = np.zeros(len(v), bool)
     skin = np.asarray(head.parts["skin"])
     for side in (0, 1):
         eye = rig.eye_label == side
         tri = v[f[eye[f].all(1)]]
-        c = v[eye].mean(0)
-        near = np.flatnonzero(skin & (np.linalg.norm(v - c, axis=1) < 1.5 * rig.eye_radii[side]))
-        out[near] = _crossings(np.broadcast_to(c, (len(near), 3)), v[near], tri) % 2 == 1
-    return out
+        c = _ball_centre(v[eye])
+        r = np.linalg.norm(v - c, axis=1)
+        near = np.flatnonzero(skin & (r < 1.5 * rig.eye_radii[side]))
+        reach = _reach(c, v[near], tri) * r[near]
+        out[near] = reach > r[near] + 1e-4
+        over[near] = reach > 0
+    return out, over
 
 
 @pytest.mark.parametrize("top,bottom", [(512, 512), (800, 224), (1100, 0)])
-def test_the_eyelids_close_without_going_through_the_eyeball(rig, head, top, bottom):
-    rest = _outside_eyeballs(rig, head, rig.vertices.astype(np.float64))
-    assert rest.sum() > 50  # the lids in front of the balls
+def test_the_eyelids_close_without_going_through_the_eyeball(head_rig, top, bottom):
+    head, rig = head_rig
+    rest, over = _inside_eyeballs(rig, head, rig.vertices.astype(np.float64))
+    assert (over & ~rest).sum() > 50  # the lids in front of the balls
     v = frame(rig, faps(f19=top, f20=top, f21=bottom, f22=bottom))
     for upper, lower in (("3.1", "3.3"), ("3.2", "3.4")):
         gap = v[head.fdp[upper], 1] - v[head.fdp[lower], 1]
         assert gap < 0.05 * rig.fapu["IRISD0"]  # closed: the lid points meet
-    assert (_outside_eyeballs(rig, head, v) >= rest).all()  # and no skin went into a ball
+    # No skin over a ball went into it. (Behind the rim of a front half, as on the ICT head,
+    # "inside" is not defined: a lining vertex there at rest is not counted.)
+    assert not (_inside_eyeballs(rig, head, v)[0] & over & ~rest).any()
 
 
-def test_blink_weights_keep_the_lids_off_the_eyeballs(rig, head):
-    rest = _outside_eyeballs(rig, head, rig.vertices.astype(np.float64))
+def test_blink_weights_keep_the_lids_off_the_eyeballs(head_rig):
+    head, rig = head_rig
+    rest = _inside_eyeballs(rig, head, rig.vertices.astype(np.float64))[0]
     seq = WeightSequence(("eyeBlinkLeft", "eyeBlinkRight"), np.array([[1.0, 1.0]]))
     anim = animate(rig, seq)
     raw = pose_vertices(
         rig, anim.weights, anim.eye_rotation, anim.eye_offset, anim.head_rotation, collide=False
     )
-    assert not (_outside_eyeballs(rig, head, raw[0].astype(np.float64)) >= rest).all()
-    assert (_outside_eyeballs(rig, head, anim.vertices[0].astype(np.float64)) >= rest).all()
+    assert (_inside_eyeballs(rig, head, raw[0].astype(np.float64))[0] & ~rest).any()
+    assert not (_inside_eyeballs(rig, head, anim.vertices[0].astype(np.float64))[0] & ~rest).any()
 
 
 # ------------------------------------------------------------------------------ transfer

@@ -144,15 +144,23 @@ def fap_weights(rig: Rig, values: Float[np.ndarray, "T 68"]) -> Float[np.ndarray
             out[t, k] = float(np.mean(ws))
         for number, gain, v, d in active:
             _add_residual(rig, out[t], gain, v, d)
-            # A one-sided FAP carried by a shape of both sides (browInnerUp for FAP 31 on a
-            # head without browInnerUp_L) holds its partner's point, unless the partner FAP
-            # moves it too.
+        # A one-sided FAP holds its partner's point, unless the partner FAP moves it too: its
+        # shapes may reach the other side (browInnerUp for FAP 31 on a head without
+        # browInnerUp_L; the ICT head's browInnerUpLeft lifts the right inner brow 1.4 mm).
+        for number, _, _, _ in active:
             partner = _PARTNER.get(number)
             if partner is not None and values[t, partner - 1] == 0.0 and partner in rig.gains:
-                pg = rig.gains[partner]
-                if set(pg.shapes.get(d, ())) & set(gain.shapes.get(d, ())):
-                    _add_residual(rig, out[t], pg, 0.0, d)
+                _hold(rig, out[t], rig.gains[partner])
     return out
+
+
+def _hold(rig: Rig, w: np.ndarray, gain) -> None:
+    """Cancel, on the FAP's corrective, the motion that weights ``w`` give its feature point
+    along its axis (the corrective's field is 1 there)."""
+    info = FAP_TABLE[gain.number]
+    j, axis = rig.fdp[info.fdp], info.axis_index
+    along = rig.targets[:, j, axis].astype(np.float64)
+    w[gain.corrective] -= float(w @ along) / float(along[gain.corrective])
 
 
 def _add_residual(rig: Rig, w: np.ndarray, gain, value: float, d: int) -> None:
