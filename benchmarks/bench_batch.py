@@ -37,15 +37,16 @@ def _geometry_times(sizes, repeats, chunk):
     import kabuki_jax as kj
     from kabuki_jax.collection import synthetic_collection
 
+    head = kj.load_head("makehuman")  # the collection's faces and extra points are its
     drawings = synthetic_collection(max(sizes), seed=1)
     points = [d.points for d in drawings]
-    kj.fit_drawings(None, points[:chunk], texture=None, chunk=chunk)  # compile
+    kj.fit_drawings(None, points[:chunk], texture=None, chunk=chunk, head=head)  # compile
     out = {}
     for b in sizes:
         runs = []
         for _ in range(repeats):
             t0 = time.perf_counter()
-            items = kj.fit_drawings(None, points[:b], texture=None, chunk=chunk)
+            items = kj.fit_drawings(None, points[:b], texture=None, chunk=chunk, head=head)
             runs.append(time.perf_counter() - t0)
         out[b] = min(runs)
         ok = sum(it.ok for it in items)
@@ -118,6 +119,7 @@ def _full_output(n: int, workers: tuple[int | None, ...] = (None,)):
     from kabuki_jax.cli import main
     from kabuki_jax.io import read_image, read_points
 
+    head = kj.load_head("makehuman")  # the collection's faces and extra points are its
     work = Path(tempfile.mkdtemp(prefix="kj-bench-"))
     try:
         src = work / "in"
@@ -129,22 +131,23 @@ def _full_output(n: int, workers: tuple[int | None, ...] = (None,)):
         warm.mkdir()
         shutil.copy(src / f"{names[0]}.json", warm)
         shutil.copy(src / f"{names[0]}.png", warm)
-        main(
-            ["fit-batch", str(warm), "--out", str(work / "warm-out"), "--quiet", "--chunk", str(n)]
-        )
+        warm_argv = ["fit-batch", str(warm), "--out", str(work / "warm-out"), "--quiet"]
+        main([*warm_argv, "--chunk", str(n), "--head", "makehuman"])
         image = read_image(src / f"{names[0]}.png")
-        kj.export_fit(kj.fit_drawing(image, read_points(src / f"{names[0]}.json")), work / "w2")
+        warm_points = read_points(src / f"{names[0]}.json")
+        kj.export_fit(kj.fit_drawing(image, warm_points, head=head), work / "w2")
 
         t0 = time.perf_counter()
         for name in names:
             image = read_image(src / f"{name}.png")
             points = read_points(src / f"{name}.json", image_size=image.shape[1::-1])
-            kj.export_fit(kj.fit_drawing(image, points), work / "loop" / name)
+            kj.export_fit(kj.fit_drawing(image, points, head=head), work / "loop" / name)
         loop = time.perf_counter() - t0
 
         batch = {}
         for w in workers:
             argv = ["fit-batch", str(src), "--out", str(work / f"batch-{w}"), "--quiet"]
+            argv += ["--head", "makehuman"]
             argv += ["--chunk", str(n)] + ([] if w is None else ["--workers", str(w)])
             t0 = time.perf_counter()
             rc = main(argv)
@@ -160,12 +163,13 @@ SCALING_CHILD = """
 import resource, sys, time
 import kabuki_jax as kj
 from kabuki_jax.collection import synthetic_collection
+MAKEHUMAN = kj.load_head("makehuman")  # the collection's faces and extra points are its
 b, chunk = int(sys.argv[1]), int(sys.argv[2])
 pool = [d.points for d in synthetic_collection(min(b, 1000), seed=5)]
 points = [pool[i % len(pool)] for i in range(b)]  # a long stream, never held as fits
 t0 = time.perf_counter()
 ok = 0
-for item in kj.iter_fit_drawings(None, points, texture=None, chunk=chunk):
+for item in kj.iter_fit_drawings(None, points, texture=None, chunk=chunk, head=MAKEHUMAN):
     ok += item.ok
 # VmHWM, not ru_maxrss: Linux carries ru_maxrss over from the parent across exec.
 hwm = [l for l in open("/proc/self/status") if l.startswith("VmHWM:")][0].split()[1]

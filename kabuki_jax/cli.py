@@ -110,7 +110,7 @@ def _add_fit_options(p: argparse.ArgumentParser) -> None:
     g.add_argument(
         "--head",
         choices=("makehuman", "ict"),
-        default=DEFAULT_HEAD,
+        default=None,
         help=f"the generic head (default {DEFAULT_HEAD})",
     )
     g.add_argument(

@@ -504,6 +504,10 @@ def synthetic_collection(
     camera, with the feature points that face the camera plus ``extra`` random face vertices
     (``ExtraPoint``), a random fraction ``drop`` of all of them missing, and Gaussian pixel
     noise of ``noise_px``. NumPy only: thousands of drawings take seconds.
+
+    ``head`` defaults to the MakeHuman head, whose identity shape targets make the faces (the
+    ICT head has none); its ``ExtraPoint`` vertices are that head's, so fit the drawings
+    with it (``fit_drawings(..., head=load_head("makehuman"))``).
     """
     import numpy as np
 
@@ -512,7 +516,9 @@ def synthetic_collection(
     from .io import ExtraPoint, FeaturePoints
     from .render import vertex_normals
 
-    head = load_head() if head is None else head
+    head = load_head("makehuman") if head is None else head
+    if not head.shape_targets:
+        raise ValueError(f"`head` {head.name!r} has no identity shape targets to draw faces from")
     rng = np.random.default_rng(seed)
     names = np.asarray(head.fdp_names)
     fdp_vidx = np.asarray([head.fdp[k] for k in names])

@@ -125,10 +125,15 @@ def three_views(fit, name, title):
 # %% [markdown]
 # ## 1. Input: the demo drawing and its points
 #
-# `demo.draw_kabuki` draws the demo actor — a generic head with a strong, individual face —
-# as an actor print, with the exact feature points it shows and the true pose.
+# `demo.draw_kabuki` draws the demo actor — the MakeHuman head with a strong, individual face
+# made of its shape targets — as an actor print, with the exact feature points it shows and
+# the true pose. The actor is fitted with the MakeHuman head (`head=`), whose vertices its
+# true face shares, so that the 3D error below is a vertex-to-vertex distance whichever head
+# is the package's default (`kabuki_jax.DEFAULT_HEAD`, which fits the Sharaku print at the
+# end).
 
 # %%
+MAKEHUMAN = kabuki_jax.load_head("makehuman")
 drawing = demo.draw_kabuki("front", size=(360, 480))
 true_ypr = np.asarray(drawing.pose.yaw_pitch_roll_deg())
 print(f"{len(drawing.points.names)} feature points, view hint {drawing.points.view!r}")
@@ -154,7 +159,10 @@ save(fig, "demo_input")
 # %%
 t0 = time.perf_counter()
 fit = kabuki_jax.fit_drawing(
-    drawing.image, drawing.points, texture=kabuki_jax.TextureSettings(size=TEXTURE_SIZE)
+    drawing.image,
+    drawing.points,
+    texture=kabuki_jax.TextureSettings(size=TEXTURE_SIZE),
+    head=MAKEHUMAN,
 )
 print(
     f"fit in {time.perf_counter() - t0:.1f} s; stages:",
@@ -191,6 +199,7 @@ single = kabuki_jax.fit_drawing(
     drawing.points,
     deformation=kabuki_jax.DeformationSettings(max_levels=1),
     texture=None,
+    head=MAKEHUMAN,
 )
 single_errors = np.array([single.point_errors_px()[n] for n in single.names])
 
@@ -293,7 +302,11 @@ errors_3d = {"rigid head": error_3d_mm(HEAD.vertices), "front, MRBF": error_3d_m
 
 # %%
 prior = kabuki_jax.fit_drawing(
-    drawing.image, drawing.points, texture=None, identity=kabuki_jax.IdentitySettings()
+    drawing.image,
+    drawing.points,
+    texture=None,
+    identity=kabuki_jax.IdentitySettings(),
+    head=MAKEHUMAN,
 )
 errors_3d["front, prior + MRBF"] = error_3d_mm(prior.vertices)
 key("prior_max_point_error_px", max(prior.point_errors_px().values()))
@@ -308,12 +321,13 @@ key("prior_point_noise_px", float(prior.identity.noise_px))
 
 # %%
 three_q = demo.draw_kabuki("three_quarter", size=(360, 480))
-flat = kabuki_jax.fit_drawing(three_q.image, three_q.points, texture=None)
+flat = kabuki_jax.fit_drawing(three_q.image, three_q.points, texture=None, head=MAKEHUMAN)
 stereo = kabuki_jax.fit_drawing(
     three_q.image,
     three_q.points,
     texture=None,
     deformation=kabuki_jax.DeformationSettings(stereo=True),
+    head=MAKEHUMAN,
 )
 errors_3d["three-quarter, constant depth"] = error_3d_mm(flat.vertices)
 errors_3d["three-quarter, stereo"] = error_3d_mm(stereo.vertices)
@@ -331,12 +345,13 @@ key("stereo_max_point_error_px", max(stereo.point_errors_px().values()))
 
 # %%
 side = demo.draw_kabuki("profile", size=(360, 480))
-side_fit = kabuki_jax.fit_drawing(side.image, side.points, texture=None)
+side_fit = kabuki_jax.fit_drawing(side.image, side.points, texture=None, head=MAKEHUMAN)
 t0 = time.perf_counter()
 both = kabuki_jax.fit_views(
     [drawing.image, side.image],
     [drawing.points, side.points],
     texture=kabuki_jax.TextureSettings(size=TEXTURE_SIZE),
+    head=MAKEHUMAN,
 )
 print(f"two views fitted in {time.perf_counter() - t0:.1f} s")
 for i, v in enumerate(both.views):

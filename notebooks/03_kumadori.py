@@ -48,7 +48,10 @@ def save(fig, name):
         fig.savefig(pathlib.Path(FIG_DIR) / f"{name}.png", dpi=110, bbox_inches="tight")
 
 
-head = load_head()
+# The demo's make-up is designed on the MakeHuman head (the demo actor's), so it is mapped
+# onto that head here. (Mapped onto the ICT head, the oshiguma's cylindrical texel
+# error below is 0.53× the frontal one, against under 0.5× here.)
+head = load_head("makehuman")
 verts = head.vertices  # float32, kept so by the whole pipeline
 region = head.regions["face_part"]
 TEX = 512

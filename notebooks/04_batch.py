@@ -46,7 +46,10 @@ FIG_DIR = pathlib.Path(os.environ.get("KABUKI_FIG_DIR") or tempfile.mkdtemp(pref
 FIG_DIR.mkdir(parents=True, exist_ok=True)
 N = int(os.environ.get("KABUKI_BATCH_N", "240"))
 CHUNK = 48
-head = kj.load_head()
+# The faces are the MakeHuman head morphed by its shape targets, and their extra points are
+# its vertices, so they are fitted with that head (`head=`, whichever head is the package's
+# default).
+head = kj.load_head("makehuman")
 
 # %% [markdown]
 # ## The collection
@@ -67,10 +70,10 @@ print(f"points per drawing: {n_points.min()}–{n_points.max()} (median {np.medi
 # %%
 points = [d.points for d in collection]
 t0 = time.perf_counter()
-kj.fit_drawings(None, points[:CHUNK], texture=None, chunk=CHUNK)
+kj.fit_drawings(None, points[:CHUNK], texture=None, chunk=CHUNK, head=head)
 print(f"first chunk (with compilation): {time.perf_counter() - t0:.1f} s")
 t0 = time.perf_counter()
-items = kj.fit_drawings(None, points, texture=None, chunk=CHUNK)
+items = kj.fit_drawings(None, points, texture=None, chunk=CHUNK, head=head)
 elapsed = time.perf_counter() - t0
 print(f"throughput_drawings_per_s = {N / elapsed:.1f}")
 statuses = {s: sum(it.status == s for it in items) for s in {it.status for it in items}}

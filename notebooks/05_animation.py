@@ -94,10 +94,12 @@ print("FAPU of the fitted face (mm):", {k: round(1000 * v, 2) for k, v in rig.fa
 #
 # Every translational FAP, alone at ±200, should move its feature point along its axis by
 # exactly `200 × FAPU`: the blend shapes deliver what they can and the MRBF corrective the
-# rest.
+# rest. (The ICT head has no tongue: FAPs 43–46, on FDPs 6.1 and 6.2, have no point to move
+# on it.)
 
 # %%
-moves = [f for f in ka.FAP_TABLE.values() if f.kind == "move"]
+moves = [f for f in ka.FAP_TABLE.values() if f.kind == "move" and f.fdp in rig.fdp]
+print(f"{len(moves)} translational FAPs have their feature point on the {fit.head.name} head")
 values = np.zeros((2 * len(moves), ka.N_FAPS))
 for k, f in enumerate(moves):
     values[2 * k, f.number - 1] = 200.0

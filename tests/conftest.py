@@ -137,3 +137,17 @@ def sharaku_print() -> pathlib.Path:
     if not path.is_file():
         pytest.skip(f"shared development print not available at {path}")
     return path
+
+
+@pytest.fixture(scope="module")
+def makehuman_default():
+    """The MakeHuman head as the default head (``load_head()``, the pipeline, the command)
+    for the tests of one module: for modules whose ground truth is made of MakeHuman morph
+    targets (the demo's actor, ``head.morph``) and fitted with the default head, so that they
+    stay right whichever head is ``DEFAULT_HEAD`` (both heads are fitted in
+    ``test_sharaku_points``, ``test_texture``'s and ``test_animate``'s two-head tests)."""
+    import kabuki_jax.face._model as model
+
+    with pytest.MonkeyPatch.context() as patch:
+        patch.setattr(model, "DEFAULT_HEAD", "makehuman")
+        yield

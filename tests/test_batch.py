@@ -23,6 +23,9 @@ from kabuki_jax.face import load_head
 from kabuki_jax.io import FeaturePoints
 from kabuki_jax.render import camera_from_pose, visible_vertices
 
+# The ground truth here is made of MakeHuman morph targets (conftest.makehuman_default).
+pytestmark = pytest.mark.usefixtures("makehuman_default")
+
 SIZE = (600, 800)
 BLANK = np.full((SIZE[1], SIZE[0], 3), 255, np.uint8)
 GROUPS = ("2", "3", "4", "5", "8", "9", "10", "11")

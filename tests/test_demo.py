@@ -13,6 +13,9 @@ from kabuki_jax.camera import project
 from kabuki_jax.face import FDP_TABLE, load_head, validate_fdp_name
 from kabuki_jax.io import read_image, read_points
 
+# The ground truth here is made of MakeHuman morph targets (conftest.makehuman_default).
+pytestmark = pytest.mark.usefixtures("makehuman_default")
+
 SIZE = (300, 400)
 
 

@@ -24,6 +24,9 @@ from kabuki_jax.edit._session import MAX_BODY_BYTES
 from kabuki_jax.face import load_head
 from kabuki_jax.io import FeaturePoints, read_points, write_points
 
+# The ground truth here is made of MakeHuman morph targets (conftest.makehuman_default).
+pytestmark = pytest.mark.usefixtures("makehuman_default")
+
 TOKEN = "test-token-0123456789"
 
 

@@ -10,6 +10,9 @@ import trimesh
 
 from kabuki_jax.face import FDP_TABLE, FaceModel, fdp_names, load_head
 
+# The ground truth here is made of MakeHuman morph targets (conftest.makehuman_default).
+pytestmark = pytest.mark.usefixtures("makehuman_default")
+
 
 @pytest.fixture(scope="module")
 def head() -> FaceModel:

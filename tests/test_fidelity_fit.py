@@ -19,6 +19,9 @@ from kabuki_jax.pipeline import resolve_points
 from kabuki_jax.render import camera_from_pose, visible_vertices
 from kabuki_jax.shape import IdentitySettings
 
+# The ground truth here is made of MakeHuman morph targets (conftest.makehuman_default).
+pytestmark = pytest.mark.usefixtures("makehuman_default")
+
 SIZE = (600, 800)
 GROUPS = ("2", "3", "4", "5", "8", "9", "10", "11")
 PRIOR = IdentitySettings()

@@ -5,7 +5,15 @@ import pathlib
 import numpy as np
 import pytest
 
-from kabuki_jax.face import FDP_TABLE, HEADS, IBUG68_TO_MPEG4, FaceModel, IdentityBasis, load_head
+from kabuki_jax.face import (
+    DEFAULT_HEAD,
+    FDP_TABLE,
+    HEADS,
+    IBUG68_TO_MPEG4,
+    FaceModel,
+    IdentityBasis,
+    load_head,
+)
 from kabuki_jax.shape import IBUG68_MIRROR, IBUG68_OUTLINE, IBUG68_PLANE
 
 DATA = pathlib.Path(__file__).resolve().parent.parent / "kabuki_jax" / "face" / "data"
@@ -32,6 +40,23 @@ def test_unknown_head():
 
 def test_load_is_cached(head):
     assert load_head(head.name) is head
+
+
+def test_the_default_head_is_read_when_called(monkeypatch):
+    import kabuki_jax.face._model as model
+
+    assert load_head() is load_head(DEFAULT_HEAD) is load_head("makehuman")
+    # Read at each call (not bound once, nor cached): conftest's makehuman_default relies on it.
+    monkeypatch.setattr(model, "DEFAULT_HEAD", "ict")
+    assert load_head() is load_head("ict")
+
+
+def test_synthetic_faces_need_a_head_with_shape_targets():
+    from kabuki_jax.collection import synthetic_collection
+
+    with pytest.raises(ValueError, match="'ict' has no identity shape targets"):
+        synthetic_collection(2, head=load_head("ict"))
+    assert len(synthetic_collection(2)[0].points.names) > 10  # the MakeHuman head by default
 
 
 def test_mirror_is_geometric_involution(head):

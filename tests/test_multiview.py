@@ -19,6 +19,9 @@ from kabuki_jax.io import FeaturePoints, KabukiInputError
 from kabuki_jax.render import camera_from_pose, visible_vertices
 from kabuki_jax.texture import blend_view_textures
 
+# The ground truth here is made of MakeHuman morph targets (conftest.makehuman_default).
+pytestmark = pytest.mark.usefixtures("makehuman_default")
+
 GROUPS = ("2", "3", "4", "5", "8", "9", "10", "11")
 SHAPE = {
     "nose-scale-depth-incr": 0.8,

@@ -14,6 +14,9 @@ from kabuki_jax.face import load_head
 from kabuki_jax.io import ExtraPoint, FeaturePoints, KabukiInputError
 from kabuki_jax.render import camera_from_pose
 
+# The ground truth here is made of MakeHuman morph targets (conftest.makehuman_default).
+pytestmark = pytest.mark.usefixtures("makehuman_default")
+
 SHAPE = {
     "nose-scale-horiz-incr": 1.0,
     "mouth-scale-horiz-incr": 1.0,

@@ -142,7 +142,7 @@ def fap_weights(rig: Rig, values: Float[np.ndarray, "T 68"]) -> Float[np.ndarray
                 asks.setdefault(k, []).append(abs(v) / total)
         for k, ws in asks.items():
             out[t, k] = float(np.mean(ws))
-        for number, gain, v, d in active:
+        for _, gain, v, d in active:
             _add_residual(rig, out[t], gain, v, d)
         # A one-sided FAP holds its partner's point, unless the partner FAP moves it too: its
         # shapes may reach the other side (browInnerUp for FAP 31 on a head without

@@ -39,11 +39,13 @@ HEADS: Mapping[str, str] = MappingProxyType(
 )
 
 #: The head :func:`load_head` (and so the pipeline, the command and the editor) uses when none
-#: is named. The ICT head is the better of the two on both held-out tests of issue 9
-#: (``benchmarks/RESULTS_fidelity.md``: the Sharaku print's held-out points 0.46× the rigid
-#: head's error against MakeHuman's 0.52×; held-out Surrey faces 0.76/0.74/0.75× against
-#: 0.98/0.98/0.99× at 0°/45°/90°), but its animation rig does not yet keep one-sided FAPs on
-#: one side (its ARKit ``browInnerUp`` is one two-sided shape), so MakeHuman stays the default.
+#: is named (read at each call). The ICT head is the better of the two on both held-out
+#: tests of issue 9 (``benchmarks/RESULTS_fidelity.md``: the Sharaku print's held-out points
+#: 0.46× the rigid head's error against MakeHuman's 0.52×; held-out Surrey faces
+#: 0.76/0.74/0.75× against 0.98/0.98/0.99× at 0°/45°/90°), but its fit of the print creases
+#: the forehead above the brows and bulges the crown (looked at in ``docs/sharaku_stages.png``
+#: rendered with it), and its shoulders take the print's ground and inscription into the
+#: texture, so MakeHuman stays the default until those are mended.
 DEFAULT_HEAD = "makehuman"
 
 _FAPU_DISTANCES = ("ES0", "IRISD0", "ENS0", "MNS0", "MW0")
@@ -459,23 +461,27 @@ def _load(path: pathlib.Path, extras: pathlib.Path | None = None, name: str = ""
     )
 
 
-@functools.cache
-def load_head(name: str = DEFAULT_HEAD) -> FaceModel:
+def load_head(name: str | None = None) -> FaceModel:
     """A generic MPEG-4 head shipped with the package (loaded once, then cached).
 
     Parameters
     ----------
     name
-        ``"makehuman"`` (the default, :data:`DEFAULT_HEAD`: MakeHuman HM08, CC0, with the ICT
-        identity modes carried over by dense correspondence; the demo's actor is made of its
-        morph targets) or ``"ict"`` (the ICT Face Model Light neutral, MIT, with its own 100
-        identity PCA modes). See :data:`HEADS`.
+        ``"makehuman"`` (the default, :data:`DEFAULT_HEAD`, also for ``None``: MakeHuman
+        HM08, CC0, with the ICT identity modes carried over by dense correspondence; the
+        demo's actor is made of its morph targets) or ``"ict"`` (the ICT Face Model Light
+        neutral, MIT, with its own 100 identity PCA modes). See :data:`HEADS`.
 
     Returns
     -------
     FaceModel
         The immutable head; a second call returns the same object.
     """
+    return _named_head(DEFAULT_HEAD if name is None else name)
+
+
+@functools.cache
+def _named_head(name: str) -> FaceModel:
     if name == "makehuman":
         return _load(_ASSET, _DATA / "makehuman_extras.npz", name)
     if name == "ict":
