@@ -230,9 +230,9 @@ def test_the_mouth_opens_without_the_lips_passing_through_each_other(rig, head, 
         assert not _segments_cross_triangles(v[edges[:, 0]], v[edges[:, 1]], v[b])
 
 
-def _crossings(p, q, tri) -> np.ndarray:
-    """How many triangles each segment p_i–q_i crosses (Möller–Trumbore, as in the test of
-    the lips; independent of the library's own ray code)."""
+def _ray_hits(p, q, tri) -> tuple[np.ndarray, np.ndarray]:
+    """(n, m) whether the line p_i + t (q_i − p_i), t > 0, meets triangle j, and its t there
+    (Möller–Trumbore, as in the test of the lips; independent of the library's own ray code)."""
     d = (q - p)[:, None, :]
     e1 = (tri[:, 1] - tri[:, 0])[None]
     e2 = (tri[:, 2] - tri[:, 0])[None]
@@ -245,25 +245,19 @@ def _crossings(p, q, tri) -> np.ndarray:
     qv = np.cross(s, e1)
     v = f * np.einsum("ijk,ijk->ij", d, qv)
     t = f * np.einsum("ijk,ijk->ij", e2, qv)
-    return (ok & (u >= 0) & (v >= 0) & (u + v <= 1) & (t > 0) & (t < 1)).sum(1)
+    return ok & (u >= 0) & (v >= 0) & (u + v <= 1) & (t > 0), t
+
+
+def _crossings(p, q, tri) -> np.ndarray:
+    """How many triangles each segment p_i–q_i crosses."""
+    hit, t = _ray_hits(p, q, tri)
+    return (hit & (t < 1)).sum(1)
 
 
 def _reach(c, q, tri) -> np.ndarray:
     """For rays from ``c`` through each q_i: the largest t > 0 at which c + t (q_i − c) meets a
-    triangle (Möller–Trumbore, independent of the library's own ray code), 0 where none."""
-    d = (q - c)[:, None, :]
-    e1 = (tri[:, 1] - tri[:, 0])[None]
-    e2 = (tri[:, 2] - tri[:, 0])[None]
-    h = np.cross(d, e2)
-    a = np.einsum("ijk,ijk->ij", e1, h)
-    ok = np.abs(a) > 1e-18
-    f = np.where(ok, 1.0 / np.where(ok, a, 1.0), 0.0)
-    s = c[None, None, :] - tri[None, :, 0]
-    u = f * np.einsum("ijk,ijk->ij", s, h)
-    qv = np.cross(s, e1)
-    v = f * np.einsum("ijk,ijk->ij", d, qv)
-    t = f * np.einsum("ijk,ijk->ij", e2, qv)
-    hit = ok & (u >= 0) & (v >= 0) & (u + v <= 1) & (t > 0)
+    triangle, 0 where none."""
+    hit, t = _ray_hits(np.broadcast_to(c, q.shape), q, tri)
     return np.where(hit, t, 0.0).max(axis=1)
 
 
