@@ -30,7 +30,6 @@ from __future__ import annotations
 import dataclasses
 import io as _io
 import json
-import math
 from collections.abc import Mapping
 from pathlib import Path
 from types import MappingProxyType
@@ -224,14 +223,6 @@ def _similarity(src: np.ndarray, dst: np.ndarray) -> tuple[np.ndarray, float]:
     var = float((a**2).sum())
     scale = float((s * np.diag(D)).sum() / var) if var > 0 else 1.0
     return R, scale
-
-
-def _fit_sphere(p: np.ndarray) -> tuple[np.ndarray, float]:
-    """Least-squares sphere through points (algebraic fit: |p|² = 2 c·p + k)."""
-    A = np.c_[2 * p, np.ones(len(p))]
-    sol, *_ = np.linalg.lstsq(A, (p**2).sum(1), rcond=None)
-    c = sol[:3]
-    return c, float(math.sqrt(max(sol[3] + c @ c, 0.0)))
 
 
 def face_fapu(head: FaceModel, vertices: np.ndarray) -> dict[str, float]:
@@ -544,6 +535,8 @@ def build_rig(
 
 
 def _eyes(head: FaceModel, verts: np.ndarray):
+    from ..render._shade import fit_sphere
+
     label = np.full(len(verts), -1, np.int8)
     centres = np.zeros((2, 3))
     radii = np.zeros(2)
@@ -551,7 +544,7 @@ def _eyes(head: FaceModel, verts: np.ndarray):
     for side, sel in enumerate((eyes & (verts[:, 0] > 0), eyes & (verts[:, 0] <= 0))):
         if sel.sum() >= 4:
             label[sel] = side
-            centres[side], radii[side] = _fit_sphere(verts[sel])
+            centres[side], radii[side] = fit_sphere(verts[sel])
         else:  # no eyeball geometry: rotate about the pupil point, nothing moves
             pupil = "3.5" if side == 0 else "3.6"
             if pupil in head.fdp:

@@ -44,9 +44,9 @@ HEADS: Mapping[str, str] = MappingProxyType(
 #: 0.46× the rigid head's error against MakeHuman's 0.52×; held-out Surrey faces
 #: 0.76/0.74/0.75× against 0.98/0.98/0.99× at 0°/45°/90°), but its fit of the print creases
 #: the forehead deeply from the nose root up and dents the crown (the MakeHuman fit shows the
-#: same creases faintly), and its shoulders
-#: take the print's ground and inscription into the texture (looked at, rendered with
-#: ``tools/render_sharaku.py``), so MakeHuman stays the default until those are mended.
+#: same creases faintly), and its shoulders take the print's ground and inscription into the
+#: texture (looked at, rendered with ``tools/render_sharaku.py``), so MakeHuman stays the
+#: default until those are mended.
 DEFAULT_HEAD = "makehuman"
 
 _FAPU_DISTANCES = ("ES0", "IRISD0", "ENS0", "MNS0", "MW0")

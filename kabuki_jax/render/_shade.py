@@ -23,6 +23,16 @@ _DEFAULT_ALBEDO = (0.8, 0.8, 0.8)
 _LABEL_TOL_FACTOR = 3.0
 
 
+def fit_sphere(points: np.ndarray) -> tuple[np.ndarray, float]:
+    """Least-squares sphere through points (algebraic fit: |p|² = 2 c·p + k): its centre and
+    radius. Used for eyeballs, whole (MakeHuman) or front halves (ICT, whose bounding-box
+    centre lies 8 mm in front of the sphere's)."""
+    a = np.c_[2.0 * points, np.ones(len(points))]
+    sol, *_ = np.linalg.lstsq(a, np.sum(points * points, axis=1), rcond=None)
+    c = sol[:3]
+    return c, float(np.sqrt(max(sol[3] + c @ c, 0.0)))
+
+
 def vertex_normals(
     vertices: Float[np.ndarray, "v 3"], faces: Int[np.ndarray, "f 3"]
 ) -> Float[np.ndarray, "v 3"]:

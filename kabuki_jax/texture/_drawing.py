@@ -26,6 +26,7 @@ from jaxtyping import Bool, Float, Float32, Int, UInt8
 from ..camera import Pose
 from ..render import Camera, camera_from_pose, points_visible, vertex_normals
 from ..render._raster import _scan, screen_triangles
+from ..render._shade import fit_sphere
 from ._texels import (
     area_factor,
     check_faces,
@@ -292,25 +293,22 @@ def _region_masks(region, outline, img, face_ids, face_on, to_pixels, factor):
 
 
 @functools.cache
-def _head_arrays() -> dict[int, tuple[np.ndarray, np.ndarray, np.ndarray]]:
-    """The bundled heads' mirror maps, face parts and eye vertices, by vertex count."""
+def _bundled_arrays(n_vertices: int) -> tuple[np.ndarray, np.ndarray, np.ndarray] | None:
+    """The mirror map, face part and eye vertices of the bundled head with ``n_vertices``
+    vertices (heads are loaded in order until one matches), or None."""
     from ..face import HEADS, load_head
 
-    out = {}
     for name in HEADS:
         head = load_head(name)
-        out[len(head.vertices)] = (
-            head.mirror,
-            head.regions["face_part"],
-            np.asarray(head.parts["eyes"]),
-        )
-    return out
+        if len(head.vertices) == n_vertices:
+            return head.mirror, head.regions["face_part"], np.asarray(head.parts["eyes"])
+    return None
 
 
 def _bundled(which: int, n_vertices: int) -> np.ndarray | None:
-    """Array ``which`` of :func:`_head_arrays` for the bundled head with ``n_vertices``
-    vertices, or None when no bundled head has that many."""
-    arrays = _head_arrays().get(n_vertices)
+    """Array ``which`` of :func:`_bundled_arrays`, or None when no bundled head has
+    ``n_vertices`` vertices."""
+    arrays = _bundled_arrays(n_vertices)
     return None if arrays is None else arrays[which]
 
 
@@ -320,7 +318,9 @@ def head_default(value, name: str, which: int, n_vertices: int, what: str) -> np
         return np.asarray(value)
     array = _bundled(which, n_vertices)
     if array is None:
-        counts = " or ".join(str(n) for n in sorted(_head_arrays()))
+        from ..face import HEADS, load_head
+
+        counts = " or ".join(str(n) for n in sorted(len(load_head(h).vertices) for h in HEADS))
         raise ValueError(
             f"`{name}` is needed: the mesh has {n_vertices} vertices, not a bundled head's "
             f"({counts}), so no head's {what} applies"
@@ -623,7 +623,7 @@ def _paint_eyes(tex, weight, seen, surface, verts, tris) -> None:
         ball = verts[ids[side]]
         if len(ball) < 4:
             continue
-        centre = _sphere_centre(ball)
+        centre = fit_sphere(ball)[0]
         # Looking ahead: the head's forward axis (+z of its model frame) through the ball's
         # centre. (The ball's mesh is too coarse for its cornea's apex to give a better one.)
         axis = np.array([0.0, 0.0, 1.0])
@@ -641,15 +641,6 @@ def _paint_eyes(tex, weight, seen, surface, verts, tris) -> None:
         plane[flat] = value
     weight[flat] = 0.0
     seen[flat] = False
-
-
-def _sphere_centre(points: np.ndarray) -> np.ndarray:
-    """Centre of the sphere through ``points`` in the least-squares sense (‖x‖² = 2c·x + k,
-    linear in c and k): a whole eyeball's (MakeHuman) or a front half's (the ICT head's,
-    whose bounding box centre lies 8 mm in front of its centre)."""
-    a = np.c_[2.0 * points, np.ones(len(points))]
-    solution = np.linalg.lstsq(a, np.sum(points * points, axis=1), rcond=None)[0]
-    return solution[:3]
 
 
 class _Pass(eqx.Module):
