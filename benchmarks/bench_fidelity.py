@@ -61,6 +61,8 @@ from kabuki_jax.shape import (
     fit_identity,
     outline_constraints,
     shape_head,
+    slide_points,
+    slide_table,
     vertex_normals,
 )
 
@@ -259,8 +261,16 @@ def mrbf(vertices, head, pose, y, mask, idx, settings=None, noise=None, outline=
     With ``noise`` (the prior's point noise) its targets are the symmetry-stereo ones
     (:func:`kabuki_jax.shape.symmetric_targets`), as in the pipeline when the prior ran. With
     ``outline`` (drawn pixels) its points are constraints too (:func:`kabuki_jax.shape.
-    outline_constraints`, default spacing), as in the pipeline.
+    outline_constraints`, default spacing), as in the pipeline. The hairline points among
+    ``idx`` (the Sharaku print's; the 19 crosswalk points have none) slide first, as in the
+    pipeline (``DeformationSettings.slide``).
     """
+    table = slide_table(head, (settings or DeformationSettings()).slide)
+    unmirrored = None
+    if table is not None:
+        v, m = jnp.asarray(vertices), jnp.asarray(mask)
+        slid = slide_points(table, v, jnp.asarray(idx), jnp.asarray(y), m, pose)
+        idx, unmirrored = slid.vertex_index, slid.paired
     rows = None
     if outline is not None:
         spacing = DeformationSettings().outline_spacing
@@ -275,6 +285,7 @@ def mrbf(vertices, head, pose, y, mask, idx, settings=None, noise=None, outline=
         settings,
         noise_px=noise,
         outline=rows,
+        unmirrored=unmirrored,
     )
     return np.asarray(d.vertices), float(jnp.max(d.error_px))
 

@@ -61,6 +61,8 @@ from .shape import (
     fit_identity,
     outline_constraints,
     shape_head,
+    slide_points,
+    slide_table,
 )
 
 __all__ = ["DEFAULT_CHUNK", "BatchItem", "KabukiViewWarning", "fit_drawings", "iter_fit_drawings"]
@@ -106,6 +108,7 @@ class _Geometry(eqx.Module):
     registration: Registration
     deformation: Deformation | None
     result: FitResult
+    vertex_index: jax.Array  # the given points' vertices, after the sliding points moved
     identity: IdentityFit | None = None
     yaw_deg: jax.Array | None = None  # the kept pose's yaw (for the view warning)
 
@@ -118,6 +121,7 @@ def _finite_tree(tree) -> jax.Array:
 def _one_drawing(
     vertices,
     mirror,
+    slides,
     vidx,
     xy,
     mask,
@@ -135,7 +139,9 @@ def _one_drawing(
     it). ``shape`` is the head's :class:`~kabuki_jax.shape.ShapeHead` (with its modes when
     ``identity``, the :class:`IdentitySettings`, is given) or ``None``; ``outline`` is ``None``
     or the drawing's ``(outline, outline_mask)``, fitted by the prior and, with
-    ``deformation.outline``, made constraints of the deformation."""
+    ``deformation.outline``, made constraints of the deformation. ``slides`` is the head's
+    :class:`~kabuki_jax.shape.SlideTable` for ``deformation.slide`` (or ``None``): those given
+    points are re-attached under their pixels in the final pose before the deformation."""
     dtype = vertices.dtype
     n_fix = reg_arrays.fix_values.shape[0]
     reg = register_core(
@@ -169,6 +175,10 @@ def _one_drawing(
         )
         noise = idfit.noise_px
     if deformation is not None:
+        unmirrored = None
+        if slides is not None:
+            slid = slide_points(slides, vertices, vidx, xy, mask, safe)
+            vidx, unmirrored = slid.vertex_index, slid.paired
         rows = None
         if outline is not None and deformation.outline:
             rows = outline_constraints(
@@ -185,13 +195,14 @@ def _one_drawing(
             noise_px=noise,
             constraints=constraints,
             outline=rows,
+            unmirrored=unmirrored,
         )
         result = FitResult.where(
             (result == FitResult.successful) & ~_finite_tree(defm.vertices),
             FitResult.deformation_failed,
             result,
         )
-    return _Geometry(reg, defm, result, idfit, reg.pose.yaw_pitch_roll_deg()[0])
+    return _Geometry(reg, defm, result, vidx, idfit, reg.pose.yaw_pitch_roll_deg()[0])
 
 
 def _identity_stage(reg, safe, vertices, vidx, xy, mask, result, sh, settings, outline):
@@ -282,7 +293,7 @@ def _geometry_chunk(
     """
     global TRACE_COUNT
     TRACE_COUNT += 1
-    vertices, mirror = head_arrays
+    vertices, mirror, slides = head_arrays
     if live is None:
         live = jnp.ones(batched[0].shape[0], bool)
     # ``shape_args``: (shape head, identity settings or None, outlines or None, masks or None),
@@ -305,6 +316,7 @@ def _geometry_chunk(
         return _one_drawing(
             vertices,
             mirror,
+            slides,
             vidx,
             xy,
             mask,
@@ -367,7 +379,9 @@ class _Prepared(NamedTuple):
 def _prepare(index, image, points, head, kumadori, prior: bool, deform_outline: bool) -> _Prepared:
     """Host-side checks of one drawing (raise ``KabukiInputError``). The drawn outline counts
     in the shape bucket only when the identity prior (``prior``) or the deformation
-    (``deform_outline``) uses it, and in the constraints only for the deformation."""
+    (``deform_outline``) uses it, and in the constraints only for the deformation. Sliding
+    points (``DeformationSettings.slide``) need no more rows than counted here: 11.1 slides
+    along the plane, and a slid pair lends no mirrored rows (``slide_points``' ``paired``)."""
     if not isinstance(points, FeaturePoints):
         raise KabukiInputError(f"`points` should be FeaturePoints, not {type(points).__name__}")
     size = None
@@ -508,7 +522,7 @@ def _item_fit(
         image=it.image,
         points=it.points,
         names=it.names,
-        vertex_index=it.vertex_index,
+        vertex_index=np.asarray(one.vertex_index[:n]).astype(it.vertex_index.dtype),
         image_points=it.xy,
         registration=reg,
         deformation=defm,
@@ -571,6 +585,7 @@ def iter_fit_drawings(
     head_arrays = (
         jnp.asarray(np.asarray(head.vertices, np.float64), dtype),
         jnp.asarray(head.mirror),
+        None if deformation is None else slide_table(head, deformation.slide),
     )
     # The head's identity modes (or, for the outline alone, none) as arrays, built once per
     # call outside the compiled program.

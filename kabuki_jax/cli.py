@@ -94,6 +94,12 @@ def _add_fit_options(p: argparse.ArgumentParser) -> None:
     g.add_argument("--shrink", type=float, default=0.6, help="radius shrink per level, (0, 1)")
     g.add_argument("--no-symmetry", action="store_true", help="do not mirror hidden points")
     g.add_argument(
+        "--no-slide",
+        action="store_true",
+        help="move the hairline points 11.1-11.3 as head vertices (the paper's way) instead of "
+        "re-attaching them under their pixels, which keeps the skull's shape",
+    )
+    g.add_argument(
         "--outline-deform",
         action="store_true",
         help="the drawn outline constrains the deformation (experimental; it always shapes "
@@ -320,6 +326,7 @@ def _fit_kwargs(args: argparse.Namespace) -> dict:
             symmetric=not args.no_symmetry,
             outline=args.outline_deform,
             outline_levels=outline_levels,
+            slide=() if args.no_slide else None,
         )
     texture = None
     if args.texture_size and not args.no_texture:

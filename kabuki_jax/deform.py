@@ -25,7 +25,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from typing import Any
 
 import equinox as eqx
@@ -140,6 +140,16 @@ class DeformationSettings(eqx.Module):
         true silhouette the two give about the same 3D error; on the Sharaku print the exact
         rows fold the cheek beside the nose and tear the jaw, the soft ones do not. A traced
         array: a new value reuses the compiled fit.
+    slide
+        The FDPs that mark a boundary painted on the skin rather than a shape, and so slide
+        over the head instead of deforming it (:mod:`kabuki_jax.shape`'s ``slide_points``):
+        after the registration each given one is re-attached to the head vertex under its
+        drawn pixel, which the RBF then takes the rest of the way, so it is still met
+        exactly. Default the hairline 11.1–11.3 (``kabuki_jax.shape.SLIDING_POINTS``): a
+        Kabuki hairline is a shaved pate's or a wig's edge, and moved as a vertex it dented
+        the forehead of the Sharaku print's fit (looked at; ``benchmarks/RESULTS_fidelity.md``).
+        ``()``: every point is its head vertex (the paper's way). Not used by
+        :func:`~kabuki_jax.fit_views`.
 
     The numbers are arrays: a new ``shrink``, ``tol``, λ or floor reuses the compiled fit.
     ``DeformationSettings(kernel="gaussian", lambda_floor=1e-4)`` is the previous default.
@@ -157,6 +167,7 @@ class DeformationSettings(eqx.Module):
     stereo: bool | None = eqx.field(static=True)
     skip_rejected: bool = eqx.field(static=True)
     outline: bool = eqx.field(static=True)
+    slide: tuple[str, ...] = eqx.field(static=True)
 
     def __init__(
         self,
@@ -172,8 +183,11 @@ class DeformationSettings(eqx.Module):
         outline: bool = False,
         outline_spacing: float = 0.01,
         outline_levels: int | None = 2,
+        slide: Sequence[str] | None = None,
     ):
+        from .face import validate_fdp_name
         from .rbf import KERNELS
+        from .shape import SLIDING_POINTS
 
         if isinstance(kernel, str) and kernel.lower() not in KERNELS:
             raise KabukiInputError(
@@ -252,6 +266,20 @@ class DeformationSettings(eqx.Module):
             )
         else:
             self.outline_levels = jnp.asarray(min(int(outline_levels), MAX_LEVELS), jnp.int32)
+        if slide is None:
+            slide = SLIDING_POINTS
+        if isinstance(slide, str) or not isinstance(slide, Sequence):
+            raise KabukiInputError(
+                f"`slide` should be a sequence of FDP names like ('11.1',), not {slide!r:.80}"
+            )
+        for name in slide:
+            try:
+                validate_fdp_name(name)
+            except ValueError as err:
+                raise KabukiInputError(f"`slide`: {err}") from None
+        if len(set(slide)) != len(slide):
+            raise KabukiInputError(f"`slide` names a point twice: {tuple(slide)!r:.80}")
+        self.slide = tuple(slide)
 
     @property
     def score_label(self) -> str:
@@ -280,6 +308,7 @@ class DeformationSettings(eqx.Module):
             "outline_levels": (
                 None if int(self.outline_levels) >= MAX_LEVELS else int(self.outline_levels)
             ),
+            "slide": list(self.slide),
         }
 
 
@@ -339,6 +368,7 @@ def deform_arrays(
     noise_px: Float[ArrayLike, ""] | None = None,
     constraints: int | None = None,
     outline: Any = None,
+    unmirrored: Bool[Array, " n"] | None = None,
 ) -> Deformation:
     """Deform ``vertices`` so that the masked-in feature vertices project onto ``image_points``.
 
@@ -367,6 +397,9 @@ def deform_arrays(
         plane at constant depth, mirrored onto the hidden side) in the ``settings.
         outline_levels`` widest levels, but ``projected`` and ``error_px`` report the feature
         points only. Count them in ``constraints`` (:func:`constraint_count`'s ``outline``).
+    unmirrored : (n,) given points that lend no mirrored displacement to their partner's side
+        even when it is not given (``None``: none); for slid points whose partner is given
+        (:func:`kabuki_jax.shape.slide_points`).
     """
     # The noise is traced (an array), so a new value reuses the compiled fit: a Python float
     # would be a static argument of the jit and recompile it (4 s) for every drawing.
@@ -382,6 +415,7 @@ def deform_arrays(
         noise_px=noise,
         constraints=constraints,
         outline=outline,
+        unmirrored=unmirrored,
     )
 
 
@@ -398,6 +432,7 @@ def _deform_arrays(
     noise_px,
     constraints,
     outline=None,
+    unmirrored=None,
 ):
     settings = DeformationSettings() if settings is None else settings
     dtype = vertices.dtype
@@ -435,6 +470,9 @@ def _deform_arrays(
     same = jnp.all(pm[:, None, :] == p[None, :, :], axis=-1)
     partner_given = jnp.any(same & given[None, :], axis=1)
     mirrored_mask = symmetric & given & ~partner_given & ~on_plane
+    if unmirrored is not None:
+        pad = jnp.zeros(given.shape[0] - unmirrored.shape[0], bool)
+        mirrored_mask &= ~jnp.concatenate([unmirrored, pad])
     centres = jnp.concatenate([p, pm], axis=0)
     targets = jnp.concatenate([D, D * jnp.asarray(_MIRROR, dtype)], axis=0)
     cmask = jnp.concatenate([given, mirrored_mask])

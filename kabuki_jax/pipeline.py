@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import dataclasses
 from collections.abc import Callable, Mapping
+from types import MappingProxyType
 from typing import Any
 
 import equinox as eqx
@@ -241,16 +242,35 @@ class FaceFit:
     def ok(self) -> bool:
         return self.status == "successful"
 
+    @property
+    def fdp(self) -> Mapping[str, int]:
+        """Feature point name → vertex of this fit: the head's ``fdp``, with each given point
+        at the vertex it was fitted by (a sliding point's re-attached one,
+        ``DeformationSettings.slide``)."""
+        given = {n: int(v) for n, v in zip(self.names, self.vertex_index, strict=True)}
+        return MappingProxyType({n: given.get(n, int(v)) for n, v in self.head.fdp.items()})
+
     def projected(self, names: tuple[str, ...] | None = None) -> dict[str, list[float]]:
         """Projection of FDPs of the reconstructed head into the drawing (all by default)."""
         names = self.head.fdp_names if names is None else names
-        xy = np.asarray(project(self.pose, self.head.fdp_positions(names, self.vertices)))
+        xy = np.asarray(project(self.pose, self._fdp_positions(names)))
         return {n: [float(a), float(b)] for n, (a, b) in zip(names, xy, strict=True)}
 
     def fdps_3d(self) -> dict[str, list[float]]:
-        """Every FDP of the reconstructed head, model frame and units."""
-        pts = self.head.fdp_positions(self.head.fdp_names, self.vertices)
+        """Every FDP of the reconstructed head (at :attr:`fdp`), model frame and units."""
+        pts = self._fdp_positions(self.head.fdp_names)
         return {n: [float(c) for c in p] for n, p in zip(self.head.fdp_names, pts, strict=True)}
+
+    def _fdp_positions(self, names) -> np.ndarray:
+        if isinstance(names, str):
+            raise ValueError(
+                f"names must be a sequence of feature point names, not the string {names!r}"
+            )
+        fdp = self.fdp
+        for n in names:
+            if n not in fdp:
+                self.head.fdp_positions([n])  # its error names the point
+        return np.asarray(self.vertices)[[fdp[n] for n in names]]
 
     def point_errors_px(self) -> dict[str, float]:
         """Distance from each given point's projection to the drawing's point, pixels."""
@@ -487,7 +507,7 @@ def apply_kumadori(
     # between its few points (doubled strokes, seen in the demo), which a smooth map must not.
     kmap = tex.map_kumadori(
         fit.vertices.astype(dtype),  # the engine runs in the dtype of the fit
-        head.fdp,
+        fit.fdp,
         kumadori.points,
         region=head.regions["face_part"],
         parameterisation=kumadori.parameterisation,

@@ -538,6 +538,8 @@ def test_outline_deform_flag_reaches_the_settings(tmp_path):
         return _fit_kwargs(args)["deformation"]
 
     assert settings().outline is False
+    assert settings().slide == ("11.1", "11.2", "11.3")
+    assert settings("--no-slide").slide == ()
     assert settings("--outline-deform").outline is True
     assert int(settings("--outline-deform").outline_levels) == 2
     assert int(settings("--outline-deform", "--outline-levels", "3").outline_levels) == 3

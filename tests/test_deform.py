@@ -139,7 +139,9 @@ def test_settings_record_and_label(problem):
         "outline": False,
         "outline_spacing": pytest.approx(0.01),
         "outline_levels": 2,
+        "slide": ["11.1", "11.2", "11.3"],
     }
+    assert DeformationSettings(slide=()).to_json()["slide"] == []
     assert DeformationSettings(outline_levels=None).to_json()["outline_levels"] is None
     assert DeformationSettings(outline_levels=3).to_json()["outline_levels"] == 3
     fixed = DeformationSettings(ridge=1e-6, max_levels=1)

@@ -218,7 +218,7 @@ def test_fit_json_fdps_3d_are_the_exported_vertices(summary, fit, exported):
     glb = _glb_mesh(out / "face.glb").vertices
     np.testing.assert_allclose(fdps["9.3"], glb[head.fdp["9.3"]], rtol=0, atol=F32_ATOL)
     for name in head.fdp_names:
-        np.testing.assert_allclose(fdps[name], glb[head.fdp[name]], atol=F32_ATOL, err_msg=name)
+        np.testing.assert_allclose(fdps[name], glb[fit.fdp[name]], atol=F32_ATOL, err_msg=name)
 
 
 def test_fit_json_projected_fdps(summary, fit, front):

@@ -221,8 +221,14 @@ def test_match_outline_finds_the_contour(mh, yaw):
     pose = Pose.from_yaw_pitch_roll(yaw, 0.0, 0.0, t=(256.0, 256.0), scale=1500.0)
     on = np.asarray(contour_vertices(sh.vertices, sh, pose))
     cand = np.asarray(sh.contour)[on]
+    # Ten points on the face's contour and two on the scalp above the hairline, which are the
+    # drawing's hair and must not be matched.
+    hairline = min(mh.vertices[mh.fdp[n], 1] for n in ("11.1", "11.2", "11.3"))
+    on_hair = mh.regions["scalp"][cand] & (mh.vertices[cand, 1] > hairline)
     rng = np.random.default_rng(0)
-    truth = rng.choice(cand, 12, replace=False)
+    truth = np.concatenate(
+        [rng.choice(cand[~on_hair], 10, replace=False), rng.choice(cand[on_hair], 2, replace=False)]
+    )
     outline = project(pose, sh.vertices[truth]) + 0.3 * rng.standard_normal((12, 2))
     mask = jnp.ones(12, bool).at[3].set(False)
     m = match_outline(sh.vertices, sh, pose, outline, mask)
@@ -230,8 +236,12 @@ def test_match_outline_finds_the_contour(mh, yaw):
     q = np.asarray(project(pose, sh.vertices[cand]))
     d = np.linalg.norm(np.asarray(outline)[:, None] - q[None], axis=-1)
     ref = cand[np.argmin(d, axis=1)]
-    valid = np.asarray(mask)
+    hair = mh.regions["scalp"][ref] & (mh.vertices[ref, 1] > hairline)
+    assert hair[10:].all()
+    valid = np.asarray(mask) & ~hair
+    np.testing.assert_array_equal(np.asarray(m.mask), valid)
     np.testing.assert_array_equal(np.asarray(m.vertex_index)[valid], ref[valid])
+    assert np.all(np.asarray(m.vertex_index)[~valid] == 0)
     assert np.all(np.asarray(m.distance_px)[valid] < 1.5) and not bool(m.mask[3])
     # Contour vertices face sideways: |n · view| < 0.2 by construction, and the frontal
     # contour includes the widest points of the head.

@@ -1086,11 +1086,41 @@ def test_face_region_without_a_background_changes_nothing(verts, head, front_bak
         pose,
         image,
         size=SIZE,
-        face_region=FaceRegion(),
+        face_region=FaceRegion(body=np.zeros(len(head.faces), bool)),
         skin_color=SKIN_COLOR,
     )
     seen = baked.coverage
     assert np.array_equal(again.coverage, seen) or (again.coverage ^ seen).mean() < 1e-3
+
+
+def test_the_neck_is_never_baked(verts, head, texels, front_bake):
+    """By default the neck's triangles (the bundled head's ``neck`` region) take the skin
+    colour: below the face a drawing shows the costume and the ground."""
+    pose, image, baked = front_bake
+    region = bake_drawing_texture(
+        verts, head.faces, head.uvs, pose, image, size=SIZE, face_region=FaceRegion()
+    )
+    neck = head.regions["neck"][head.faces].all(axis=1)[texels.face]
+    on_neck = np.zeros(SIZE * SIZE, bool)
+    on_neck[texels.flat[neck]] = True
+    only = on_neck & ~np.isin(np.arange(SIZE * SIZE), texels.flat[~neck])  # no shared texel
+    only = only.reshape(SIZE, SIZE)
+    assert baked.coverage[only].sum() > 100  # the front drawing shows the neck's front
+    assert not region.coverage[only].any()
+    skin = region.texture[only].astype(float)
+    assert np.abs(skin - skin.mean(axis=0)).max() <= 1.0  # one skin colour (rounded)
+    # Elsewhere the default body changes nothing but the neck.
+    rest = texels.mask & ~on_neck.reshape(SIZE, SIZE)
+    plain = bake_drawing_texture(
+        verts,
+        head.faces,
+        head.uvs,
+        pose,
+        image,
+        size=SIZE,
+        face_region=FaceRegion(body=np.zeros(len(head.faces), bool)),
+    )
+    assert (region.coverage[rest] ^ plain.coverage[rest]).mean() < 1e-3
 
 
 def test_face_region_errors(verts, head, front_bake):
@@ -1114,6 +1144,8 @@ def test_face_region_errors(verts, head, front_bake):
         bake(face_region=FaceRegion(hair_ratio=1.5))
     with pytest.raises(ValueError, match="faces` should be"):
         bake(face_region=FaceRegion(faces=np.ones(3, bool)))
+    with pytest.raises(ValueError, match="body` should be"):
+        bake(face_region=FaceRegion(body=np.ones(len(head.faces), np.int8)))
 
 
 def _fit_sharaku(image, points, head):

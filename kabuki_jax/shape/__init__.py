@@ -3,7 +3,8 @@
 Issue 9's fidelity stage between registration and the exact multilevel RBF deformation
 (Xu, Akama & Tanaka §3): a statistical identity prior fitted to the points (with the pose),
 the depth that a left/right pair carries in a non-frontal view, and the drawn face outline
-matched to the head's occluding contour; and one face seen in several views (a pose per
+matched to the head's occluding contour, the hairline points slid over the skull rather
+than deforming it; and one face seen in several views (a pose per
 view, the points triangulated: :func:`fit_views_shape`, §5). Pure JAX functions over arrays
 (jit and vmap safe), taking settings Modules and returning result Modules with an
 ``optimistix.RESULTS`` status.
@@ -28,6 +29,11 @@ from ._outline import OutlineMatch as OutlineMatch
 from ._outline import contour_vertices as contour_vertices
 from ._outline import match_outline as match_outline
 from ._outline import outline_constraints as outline_constraints
+from ._slide import SLIDING_POINTS as SLIDING_POINTS
+from ._slide import Slid as Slid
+from ._slide import SlideTable as SlideTable
+from ._slide import slide_points as slide_points
+from ._slide import slide_table as slide_table
 from ._stereo import StereoSettings as StereoSettings
 from ._stereo import SymmetricTargets as SymmetricTargets
 from ._stereo import mirror_partners as mirror_partners

@@ -29,6 +29,10 @@ class ShapeHead(eqx.Module):
     mirror : (V,) the left/right mirror map.
     contour : (C,) the vertices that may lie on the face's occluding contour (skin, outside the
         eye sockets and the mouth).
+    hair : (C,) which of them lie on the scalp above the hairline points 11.1–11.3, under
+        the hair (none for a head without those points or a ``"scalp"`` region): a drawn
+        outline point whose closest contour vertex is one of these is the drawing's hair, not
+        its face, and is not matched (:func:`~kabuki_jax.shape.match_outline`).
     """
 
     vertices: Float[Array, "V 3"]
@@ -37,6 +41,7 @@ class ShapeHead(eqx.Module):
     faces: Int[Array, "F 3"]
     mirror: Int[Array, " V"]
     contour: Int[Array, " C"]
+    hair: Bool[Array, " C"]
 
     def shape(self, z: Float[Array, " K"]) -> Float[Array, "V 3"]:
         """Vertices of the identity with whitened coefficients ``z`` (prior ``z ~ N(0, I)``)."""
@@ -90,6 +95,13 @@ def shape_head(
     contour = np.asarray(contour, bool)
     if contour.shape != (n,) or not contour.any():
         raise ValueError(f"`contour` should be a (V,) = ({n},) mask with at least one vertex.")
+    # Under the hair: the scalp above the lowest of the hairline points (the scalp region
+    # also runs down the temples and behind the ears, where a drawn outline is the face's).
+    hairline = [head.fdp[p] for p in ("11.1", "11.2", "11.3") if p in head.fdp]
+    scalp = np.zeros(n, bool)
+    if hairline and "scalp" in head.regions:
+        above = head.vertices[:, 1] > head.vertices[hairline, 1].min()
+        scalp = np.asarray(head.regions["scalp"], bool) & above
     return ShapeHead(
         vertices=jnp.asarray(head.vertices, dtype),
         modes=jnp.asarray(modes, dtype),
@@ -97,6 +109,7 @@ def shape_head(
         faces=jnp.asarray(head.faces, jnp.int32),
         mirror=jnp.asarray(head.mirror, jnp.int32),
         contour=jnp.asarray(np.flatnonzero(contour), jnp.int32),
+        hair=jnp.asarray(scalp[contour]),
     )
 
 

@@ -101,6 +101,11 @@ def match_outline(
 ) -> OutlineMatch:
     """Match each drawn outline point to the closest occluding-contour vertex in the image.
 
+    A point whose closest contour vertex lies on the scalp (``head.hair``) is left unmatched:
+    the top of a drawn face's outline runs along the hairline, which is no silhouette of the
+    head, and the skull's silhouette above it is hidden by the hair. (Matched, the Sharaku
+    print's hairline pulled the identity prior's crown down into a box; looked at.)
+
     Parameters
     ----------
     vertices : (V, 3) the current head shape (model space).
@@ -117,7 +122,7 @@ def match_outline(
     d2 = squared_distances(o, q)  # (m, C)
     d2 = jnp.where(on[None, :], d2, jnp.inf)
     best = jnp.argmin(d2, axis=1)
-    found = mask & jnp.any(on)
+    found = mask & jnp.any(on) & ~head.hair[best]
     dist = jnp.sqrt(jnp.take_along_axis(d2, best[:, None], axis=1)[:, 0])
     return OutlineMatch(
         vertex_index=jnp.where(found, head.contour[best], 0),

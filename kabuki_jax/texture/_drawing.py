@@ -139,6 +139,12 @@ class FaceRegion(eqx.Module):
     faces
         (F,) bool: the triangles the outline applies to; default: those with a corner in the
         bundled head's ``face_part`` region (hairline to jaw), all triangles for another mesh.
+    body
+        (F,) bool: triangles the drawing never textures; they take the skin tone. Default:
+        those with every corner in the bundled head's ``neck`` region (the neck and, on the
+        ICT head, the shoulders), none for another mesh. Below the face a print shows the
+        costume and its ground: on the ICT head's shoulders the Sharaku print baked its grey
+        ground and inscription (looked at).
     """
 
     outline: Float[np.ndarray, "k 2"] | None = None
@@ -147,10 +153,12 @@ class FaceRegion(eqx.Module):
     hair_ratio: float | None = 0.45
     feather: float = 6.0
     faces: Bool[np.ndarray, " F"] | None = None
+    body: Bool[np.ndarray, " F"] | None = None
 
 
 def _check_region(region: FaceRegion, tris: np.ndarray, n_vertices: int):
-    """The region's outline as a (k, 2) float array (or None) and its (F,) triangle mask."""
+    """The region's outline as a (k, 2) float array (or None), its (F,) triangle mask and its
+    (F,) body triangles."""
     if not isinstance(region, FaceRegion):
         raise ValueError(f"`face_region` should be a FaceRegion or None, got {type(region)}")
     outline = None
@@ -175,17 +183,24 @@ def _check_region(region: FaceRegion, tris: np.ndarray, n_vertices: int):
     ratio = region.hair_ratio
     if ratio is not None and not (_is_number(ratio) and 0 <= ratio <= 1):
         raise ValueError(f"`face_region.hair_ratio` should be a number in [0, 1], got {ratio!r}")
-    if region.faces is not None:
-        on = np.asarray(region.faces)
-        if on.shape != (len(tris),) or on.dtype != bool:
-            raise ValueError(
-                f"`face_region.faces` should be ({len(tris)},) bool, got shape {on.shape} and "
-                f"dtype {on.dtype}"
-            )
-    else:
-        part = _bundled(1, n_vertices)
-        on = np.ones(len(tris), bool) if part is None else part[tris].any(axis=1)
-    return outline, on
+    masks = []
+    for name, which, default, corners in (
+        ("faces", 1, True, np.any),
+        ("body", 3, False, np.all),
+    ):
+        value = getattr(region, name)
+        if value is not None:
+            on = np.asarray(value)
+            if on.shape != (len(tris),) or on.dtype != bool:
+                raise ValueError(
+                    f"`face_region.{name}` should be ({len(tris)},) bool, got shape {on.shape} "
+                    f"and dtype {on.dtype}"
+                )
+        else:
+            part = _bundled(which, n_vertices)
+            on = np.full(len(tris), default) if part is None else corners(part[tris], axis=1)
+        masks.append(on)
+    return outline, *masks
 
 
 def _background_colour(img: np.ndarray, covered: np.ndarray, tol: float) -> np.ndarray | None:
@@ -293,15 +308,16 @@ def _region_masks(region, outline, img, face_ids, face_on, to_pixels, factor):
 
 
 @functools.cache
-def _bundled_arrays(n_vertices: int) -> tuple[np.ndarray, np.ndarray, np.ndarray] | None:
-    """The mirror map, face part and eye vertices of the bundled head with ``n_vertices``
-    vertices (heads are loaded in order until one matches), or None."""
+def _bundled_arrays(n_vertices: int) -> tuple[np.ndarray, ...] | None:
+    """The mirror map, face part, eye vertices and neck region of the bundled head with
+    ``n_vertices`` vertices (heads are loaded in order until one matches), or None."""
     from ..face import HEADS, load_head
 
     for name in HEADS:
         head = load_head(name)
         if len(head.vertices) == n_vertices:
-            return head.mirror, head.regions["face_part"], np.asarray(head.parts["eyes"])
+            eyes = np.asarray(head.parts["eyes"])
+            return head.mirror, head.regions["face_part"], eyes, head.regions["neck"]
     return None
 
 
@@ -514,7 +530,7 @@ def bake_drawing_texture(
     mirror_map = _check_mirror(mirror, n) if fill == "mirror" else None
     region = None
     if face_region is not None:
-        outline, face_on = _check_region(face_region, tris, n)
+        outline, face_on, body = _check_region(face_region, tris, n)
 
     layout = texel_layout(tris, uv, size)
     camera = camera_from_pose(pose, (img.shape[1], img.shape[0]))
@@ -536,7 +552,7 @@ def bake_drawing_texture(
             lambda p: (p + 0.5) / factor - 0.5,
             factor,
         )
-        region = (face_on, keep_face, fade)
+        region = (face_on, keep_face, fade, body)
         if skin is None and tone is not None:
             skin = tone
     if skin is None:
@@ -759,9 +775,10 @@ class _DrawingView:
         row += col
         seen &= self.depth[row] >= z - self.tol
         if self.region is not None:
-            face_on, keep_face, fade = self.region
-            on = face_on[layout.face[lo:][pos]]
-            seen &= keep_face[row] | ~on
+            face_on, keep_face, fade, body = self.region
+            tri = layout.face[lo:][pos]
+            on = face_on[tri]
+            seen &= (keep_face[row] | ~on) & ~body[tri]
         seen = np.flatnonzero(seen)
         # The view angle, only where the drawing shows the point at all.
         normal = layout.evaluate(look.coefficients[:, 3:], lo, pos[seen])
