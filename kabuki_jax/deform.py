@@ -76,8 +76,11 @@ class DeformationSettings(eqx.Module):
         locally keeps the shape between the points (measured in
         ``benchmarks/RESULTS_fidelity.md``: after the ICT identity prior on Surrey faces the
         Gaussian raised the 3D error by 5–12 %, the Wendland kernel with the floor below
-        leaves it within 1 % of the prior's; on the Sharaku print's held-out points 0.59× →
-        0.52× the rigid error).
+        leaves it within 1 % of the prior's, and on held-out Surrey faces with the ICT head
+        0.76/0.74/0.75× the rigid error against 0.82/0.75/0.77×). On the Sharaku print's
+        held-out points the Gaussian does better since the hairline slides (0.55× against
+        0.59× on the MakeHuman head; before, the Wendland kernel 0.52×, the Gaussian 0.59×): the
+        hairline's own moves had carried the face along, and now the Gaussian's reach does.
     shrink
         The factor ``a`` in (0, 1) by which every radius shrinks from one level to the next.
     tol

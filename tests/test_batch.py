@@ -213,7 +213,8 @@ SHARDED = textwrap.dedent(
         return out
 
     kj.batch._geometry_chunk = spy
-    items = kj.fit_drawings(None, pts, texture=None, chunk=4)
+    head = kj.load_head("makehuman")  # the collection's faces are made of its shape targets
+    items = kj.fit_drawings(None, pts, head=head, texture=None, chunk=4)
     print(json.dumps({
         "status": [it.status for it in items],
         "errors": [np.asarray(it.fit.registration.errors).tolist() for it in items],

@@ -45,10 +45,10 @@ def test_load_is_cached(head):
 def test_the_default_head_is_read_when_called(monkeypatch):
     import kabuki_jax.face._model as model
 
-    assert load_head() is load_head(DEFAULT_HEAD) is load_head("makehuman")
+    assert load_head() is load_head(DEFAULT_HEAD) is load_head("ict")
     # Read at each call (not bound once, nor cached): conftest's makehuman_default relies on it.
-    monkeypatch.setattr(model, "DEFAULT_HEAD", "ict")
-    assert load_head() is load_head("ict")
+    monkeypatch.setattr(model, "DEFAULT_HEAD", "makehuman")
+    assert load_head() is load_head("makehuman")
 
 
 def test_synthetic_faces_need_a_head_with_shape_targets():

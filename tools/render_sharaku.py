@@ -147,6 +147,7 @@ def main() -> None:
         fit = kabuki_jax.fit_drawing(
             d.image,
             d.points,
+            head=kabuki_jax.load_head("makehuman"),  # as the demo: its actor's head
             texture=kabuki_jax.TextureSettings(size=args.texture_size),
             identity=identity,
         )

@@ -39,15 +39,17 @@ HEADS: Mapping[str, str] = MappingProxyType(
 )
 
 #: The head :func:`load_head` (and so the pipeline, the command and the editor) uses when none
-#: is named (read at each call). The ICT head is the better of the two on both held-out
-#: tests of issue 9 (``benchmarks/RESULTS_fidelity.md``: the Sharaku print's held-out points
-#: 0.46× the rigid head's error against MakeHuman's 0.52×; held-out Surrey faces
-#: 0.76/0.74/0.75× against 0.98/0.98/0.99× at 0°/45°/90°), but its fit of the print creases
-#: the forehead deeply from the nose root up and dents the crown (the MakeHuman fit shows the
-#: same creases faintly), and its shoulders take the print's ground and inscription into the
-#: texture (looked at, rendered with ``tools/render_sharaku.py``), so MakeHuman stays the
-#: default until those are mended.
-DEFAULT_HEAD = "makehuman"
+#: is named (read at each call). The ICT head, built from light-stage scans, is the better of
+#: the two on the held-out tests of issue 9 (``benchmarks/RESULTS_fidelity.md``: held-out
+#: Surrey faces 0.76/0.74/0.75× the rigid MakeHuman head's 3D error at 0°/45°/90° against
+#: MakeHuman's 0.98/0.98/0.99×; the Sharaku print's held-out points about even, 0.59× of the
+#: rigid fit's error for both). It was held back by its renders of the print, a dented crown
+#: and the print's ground on its shoulders, until the hairline points slid
+#: (``DeformationSettings.slide``) and the bake left the neck and shoulders to the skin tone.
+#: The MakeHuman head stays selectable (``load_head("makehuman")``, ``--head makehuman``) and
+#: is the head of the demo's actor and of ``synthetic_collection``, whose faces are made of
+#: its shape targets.
+DEFAULT_HEAD = "ict"
 
 _FAPU_DISTANCES = ("ES0", "IRISD0", "ENS0", "MNS0", "MW0")
 
