@@ -187,7 +187,8 @@ class FaceFit:
     image : (H, W, 3) the drawing, or ``None`` for a geometry-only fit without one.
     points : the feature points used.
     names : names of the points used, in order (FDP names and extra names).
-    vertex_index : (n,) their head vertices.
+    vertex_index : (n,) their head vertices: a sliding point's (``DeformationSettings.slide``)
+        is the vertex it was re-attached to (:attr:`fdp` maps every FDP name to its vertex).
     image_points : (n, 2) their pixels in the drawing.
     registration : the rigid registration (pose and per-point reprojection error).
     deformation : the RBF deformation, or ``None`` for a rigid fit.

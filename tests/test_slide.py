@@ -164,8 +164,10 @@ def test_slide_points_batches_and_pairs(head, drawing):
     # 11.2 and 11.3 both given: each lends no mirrored move; with 11.3 missing 11.2 does.
     assert loop[0].paired.tolist()[-3:] == [False, True, True]
     assert not np.asarray(loop[1].paired).any()
-    # A masked-out hairline row keeps its vertex.
+    # A masked-out hairline row keeps its vertex, and its pixel is not read (NaN).
     assert int(loop[1].vertex_index[-1]) == head.fdp["11.3"]
+    nan = slide_points(table, verts, vidx, xy.at[-1].set(jnp.nan), jnp.asarray(masks[1]), poses[1])
+    np.testing.assert_array_equal(nan.vertex_index, loop[1].vertex_index)
 
 
 def test_paired_points_get_no_mirrored_rows(head, fits):

@@ -1075,11 +1075,11 @@ def test_face_region_keeps_the_background_off_the_face(verts, head, framed_face,
     assert masked.coverage.sum() > 0.5 * plain.coverage.sum()
 
 
-def test_face_region_without_a_background_changes_nothing(verts, head, front_bake):
-    """A drawing whose surroundings are no one colour (here the textured head, rendered on
-    black, lit everywhere) keeps every covered texel when no outline is given."""
-    pose, image, baked = front_bake
-    again = bake_drawing_texture(
+@pytest.fixture(scope="module")
+def bodiless_bake(verts, head, front_bake):
+    """The front drawing baked with a face region that leaves no triangle to the body."""
+    pose, image, _ = front_bake
+    return bake_drawing_texture(
         verts,
         head.faces,
         head.uvs,
@@ -1089,11 +1089,18 @@ def test_face_region_without_a_background_changes_nothing(verts, head, front_bak
         face_region=FaceRegion(body=np.zeros(len(head.faces), bool)),
         skin_color=SKIN_COLOR,
     )
+
+
+def test_face_region_without_a_background_changes_nothing(front_bake, bodiless_bake):
+    """A drawing whose surroundings are no one colour (here the textured head, rendered on
+    black, lit everywhere) keeps every covered texel when no outline is given."""
+    _, _, baked = front_bake
+    again = bodiless_bake
     seen = baked.coverage
     assert np.array_equal(again.coverage, seen) or (again.coverage ^ seen).mean() < 1e-3
 
 
-def test_the_neck_is_never_baked(verts, head, texels, front_bake):
+def test_the_neck_is_never_baked(verts, head, texels, front_bake, bodiless_bake):
     """By default the neck's triangles (the bundled head's ``neck`` region) take the skin
     colour: below the face a drawing shows the costume and the ground."""
     pose, image, baked = front_bake
@@ -1111,16 +1118,8 @@ def test_the_neck_is_never_baked(verts, head, texels, front_bake):
     assert np.abs(skin - skin.mean(axis=0)).max() <= 1.0  # one skin colour (rounded)
     # Elsewhere the default body changes nothing but the neck.
     rest = texels.mask & ~on_neck.reshape(SIZE, SIZE)
-    plain = bake_drawing_texture(
-        verts,
-        head.faces,
-        head.uvs,
-        pose,
-        image,
-        size=SIZE,
-        face_region=FaceRegion(body=np.zeros(len(head.faces), bool)),
-    )
-    assert (region.coverage[rest] ^ plain.coverage[rest]).mean() < 1e-3
+    plain = bodiless_bake.coverage
+    assert (region.coverage[rest] ^ plain[rest]).mean() < 1e-3
 
 
 def test_face_region_errors(verts, head, front_bake):

@@ -158,7 +158,9 @@ def slide_points(
     A given row whose vertex is a sliding point's own vertex takes, among that point's
     candidates that face the camera (``n · v > FACING_COS``, neutral normals) and are not the
     vertex of another given point, the one whose projection by ``pose`` is nearest
-    ``image_points``; other rows are unchanged. Pure JAX (jit and vmap safe).
+    ``image_points``; other rows are unchanged (a row is known by its vertex, so an extra
+    point pinned to a sliding FDP's vertex slides too). Pure JAX (jit and vmap safe); rows
+    where ``mask`` is False are ignored and may hold NaN.
 
     Where both points of a left/right pair (11.2, 11.3) are given, neither should lend the
     other side a mirrored displacement: each was re-attached on its own, and the mirror image
@@ -177,7 +179,9 @@ def slide_points(
     other = mask[:, None] & ~own  # rows that are not this sliding point
     same = jnp.all(pos[:, :, None, :] == given[None, None, :, :], axis=-1)  # (s, K, n)
     valid &= ~jnp.any(same & other.T[:, None, :], axis=-1)
-    q = jnp.einsum("ns,nd->sd", own.astype(image_points.dtype), image_points)
+    # Masked rows may hold NaN, and 0 × NaN is NaN: zero them before the sum.
+    xy_given = jnp.where(mask[:, None], image_points, 0.0)
+    q = jnp.einsum("ns,nd->sd", own.astype(image_points.dtype), xy_given)
     xy = project(pose, pos.reshape(-1, 3).astype(pose.t.dtype)).reshape(*cand.shape, 2)
     d2 = jnp.sum((xy - q[:, None, :].astype(xy.dtype)) ** 2, axis=-1)
     best = jnp.argmin(jnp.where(valid, d2, jnp.inf), axis=1)
