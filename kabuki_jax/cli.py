@@ -68,7 +68,8 @@ class _Progress:
             print(f"[{time.perf_counter() - self.t0:6.1f}s] {message}", file=sys.stderr, flush=True)
 
 
-def _add_fit_options(p: argparse.ArgumentParser) -> None:
+def _add_fit_options(p: argparse.ArgumentParser, head: str | None = None) -> None:
+    """The fitting options; ``head``: the default ``--head`` (``None``: ``DEFAULT_HEAD``)."""
     g = p.add_argument_group("fitting")
     g.add_argument("--camera", choices=("ortho", "perspective"), default="ortho")
     g.add_argument("--focal", type=float, default=None, help="focal length, pixels (perspective)")
@@ -116,8 +117,8 @@ def _add_fit_options(p: argparse.ArgumentParser) -> None:
     g.add_argument(
         "--head",
         choices=("makehuman", "ict"),
-        default=None,
-        help=f"the generic head (default {DEFAULT_HEAD})",
+        default=head,
+        help=f"the generic head (default {head or DEFAULT_HEAD})",
     )
     g.add_argument(
         "--prior",
@@ -200,7 +201,9 @@ def build_parser() -> argparse.ArgumentParser:
         ),
     )
     demo.add_argument("--out", type=Path, required=True, help="output directory")
-    _add_fit_options(demo)
+    # The demo's actor is made of the MakeHuman head's shape targets: fitted with that head,
+    # its errors are the method's, not the two heads' disagreement.
+    _add_fit_options(demo, head="makehuman")
     from .animate import _cli as animate_cli
 
     animate_cli.add_parser(sub)

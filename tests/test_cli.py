@@ -529,6 +529,21 @@ def test_fix_options_are_parsed():
     assert _parse_fix(["yaw_deg=-30", "scale=2400.5"]) == {"yaw_deg": -30.0, "scale": 2400.5}
 
 
+def test_the_demo_fits_its_actors_head_and_fit_the_default(tmp_path):
+    # The demo's actor is made of MakeHuman shape targets; a user's drawing gets DEFAULT_HEAD.
+    from kabuki_jax import DEFAULT_HEAD
+    from kabuki_jax.cli import _fit_kwargs, build_parser
+
+    def head(*argv):
+        return _fit_kwargs(build_parser().parse_args(list(argv)))["head"].name
+
+    assert head("demo", "--out", str(tmp_path)) == "makehuman"
+    assert head("demo", "--out", str(tmp_path), "--head", "ict") == "ict"
+    fit = ["fit", "d.png", "--points", "p.json", "--out", str(tmp_path)]
+    assert head(*fit) == DEFAULT_HEAD == "ict"
+    assert head(*fit, "--head", "makehuman") == "makehuman"
+
+
 def test_outline_deform_flag_reaches_the_settings(tmp_path):
     from kabuki_jax.cli import _fit_kwargs, build_parser
 
