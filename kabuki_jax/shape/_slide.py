@@ -2,11 +2,12 @@
 
 The MPEG-4 hairline points 11.1–11.3 mark where hair meets forehead: a boundary painted on the
 skin, not a shape. A Kabuki actor's hairline is the edge of a shaved pate or a wig, drawn
-20 mm and more from where the generic head has its own (measured on the Sharaku print: 11.1
-and 11.2 20–24 mm off after the registration). Moving the head's hairline vertex there pulls
-the skin with it: the multilevel RBF spreads the move over the forehead and crown, which
-dents the top of the forehead (the dent of the print's renders; with one wide level as with
-eleven) and, through the identity prior, flattens the crown into a box.
+15–30 mm from where the generic head has its own (measured on the Sharaku print after the
+registration: 11.1 15 / 20 mm off, 11.2 29 / 24 mm, on the MakeHuman / ICT head). Moving
+the head's hairline vertex there pulls the skin with it: the multilevel RBF spreads the move
+over the forehead and crown, which dents the top of the forehead (the dent of the print's
+renders; with one wide level as with eleven) and, through the identity prior, flattens the
+crown into a box.
 
 So after the registration (and the prior), each given sliding point is re-attached to the
 head vertex under its drawn pixel: among the skin vertices near the point's own vertex that
@@ -37,7 +38,7 @@ __all__ = ["SLIDING_POINTS", "Slid", "SlideTable", "slide_points", "slide_table"
 SLIDING_POINTS = ("11.1", "11.2", "11.3")
 
 #: How far (model units, metres) from its own vertex a sliding point may be re-attached. The
-#: Sharaku print's hairline is 20–24 mm from the registered head's; past this the RBF takes the
+#: Sharaku print's hairline is 15–30 mm from the registered head's; past this the RBF takes the
 #: rest, as for any point.
 SLIDE_RADIUS = 0.045
 
