@@ -12,10 +12,11 @@ crown into a box.
 So after the registration (and the prior), each given sliding point is re-attached to the
 head vertex under its drawn pixel: among the skin vertices near the point's own vertex that
 face the camera, the one whose projection is nearest the drawn point. The deformation then
-takes that vertex the remaining fraction of a vertex spacing to the drawing, so the point is
-still met exactly (the paper's guarantee) and the skull keeps its shape; the drawing's
-hairline lands where it is drawn, in the texture. The fit reports the re-attached vertex as
-the point's vertex (``FaceFit.vertex_index``, ``FaceFit.fdp``).
+takes that vertex the rest of the way to the drawing (about a vertex spacing; for 11.1, which
+slides along the symmetry plane, also its drawn offset from the head's midline: 6–8 px on the
+print), so the point is still met exactly (the paper's guarantee) and the skull keeps its
+shape; the drawing's hairline lands where it is drawn, in the texture. The fit reports the
+re-attached vertex as the point's vertex (``FaceFit.vertex_index``, ``FaceFit.fdp``).
 """
 
 from __future__ import annotations
