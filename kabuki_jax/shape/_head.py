@@ -16,6 +16,9 @@ __all__ = ["ShapeHead", "shape_head", "vertex_normals"]
 # the lips (the eyes and teeth are other parts anyway).
 _NOT_CONTOUR = ("eyes", "mouth")
 
+#: The MPEG-4 hairline points: the middle, right and left border of hair and forehead.
+HAIRLINE = ("11.1", "11.2", "11.3")
+
 
 class ShapeHead(eqx.Module):
     """The arrays of a :class:`~kabuki_jax.face.FaceModel` that the shape fits use.
@@ -97,7 +100,7 @@ def shape_head(
         raise ValueError(f"`contour` should be a (V,) = ({n},) mask with at least one vertex.")
     # Under the hair: the scalp above the lowest of the hairline points (the scalp region
     # also runs down the temples and behind the ears, where a drawn outline is the face's).
-    hairline = [head.fdp[p] for p in ("11.1", "11.2", "11.3") if p in head.fdp]
+    hairline = [head.fdp[p] for p in HAIRLINE if p in head.fdp]
     scalp = np.zeros(n, bool)
     if hairline and "scalp" in head.regions:
         above = head.vertices[:, 1] > head.vertices[hairline, 1].min()

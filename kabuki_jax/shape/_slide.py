@@ -31,12 +31,13 @@ from jaxtyping import Array, Bool, Float, Int
 
 from ..camera import Pose, project
 from ..face import FaceModel, mirror_name
+from ._head import HAIRLINE, vertex_normals
 
 __all__ = ["SLIDING_POINTS", "Slid", "SlideTable", "slide_points", "slide_table"]
 
 #: The FDPs that slide by default: the hairline (middle, right, left border of hair and
 #: forehead, ISO/IEC 14496-2 annex C group 11).
-SLIDING_POINTS = ("11.1", "11.2", "11.3")
+SLIDING_POINTS = HAIRLINE
 
 #: How far (model units, metres) from its own vertex a sliding point may be re-attached. The
 #: Sharaku print's hairline is 15–30 mm from the registered head's; past this the RBF takes the
@@ -123,8 +124,6 @@ def _slide_table(head: FaceModel, names: tuple[str, ...], radius: float) -> Slid
     candidates = np.full((len(names), width), -1, np.int32)
     for s, r in enumerate(rows):
         candidates[s, : len(r)] = r
-    from ._head import vertex_normals
-
     normals = np.asarray(vertex_normals(jnp.asarray(v), jnp.asarray(head.faces)), np.float32)
     nrm = np.where((candidates >= 0)[..., None], normals[np.maximum(candidates, 0)], 0.0)
     # Partners by name (FDP_TABLE's mirror), a point on the plane has none.
