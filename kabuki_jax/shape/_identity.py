@@ -31,11 +31,12 @@ jointly over the pose θ (rotation vector, image translation, log scale) and ``z
 ``rule="fixed"``
     ``s`` = ``noise_px`` as given.
 
-The fit alternates (a fixed number of rounds, so it is jit and vmap safe): match the outline
-points to the occluding contour (:func:`match_outline`), solve the MAP problem at the current
-``s``, re-choose ``s``. An outline point enters as its distance across the silhouette,
-``n̂ · (P_θ(X_c(z)) − o)`` with ``X_c`` its matched contour vertex and ``n̂`` the silhouette's
-image normal there (:mod:`._outline`): one data row.
+The rule first chooses ``s`` at the starting pose (``z = 0``); then the fit alternates (a fixed
+number of rounds, so it is jit and vmap safe): match the outline points to the occluding
+contour (:func:`match_outline`), solve the MAP problem at the current ``s``, re-choose ``s``.
+An outline point enters as its distance across the silhouette, ``n̂ · (P_θ(X_c(z)) − o)`` with
+``X_c`` its matched contour vertex and ``n̂`` the silhouette's image normal there
+(:mod:`._outline`): one data row.
 """
 
 from __future__ import annotations
@@ -66,7 +67,8 @@ class IdentitySettings(eqx.Module):
     ----------
     rule : how the point noise ``s`` (and so ``λ = s²``) is chosen: ``"evidence"``,
         ``"gcv"`` or ``"fixed"`` (see the module docstring).
-    noise_px : () the noise in pixels for ``"fixed"``, and the starting value otherwise.
+    noise_px : () the noise in pixels for ``"fixed"`` (the other rules choose it from the
+        start, at the starting pose).
     fit_pose : () False holds the pose at its starting value (identity only).
     outline_weight : () weight of an outline residual relative to a feature point's.
     robust_dof : () ν of a Student-t point likelihood (``inf``: Gaussian, the default). A
@@ -104,9 +106,12 @@ class IdentitySettings(eqx.Module):
     # in z from the rigid registration) in 38 of 40 trials, 22 of them started up to 1.5 rad
     # off it, but diverged from one start 86° off where Levenberg–Marquardt converged;
     # Gauss–Newton with a backtracking Armijo search converged there too and saved 11 % only.
-    # Hence the damped default.
+    # Hence the damped default. Its tolerance 1e-4 (of z in prior standard deviations, of the
+    # rotation in radians, and of the cost) left every fitted vertex within 0.5 µm of the
+    # fully converged fit (1e-10, 12 rounds) on 9 cross-model views × 2 heads, in 20–45 %
+    # fewer steps than 1e-6 (measured 2026-12-21).
     solver: optx.AbstractLeastSquaresSolver = optx.LevenbergMarquardt(
-        rtol=1e-6, atol=1e-6, linear_solver=lx.Normal(lx.Cholesky())
+        rtol=1e-4, atol=1e-4, linear_solver=lx.Normal(lx.Cholesky())
     )
     max_steps: int = eqx.field(static=True, default=256)
     num_modes: int | None = eqx.field(static=True, default=None)
@@ -313,6 +318,22 @@ def fit_identity(
         )
         return args, o_index, o_mask
 
+    def rechoose(x: Array, args: _Args, noise: Array) -> Array:
+        """The noise by the rule, linearised in z at ``x`` (``noise`` kept for "fixed")."""
+        if settings.rule == "fixed" or not k:
+            return noise
+        # Linearise the projection in z (pixels per unit of z) at the estimate.
+        J = jax.jacfwd(lambda z: _points(jnp.concatenate([x[:6], z]), args))(x[6:])
+        J = jnp.einsum("nij,njk->nik", args.proj, J * args.w[:, None, None]).reshape(-1, k)
+        r0 = jnp.einsum("nij,nj->ni", args.proj, (args.y - _points(x, args)) * args.w[:, None])
+        r0 = r0.reshape(-1) + J @ x[6:]
+        noise = choose_noise(J, r0, n_valid, grid, settings.rule)
+        floor = (
+            settings.landmark_std.astype(dtype)
+            * _pose_params(x, pose, radius, settings.fit_pose)[2]
+        )
+        return jnp.maximum(noise, floor)
+
     def round_(carry, _):
         x, noise, rw, steps, _result = carry
         args, _, _ = make_args(x, noise, rw)
@@ -320,18 +341,7 @@ def fit_identity(
             _residuals, settings.solver, x, args, max_steps=settings.max_steps, throw=False
         )
         x = sol.value
-        if settings.rule != "fixed" and k:
-            # Linearise the projection in z (pixels per unit of z) at the estimate.
-            J = jax.jacfwd(lambda z: _points(jnp.concatenate([x[:6], z]), args))(x[6:])
-            J = jnp.einsum("nij,njk->nik", args.proj, J * args.w[:, None, None]).reshape(-1, k)
-            r0 = jnp.einsum("nij,nj->ni", args.proj, (args.y - _points(x, args)) * args.w[:, None])
-            r0 = r0.reshape(-1) + J @ x[6:]
-            noise = choose_noise(J, r0, n_valid, grid, settings.rule)
-            floor = (
-                settings.landmark_std.astype(dtype)
-                * _pose_params(x, pose, radius, settings.fit_pose)[2]
-            )
-            noise = jnp.maximum(noise, floor)
+        noise = rechoose(x, args, noise)
         # Student-t reweighting (IRLS): unit weights when ν is infinite.
         nu = jnp.asarray(settings.robust_dof, dtype)
         e = jnp.einsum("nij,nj->ni", args.proj, _points(x, args) - args.y)
@@ -341,13 +351,17 @@ def fit_identity(
         rw = jnp.where(finite, (nu_f + 2.0) / (nu_f + r2), 1.0)
         return (x, noise, rw, steps + sol.stats["num_steps"], sol.result), None
 
-    init = (
-        jnp.zeros(6 + k, dtype),
+    x0 = jnp.zeros(6 + k, dtype)
+    rw0 = jnp.ones(n + m, dtype)
+    # The first round already solves at the noise the rule picks at the rigid pose (z = 0):
+    # started from `noise_px` instead, it spent most of its steps on a ridge weight the next
+    # round throws away.
+    noise0 = rechoose(
+        x0,
+        make_args(x0, jnp.asarray(settings.noise_px, dtype), rw0)[0],
         jnp.asarray(settings.noise_px, dtype),
-        jnp.ones(n + m, dtype),
-        jnp.asarray(0),
-        optx.RESULTS.successful,
     )
+    init = (x0, noise0, rw0, jnp.asarray(0), optx.RESULTS.successful)
     (x, noise, rw, steps, result), _ = jax.lax.scan(round_, init, None, length=settings.rounds)
     args, o_index, o_mask = make_args(x, noise, rw)
     fitted = _to_pose(x, pose, radius, settings.fit_pose)

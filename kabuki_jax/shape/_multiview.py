@@ -353,6 +353,32 @@ def fit_views_shape(
         )
         return args, (o_index, o_mask)
 
+    def rechoose(x, args, noise):
+        """The noise by the rule, every row (points, then outline) linearised in z at ``x``
+        (``noise`` kept for "fixed"), as :func:`fit_identity` chooses it."""
+        if identity.rule == "fixed" or not k:
+            return noise
+
+        def rows(z):
+            xz = jnp.concatenate([x[: 6 * nv], z])
+            o = jnp.einsum("vmij,vmj->vmi", args.o_proj, _outline_points(xz, args))
+            return jnp.concatenate(
+                [
+                    (_joint_points(xz, args) * w[..., None]).reshape(-1),
+                    (o * args.o_w[..., None]).reshape(-1),
+                ]
+            )
+
+        J = jax.jacfwd(rows)(x[6 * nv :])
+        o_t = jnp.einsum("vmij,vmj->vmi", args.o_proj, o_y) * args.o_w[..., None]
+        target = jnp.concatenate([(y * w[..., None]).reshape(-1), o_t.reshape(-1)])
+        r0 = target - rows(x[6 * nv :]) + J @ x[6 * nv :]
+        noise = choose_noise(J, r0, n_valid, grid, identity.rule)
+        scale = jax.vmap(lambda xv, pv, rv: _pose_params(xv, pv, rv, fit_pose)[2])(
+            x[: 6 * nv].reshape(nv, 6), poses, radius
+        )
+        return jnp.maximum(noise, identity.landmark_std.astype(dtype) * jnp.mean(scale))
+
     def round_(carry, _):
         x, noise, steps, result = carry
         args, _ = joint_args(x, noise)
@@ -360,36 +386,15 @@ def fit_views_shape(
             _joint_residuals, identity.solver, x, args, max_steps=identity.max_steps, throw=False
         )
         x = sol.value
-        if identity.rule != "fixed" and k:
-            # Linearise every row (points, then outline) in z at the estimate.
-            def rows(z):
-                xz = jnp.concatenate([x[: 6 * nv], z])
-                o = jnp.einsum("vmij,vmj->vmi", args.o_proj, _outline_points(xz, args))
-                return jnp.concatenate(
-                    [
-                        (_joint_points(xz, args) * w[..., None]).reshape(-1),
-                        (o * args.o_w[..., None]).reshape(-1),
-                    ]
-                )
-
-            J = jax.jacfwd(rows)(x[6 * nv :])
-            o_t = jnp.einsum("vmij,vmj->vmi", args.o_proj, o_y) * args.o_w[..., None]
-            target = jnp.concatenate([(y * w[..., None]).reshape(-1), o_t.reshape(-1)])
-            r0 = target - rows(x[6 * nv :]) + J @ x[6 * nv :]
-            noise = choose_noise(J, r0, n_valid, grid, identity.rule)
-            scale = jax.vmap(lambda xv, pv, rv: _pose_params(xv, pv, rv, fit_pose)[2])(
-                x[: 6 * nv].reshape(nv, 6), poses, radius
-            )
-            noise = jnp.maximum(noise, identity.landmark_std.astype(dtype) * jnp.mean(scale))
+        noise = rechoose(x, args, noise)
         result = optx.RESULTS.where(result == optx.RESULTS.successful, sol.result, result)
         return (x, noise, steps + sol.stats["num_steps"], result), None
 
-    init = (
-        jnp.zeros(6 * nv + k, dtype),
-        jnp.asarray(identity.noise_px, dtype),
-        jnp.asarray(0),
-        optx.RESULTS.successful,
-    )
+    x0 = jnp.zeros(6 * nv + k, dtype)
+    noise0 = jnp.asarray(identity.noise_px, dtype)
+    # First chosen at the starting poses (z = 0), as in fit_identity.
+    noise0 = rechoose(x0, joint_args(x0, noise0)[0], noise0)
+    init = (x0, noise0, jnp.asarray(0), optx.RESULTS.successful)
     (x, noise, steps, result), _ = jax.lax.scan(round_, init, None, length=identity.rounds)
     x6 = x[: 6 * nv].reshape(nv, 6)
     fitted = jax.vmap(lambda xv, pv, rv: _to_pose(xv, pv, rv, fit_pose))(x6, poses, radius)
