@@ -93,6 +93,7 @@ _UNCHECKED = {
     "test_texture.py::test_drawing_texture_errors": "2-D and float32 images, eyes='glass', ...",
     "test_texture.py::test_kumadori_errors": "parameterisation='spherical', wrong shapes",
     "test_texture.py::test_face_region_errors": "face_region='outline'",
+    "test_texture.py::test_drawing_sources_errors": "short and uint8 `seen`, a 2-D image",
 }
 
 

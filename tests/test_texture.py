@@ -22,7 +22,7 @@ from kabuki_jax import demo
 from kabuki_jax.camera import Pose, project, view_depth
 from kabuki_jax.face import load_head
 from kabuki_jax.io import ExtraPoint, FeaturePoints
-from kabuki_jax.render import camera_from_pose, rasterize, render
+from kabuki_jax.render import camera_from_pose, rasterize, render, visible_vertices
 from kabuki_jax.texture import (
     OSHIROI,
     SKIN_COLOR,
@@ -32,6 +32,7 @@ from kabuki_jax.texture import (
     bake_drawing_texture,
     bake_kumadori,
     cylindrical_parameterisation,
+    drawing_sources,
     map_kumadori,
     texel_surface,
 )
@@ -1253,3 +1254,77 @@ def test_face_region_edge_is_feathered(verts, head, framed_face):
     cut, feathered = jumps(0.0), jumps(8.0)
     assert cut > 50
     assert feathered < 0.3 * cut, (cut, feathered)
+
+
+# --- the bake's rules at the vertices (the editor's live view) --------------------------------
+
+
+def _pixel_colours(image: np.ndarray, xy: np.ndarray) -> np.ndarray:
+    """The drawing's colour at each (nearest) pixel of ``xy`` (n, 2)."""
+    h, w = image.shape[:2]
+    q = np.rint(xy).astype(int)
+    return image[np.clip(q[:, 1], 0, h - 1), np.clip(q[:, 0], 0, w - 1)].astype(np.float64)
+
+
+@pytest.fixture(scope="module")
+def framed_sources(verts, head, framed_face):
+    pose, image, polygon = framed_face
+    camera = camera_from_pose(pose, (image.shape[1], image.shape[0]))
+    seen = visible_vertices(verts, head.faces, camera)
+    own = camera.project(verts)[0]
+    region = FaceRegion(outline=polygon)
+    src = drawing_sources(verts, head.faces, pose, image, seen, face_region=region)
+    return seen, own, src
+
+
+def test_drawing_sources_keep_the_ground_and_the_neck_off_the_skin(
+    verts, head, framed_face, framed_sources
+):
+    """Per vertex, as the bake does per texel: no face-part vertex takes the ground, the neck
+    takes the face's tone, and seen vertices well inside the drawn outline keep their pixel."""
+    _, image, polygon = framed_face
+    seen, own, src = framed_sources
+    face = head.regions["face_part"]
+    neck = head.regions["neck"] & ~face
+    assert _near(_pixel_colours(image, own[face]), MAGENTA) > 0.05  # projection alone does
+    assert _near(_pixel_colours(image, src[face]), MAGENTA) < 0.002
+    skin = _pixel_colours(image, src[neck])
+    assert neck.sum() > 100 and np.abs(skin - TONE).max() <= 2.0
+    # Inside the polygon by more than its erosion (4 px) and the averaging (2 px): unchanged.
+    contour = np.rint(polygon).astype(np.float32)
+    depth = np.array([cv2.pointPolygonTest(contour, (float(x), float(y)), True) for x, y in own])
+    deep = face & seen & (depth > 8.0)
+    assert deep.sum() > 200
+    np.testing.assert_array_equal(src[deep], own[deep])
+
+
+def test_drawing_sources_fill_hidden_vertices_from_the_mirror(verts, head, framed_face):
+    """Without a face region only what the drawing does not show changes: a hidden vertex
+    whose mirror image is seen takes that one's pixel; the rest keep their own."""
+    pose, image, _ = framed_face
+    camera = camera_from_pose(pose, (image.shape[1], image.shape[0]))
+    seen = visible_vertices(verts, head.faces, camera)
+    own = camera.project(verts)[0]
+    src = drawing_sources(verts, head.faces, pose, image, seen)
+    fill = ~seen & seen[head.mirror]
+    assert fill.sum() > 500
+    np.testing.assert_array_equal(src[fill], own[head.mirror[fill]])
+    np.testing.assert_array_equal(src[~fill], own[~fill])
+
+
+def test_drawing_sources_errors(verts, head, framed_face):
+    pose, image, _ = framed_face
+    seen = np.ones(len(verts), bool)
+    call = functools.partial(drawing_sources, verts, head.faces, pose, image)
+    with pytest.raises(ValueError, match="`seen` should be"):
+        call(seen[:-1])
+    with pytest.raises(ValueError, match="`seen` should be"):
+        call(seen.astype(np.uint8))
+    with pytest.raises(ValueError, match="`side` should be"):
+        call(seen, side=4)
+    with pytest.raises(ValueError, match="`face_region` should be"):
+        call(seen, face_region="outline")
+    with pytest.raises(ValueError, match="`mirror` should be"):
+        call(seen, mirror=np.zeros(3, int))
+    with pytest.raises(ValueError, match="`image` should be"):
+        drawing_sources(verts, head.faces, pose, image[..., 0], seen)

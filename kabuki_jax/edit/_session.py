@@ -454,14 +454,24 @@ class EditSession:
             if fit.identity is None
             else np.asarray(fit.identity.outline_errors_px, np.float64).tolist(),
         }
-        return summary, self._projective_uvs(xy, seen)
+        return summary, self._projective_uvs(fit, seen)
 
-    def _projective_uvs(self, xy: np.ndarray, seen: np.ndarray) -> np.ndarray:
-        """The drawing as texture by projection (v up); hidden vertices take their mirror's."""
+    def _projective_uvs(self, fit, seen: np.ndarray) -> np.ndarray:
+        """The drawing as texture by projection (v up), by the bake's rules at the vertices
+        (:func:`kabuki_jax.texture.drawing_sources`): hidden vertices and those outside the
+        face region take their mirror's pixel, or one of the skin tone, as do the neck's."""
+        from .. import texture as tex
+
         w, h = self.image_size
-        mirror = np.asarray(self.head.mirror)
-        src = np.where(~seen & seen[mirror], mirror, np.arange(len(xy)))
-        p = xy[src]
+        p = tex.drawing_sources(
+            np.asarray(fit.vertices, np.float64),
+            self.head.faces,
+            fit.pose,
+            self.image,
+            seen,
+            mirror=self.head.mirror,
+            face_region=tex.FaceRegion(outline=fit.points.outline),
+        )
         return np.stack([p[:, 0] / w, 1.0 - p[:, 1] / h], axis=1).astype(np.float32)
 
     def _remember(self, fit, uvs: np.ndarray) -> int:

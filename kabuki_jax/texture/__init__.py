@@ -2,6 +2,8 @@
 
 * :func:`bake_drawing_texture` — projective texture mapping of a drawing onto the head's UV
   layout, with occlusion tests and a mirror fill for what the drawing does not show;
+* :func:`drawing_sources` — the same rules at the vertices, for a per-vertex projective
+  texture without a bake (the editor's live view);
 * :func:`map_kumadori` — the multilevel RBF mapping from the face (frontal or cylindrical
   parameter coordinates) to a make-up image, fitted at feature points;
 * :func:`bake_kumadori` — the make-up composited into a texture, white paper transparent.
@@ -14,6 +16,7 @@ from ._drawing import SKIN_COLOR as SKIN_COLOR
 from ._drawing import DrawingTexture as DrawingTexture
 from ._drawing import FaceRegion as FaceRegion
 from ._drawing import bake_drawing_texture as bake_drawing_texture
+from ._drawing import drawing_sources as drawing_sources
 from ._drawing import face_skin_tone as face_skin_tone
 from ._kumadori import OSHIROI as OSHIROI
 from ._kumadori import KumadoriMap as KumadoriMap

@@ -40,7 +40,13 @@ from ._texels import (
     texel_layout,
 )
 
-__all__ = ["DrawingTexture", "FaceRegion", "bake_drawing_texture", "face_skin_tone"]
+__all__ = [
+    "DrawingTexture",
+    "FaceRegion",
+    "bake_drawing_texture",
+    "drawing_sources",
+    "face_skin_tone",
+]
 
 #: The default colour of skin no drawing shows (a pale, warm tone).
 SKIN_COLOR: tuple[int, int, int] = (238, 226, 214)
@@ -305,6 +311,89 @@ def _region_masks(region, outline, img, face_ids, face_on, to_pixels, factor):
         weight[y0:y1, x0:x1] = fade
         weight = weight.ravel()
     return keep.ravel(), tone, weight
+
+
+def drawing_sources(
+    vertices: Float[np.ndarray, "V 3"],
+    faces: Int[np.ndarray, "F 3"],
+    pose: Pose,
+    image: UInt8[np.ndarray, "H W 3"],
+    seen: Bool[np.ndarray, " V"],
+    *,
+    mirror: Int[np.ndarray, " V"] | None = None,
+    face_region: FaceRegion | None = None,
+    side: int = 256,
+) -> Float[np.ndarray, "V 2"]:
+    """Where in the drawing each vertex takes its colour: the bake's rules at the vertices.
+
+    For a texture by projection per vertex (the drawing itself as the image, a vertex's UV its
+    drawing pixel: ``kabuki-jax edit``'s live 3D view, paper fig. 6), which costs no bake. A
+    vertex takes its own pixel (``pose``, :func:`kabuki_jax.camera.project`) when the drawing
+    shows it (``seen``) and, if it is on a face triangle of ``face_region``, that pixel is in
+    the face region; else its mirror image's pixel when that one qualifies; else, on a face
+    triangle, and always on a body triangle (the neck), a pixel of the drawing's skin tone
+    (the one of the face region whose colour is closest to :func:`face_skin_tone`'s), never
+    the paper or the costume. Other vertices (hair, ears) keep their own pixel, as the bake
+    samples every pixel for them. The region is worked out as :func:`bake_drawing_texture`
+    does, in the drawing averaged down to about ``side`` pixels on its longer side.
+    ``mirror`` defaults to the bundled head's; ``face_region=None`` (no region) leaves the
+    hidden vertices' mirror fill only.
+    """
+    verts = check_vertices(vertices)
+    tris = check_faces(faces, len(verts))
+    img = check_image(image, "image")
+    n = len(verts)
+    seen = np.asarray(seen)
+    if seen.shape != (n,) or seen.dtype != bool:
+        raise ValueError(f"`seen` should be ({n},) bool, got shape {seen.shape}, {seen.dtype}")
+    if not (isinstance(side, int) and not isinstance(side, bool) and side >= 16):
+        raise ValueError(f"`side` should be an int >= 16 (pixels), got {side!r}")
+    mirror_map = _check_mirror(mirror, n)
+    camera = camera_from_pose(pose, (img.shape[1], img.shape[0]))
+    own = camera.project(verts)[0]
+    ok = seen.copy()
+    skin_at = None
+    face_v = body_v = np.zeros(n, dtype=bool)
+    if face_region is not None:
+        outline, face_on, body = _check_region(face_region, tris, n)
+        factor = max(1, -(-max(img.shape[:2]) // side))
+        small = downscale(img, factor) if factor > 1 else img
+        cam = _shrunk(camera, factor, small.shape) if factor > 1 else camera
+        face_ids = _depth_buffer(screen_triangles(verts, tris, cam), cam)[1]
+        keep, tone, _ = _region_masks(
+            face_region,
+            outline,
+            small,
+            face_ids,
+            face_on,
+            lambda p: (p + 0.5) / factor - 0.5,
+            factor,
+        )
+        face_v, body_v = np.zeros(n, dtype=bool), np.zeros(n, dtype=bool)
+        face_v[tris[face_on].ravel()] = True
+        body_v[tris[body].ravel()] = True
+        face_v &= ~body_v
+        h, w = small.shape[:2]
+        q = np.rint(cam.project(verts)[0]).astype(np.int64)
+        inside = (q[:, 0] >= 0) & (q[:, 0] < w) & (q[:, 1] >= 0) & (q[:, 1] < h)
+        flat = np.clip(q[:, 1], 0, h - 1) * w + np.clip(q[:, 0], 0, w - 1)
+        ok &= ~body_v & (~face_v | (inside & keep[flat]))
+        covered = (face_ids >= 0).ravel()
+        skin_px = np.flatnonzero(keep & covered)
+        if tone is not None and skin_px.size:
+            # The face pixel whose colour is the skin tone (in the averaged drawing, so its
+            # neighbourhood is that colour too), back in the drawing's own pixels.
+            colours = small.reshape(-1, 3)[skin_px].astype(np.float64)
+            best = skin_px[np.argmin(np.linalg.norm(colours - tone, axis=1))]
+            skin_at = (np.array([best % w, best // w], dtype=np.float64) + 0.5) * factor - 0.5
+    src = own.copy()
+    lost = ~ok
+    take = lost & ok[mirror_map] & ~body_v
+    src[take] = own[mirror_map[take]]
+    lost &= ~take
+    if skin_at is not None:
+        src[lost & (face_v | body_v)] = skin_at
+    return src
 
 
 @functools.cache
