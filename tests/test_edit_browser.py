@@ -38,6 +38,9 @@ ARGS = [
     "--disable-sync",
     "--no-first-run",
 ]
+# The tests share one page and build on each other (numbered in order): under pytest-xdist they
+# must all run on one worker (`--dist loadgroup`, in pyproject.toml's addopts).
+pytestmark = pytest.mark.xdist_group("edit_browser")
 FIT_TIMEOUT_MS = 240_000  # the first fit compiles (tens of seconds on 2 shared cores)
 
 
