@@ -443,9 +443,12 @@ def _stack_outlines(items: Sequence[_Prepared], rows: int, dtype) -> tuple[np.nd
 def resolve_identity(identity, head: FaceModel) -> IdentitySettings | None:
     """The identity-prior settings to use; ``DEFAULT`` is off (``None``).
 
-    Off by default because, measured (``benchmarks/RESULTS_fidelity.md``), the prior's joint
-    pose fit tilts the pitch by 1.4° on the suite's MakeHuman-morph drawings (whose truth is
-    the MakeHuman neutral), although prior + MRBF wins on the held-out Surrey faces.
+    Off by default because, measured, the prior's joint pose fit moves the pose on the suite's
+    MakeHuman-morph drawings (``tests/test_pipeline.py``'s, MakeHuman head, truth pitch 5°):
+    pitch +3.1° at yaw 0°, yaw −1.9° at 35° (``landmark_std=4.2e-3``: +0.15°, −1.2°), and
+    their face projects worse than without it in all four views (2.16 against 1.53 px at
+    0°), although prior + MRBF wins on the held-out Surrey faces
+    (``benchmarks/RESULTS_fidelity.md``).
     """
     if identity is DEFAULT or identity is None:
         return None
