@@ -91,13 +91,18 @@ def with_outline(points, outline):
     return FeaturePoints(points.names, points.xy, view=points.view, outline=outline)
 
 
+# The benchmark's head, named: it is scored through the MakeHuman head's vertices (and the demo
+# actor is made of its shape targets), whichever head is the library's default.
+HEAD = load_head("makehuman")
+
+
 def fits(points, prior):
     """3D fits of the single views and of all views together (MakeHuman head)."""
     identity = None if prior == "no" else kj.IdentitySettings()
     out = {}
     for name, p in points.items():
-        out[name] = kj.fit_drawing(None, p, texture=None, identity=identity).vertices
-    both = kj.fit_views(None, list(points.values()), texture=None, identity=identity)
+        out[name] = kj.fit_drawing(None, p, head=HEAD, texture=None, identity=identity).vertices
+    both = kj.fit_views(None, list(points.values()), head=HEAD, texture=None, identity=identity)
     out["front + profile"] = both.vertices
     worst = max(max(e.values()) for e in both.view_errors_px())
     return out, worst
@@ -149,8 +154,8 @@ def main(argv=None):
     # repeats and medians, the machine being shared).
     pts = [d.points for d in drawings.values()]
     runs = {
-        "two fit_drawing": lambda: [kj.fit_drawing(None, p, texture=None) for p in pts],
-        "fit_views (2 views)": lambda: kj.fit_views(None, pts, texture=None),
+        "two fit_drawing": lambda: [kj.fit_drawing(None, p, head=HEAD, texture=None) for p in pts],
+        "fit_views (2 views)": lambda: kj.fit_views(None, pts, head=HEAD, texture=None),
     }
     samples = {k: [] for k in runs}
     for fn in runs.values():
