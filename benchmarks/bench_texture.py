@@ -240,7 +240,9 @@ def _cpu(fn) -> float:
 
 
 def main() -> None:
-    head = load_head()
+    # The MakeHuman head, named: the demo drawing's vertices are its actor's (MakeHuman shape
+    # targets), whichever head is the library's default.
+    head = load_head("makehuman")
     drawing = demo.draw_kabuki("three_quarter")
     header = [
         "| input | texture | old (ms) | new (ms) | ratio | old CPU (ms) | new CPU (ms) "
