@@ -92,7 +92,7 @@ def fitted_print(head):
         ROOT / "tests" / "data" / "sharaku_oniji_met37358.points.json",
         image_size=(image.shape[1], image.shape[0]),
     )
-    fit = fit_drawing(image, points, head=head, texture_size=0)
+    fit = fit_drawing(image, points, head=head, texture=None)
     return image, np.asarray(fit.vertices, np.float64), fit.registration.pose
 
 
