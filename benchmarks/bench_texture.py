@@ -13,6 +13,7 @@ only; the old one needs ~20 GB for it) and a 6,400² one (both).
 
 from __future__ import annotations
 
+import datetime as dt
 import gc
 import os
 import pathlib
@@ -240,6 +241,7 @@ def _cpu(fn) -> float:
 
 
 def main() -> None:
+    load = os.getloadavg()
     # The MakeHuman head, named: the demo drawing's vertices are its actor's (MakeHuman shape
     # targets), whichever head is the library's default.
     head = load_head("makehuman")
@@ -271,11 +273,12 @@ def main() -> None:
             f"`python benchmarks/bench_texture.py`; best of {REPEATS} alternating runs after a "
             "warm-up, in one process. 'old' is the baker as it was on main at be2cdbf (frozen in "
             "`tests/texture_reference.py`), 'new' the vectorised one; the ratio is old / new.",
-            f"Machine: {platform.processor() or platform.machine()}, {os.cpu_count()} CPU cores "
-            "**shared with six other engineers' jobs while this ran** (load average well above "
-            "the core count), so absolute times are inflated and noisy; the ratios, measured side "
-            "by side, are what to read. CPU columns are this process's CPU time (less "
-            "sensitive to waiting for a core than wall time).",
+            f"Machine: {platform.processor() or platform.machine()}, {os.cpu_count()} shared CPU "
+            f"cores, load average {load[0]:.1f} / {load[1]:.1f} / {load[2]:.1f} (1 / 5 / 15 min) "
+            f"when this run started, {dt.datetime.now(dt.UTC):%Y-%m-%d %H:%M} UTC; absolute "
+            "times move with the load, the ratios, measured side by side, are what to read. CPU "
+            "columns are this process's CPU time (less sensitive to waiting for a core than "
+            "wall time). The MakeHuman head (the demo drawing's actor is made of it).",
             "",
             "Warm calls: the texel layout of the head at each size is computed once and kept "
             "(the 'cold' note is the first call at a size, which rasterises it).",
