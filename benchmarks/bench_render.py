@@ -36,7 +36,7 @@ def meshes() -> dict[str, tuple[np.ndarray, np.ndarray]]:
     try:
         from kabuki_jax.face import load_head
 
-        head = load_head()
+        head = load_head("makehuman")  # the mesh of RESULTS_render.md's rows (9,432 triangles)
         verts, faces = trimesh.remesh.subdivide(np.asarray(head.vertices), np.asarray(head.faces))
         out["head, subdivided once"] = (verts, faces)
     except (ImportError, FileNotFoundError):
