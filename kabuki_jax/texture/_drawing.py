@@ -250,10 +250,11 @@ def face_skin_tone(
     return np.median(pixels, axis=0).astype(np.float64)
 
 
-def _region_masks(region, outline, img, face_ids, face_on, to_pixels, factor):
-    """Per pixel (flat) of the (downscaled) drawing: where face triangles may sample; and the
-    skin tone (or None), from a :class:`FaceRegion`. Worked out in the head's bounding box
-    (with room for the background ring): nothing outside it is on the mesh anyway."""
+def _region_masks(region, outline, img, face_ids, face_on, factor):
+    """Per pixel (flat) of the drawing averaged by ``factor`` (:func:`_averaged`): where face
+    triangles may sample; and the skin tone (or None), from a :class:`FaceRegion`. Worked out
+    in the head's bounding box (with room for the background ring): nothing outside it is on
+    the mesh anyway."""
     h, w = img.shape[:2]
     keep = np.zeros((h, w), dtype=bool)
     ys, xs = np.nonzero(face_ids >= 0)
@@ -269,7 +270,7 @@ def _region_masks(region, outline, img, face_ids, face_on, to_pixels, factor):
     inside = np.ones(covered.shape, dtype=bool)
     if outline is not None:
         poly = np.zeros(covered.shape, dtype=np.uint8)
-        pts = np.rint((to_pixels(outline) - [x0, y0]) * 16).astype(np.int32)
+        pts = np.rint(((outline + 0.5) / factor - 0.5 - [x0, y0]) * 16).astype(np.int32)
         cv2.fillPoly(poly, [pts], 1, lineType=cv2.LINE_8, shift=4)
         r = int(np.ceil(float(region.margin) / factor))
         if r > 0:
@@ -353,23 +354,13 @@ def drawing_sources(
     own = camera.project(verts)[0]
     ok = seen.copy()
     skin_at = None
-    face_v = body_v = np.zeros(n, dtype=bool)
+    face_v, body_v = np.zeros(n, dtype=bool), np.zeros(n, dtype=bool)
     if face_region is not None:
         outline, face_on, body = _check_region(face_region, tris, n)
         factor = max(1, -(-max(img.shape[:2]) // side))
-        small = downscale(img, factor) if factor > 1 else img
-        cam = _shrunk(camera, factor, small.shape) if factor > 1 else camera
+        small, cam = _averaged(img, camera, factor)
         face_ids = _depth_buffer(screen_triangles(verts, tris, cam), cam)[1]
-        keep, tone, _ = _region_masks(
-            face_region,
-            outline,
-            small,
-            face_ids,
-            face_on,
-            lambda p: (p + 0.5) / factor - 0.5,
-            factor,
-        )
-        face_v, body_v = np.zeros(n, dtype=bool), np.zeros(n, dtype=bool)
+        keep, tone, _ = _region_masks(face_region, outline, small, face_ids, face_on, factor)
         face_v[tris[face_on].ravel()] = True
         body_v[tris[body].ravel()] = True
         face_v &= ~body_v
@@ -626,21 +617,12 @@ def bake_drawing_texture(
     pixels, corner_depth = camera.project(verts)
     factor = area_factor(pixels[tris], uv[tris], size)
     if factor > 1:
-        img = downscale(img, factor)
-        camera = _shrunk(camera, factor, img.shape)
+        img, camera = _averaged(img, camera, factor)
         pixels, corner_depth = camera.project(verts)
     screen = screen_triangles(verts, tris, camera)
     depth, face_ids = _depth_buffer(screen, camera)
     if face_region is not None:
-        keep_face, tone, fade = _region_masks(
-            face_region,
-            outline,
-            img,
-            face_ids,
-            face_on,
-            lambda p: (p + 0.5) / factor - 0.5,
-            factor,
-        )
+        keep_face, tone, fade = _region_masks(face_region, outline, img, face_ids, face_on, factor)
         region = (face_on, keep_face, fade, body)
         if skin is None and tone is not None:
             skin = tone
@@ -784,6 +766,15 @@ def _visible_vertices(verts, tris, screen, depth, camera, tol) -> Bool[np.ndarra
     has_front = np.zeros(len(verts), dtype=bool)
     has_front[tris[screen.drawable & screen.front].ravel()] = True
     return has_front & points_visible(verts, depth, camera, tol=tol)
+
+
+def _averaged(image: np.ndarray, camera: Camera, factor: int) -> tuple[np.ndarray, Camera]:
+    """``image`` averaged over ``factor``² blocks (:func:`downscale`) and ``camera`` for it
+    (:func:`_shrunk`); both unchanged for ``factor`` 1."""
+    if factor == 1:
+        return image, camera
+    small = downscale(image, factor)
+    return small, _shrunk(camera, factor, small.shape)
 
 
 def _shrunk(camera: Camera, factor: int, shape: tuple[int, ...]) -> Camera:
