@@ -1298,13 +1298,13 @@ def test_drawing_sources_keep_the_ground_and_the_neck_off_the_skin(
     np.testing.assert_array_equal(src[deep], own[deep])
 
 
-def test_drawing_sources_fill_hidden_vertices_from_the_mirror(verts, head, framed_face):
+def test_drawing_sources_fill_hidden_vertices_from_the_mirror(
+    verts, head, framed_face, framed_sources
+):
     """Without a face region only what the drawing does not show changes: a hidden vertex
     whose mirror image is seen takes that one's pixel; the rest keep their own."""
     pose, image, _ = framed_face
-    camera = camera_from_pose(pose, (image.shape[1], image.shape[0]))
-    seen = visible_vertices(verts, head.faces, camera)
-    own = camera.project(verts)[0]
+    seen, own, _ = framed_sources
     src = drawing_sources(verts, head.faces, pose, image, seen)
     fill = ~seen & seen[head.mirror]
     assert fill.sum() > 500
