@@ -125,10 +125,36 @@ def _bounded_memory_maps():
         gc.collect()
 
 
+# The files that take longest, longest first (seconds on 2 shared cores, 2026-12-21). Under
+# `--dist loadfile` each file goes whole to the next free worker in this order, so the long
+# ones start first and the two workers finish together; the rest follow in collection order.
+# Only the schedule depends on it: a file missing here runs last.
+_LONGEST_FIRST = (
+    "test_notebooks.py",  # 507: six notebooks, each a process of its own
+    "test_rbf.py",  # 391
+    "test_batch.py",  # 346
+    "test_animate.py",  # 335
+    "test_shape.py",  # 199
+    "test_fidelity_fit.py",  # 174
+    "test_multiview.py",  # 174
+    "test_outline_deform.py",  # 158
+    "test_pipeline.py",  # 148
+    "test_register.py",  # 139
+    "test_deform.py",  # 109
+    "test_edit_api.py",  # 94
+    "test_slide.py",  # 86
+    "test_cli.py",  # 76
+    "test_edit_browser.py",  # 67
+    "test_export.py",  # 62
+)
+
+
 def pytest_collection_modifyitems(items):
     for item in items:
         if f"{item.path.name}::{item.originalname}" in _UNCHECKED:
             item.fixturenames.append("unchecked")
+    rank = {name: i for i, name in enumerate(_LONGEST_FIRST)}
+    items.sort(key=lambda item: rank.get(item.path.name, len(rank)))  # stable: keeps file order
 
 
 @pytest.fixture(scope="session")

@@ -39,8 +39,7 @@ ARGS = [
     "--no-first-run",
 ]
 # The tests share one page and build on each other (numbered in order): under pytest-xdist they
-# must all run on one worker (`--dist loadgroup`, in pyproject.toml's addopts).
-pytestmark = pytest.mark.xdist_group("edit_browser")
+# must all run on one worker (`--dist loadfile`, in pyproject.toml's addopts).
 FIT_TIMEOUT_MS = 240_000  # the first fit compiles (tens of seconds on 2 shared cores)
 
 
