@@ -21,12 +21,14 @@ ground-truth face (``face_part`` vertices) to the fitted surface after a similar
 alignment on the 19 points' 3D positions (the issue's protocol), in mm; ratios are against the
 rigid generic (MakeHuman) head at the same yaw.
 
-Methods: the rigid head; the MRBF (default and old default); the identity prior (noise by the
-evidence) then the MRBF, with constant-depth or symmetry-stereo targets; and the prior with a
-landmark-definition spread of 4.2 mm (``IdentitySettings(landmark_std=4.2e-3)``, the RMS
-disagreement of the two heads' 19 crosswalk points), which floors its noise. The "+outline"
-rows also get the true face's silhouette as a drawn outline (:func:`drawn_outline`: more data
-than the 19 points), fitted by the prior and made deformation constraints
+Methods: the rigid head; the MRBF alone (default and old default; ``identity=None``, the
+paper's pipeline); the identity prior (noise by the evidence, floored by the default
+landmark-definition spread ``IdentitySettings().landmark_std`` = 4.2 mm, the RMS disagreement
+of the two heads' 19 crosswalk points) alone and then the MRBF with constant-depth or
+symmetry-stereo targets (the latter is the pipeline's default, ``fit_drawing``'s); and the
+prior without that spread ("0 mm", ``landmark_std=0``: the data's noise alone). The
+"+outline" rows also get the true face's silhouette as a drawn outline (:func:`drawn_outline`:
+more data than the 19 points), fitted by the prior and made deformation constraints
 (``DeformationSettings(outline=True)``: in the two widest RBF levels, the default; "exact":
 ``outline_levels=None``, every level); on the Sharaku print, its annotated outline.
 
@@ -232,24 +234,22 @@ def rigid_pose(head, y, mask, yaw_hint):
 
 
 OLD = DeformationSettings(kernel="gaussian", lambda_floor=1e-4)  # the default before this run
-# The two heads' 19 crosswalk points disagree by this much (RMS per coordinate after a
-# similarity): the landmark-definition spread of IdentitySettings(landmark_std=).
-LANDMARK_STD = 4.2e-3
-DEFINED = IdentitySettings(landmark_std=LANDMARK_STD)
+# The prior with no landmark-definition spread (IdentitySettings' default before stop 18: the
+# chosen noise is the data's alone); the default is IdentitySettings() (4.2 mm).
+NO_SPREAD = IdentitySettings(landmark_std=0.0)
 METHODS = (
     "rigid",
     "MRBF (old default)",
-    "MRBF",
+    "MRBF (no prior)",
+    "prior 0 mm",
+    "prior 0 mm+stereo+MRBF",
     "prior",
-    "prior+MRBF (old default)",
-    "prior+MRBF",
-    "prior+stereo+MRBF",
-    "prior 4.2 mm+MRBF",
-    "prior 4.2 mm+stereo+MRBF",
+    "prior+MRBF (constant depth)",
+    "prior+stereo+MRBF (default)",
     "MRBF+outline",
     "MRBF+outline exact",
-    "prior 4.2 mm+outline+MRBF+outline",
-    "prior 4.2 mm+outline+MRBF+outline exact",
+    "prior+outline+MRBF+outline",
+    "prior+outline+MRBF+outline exact",
 )
 # The outline rows in every RBF level (met exactly), against the default two widest levels.
 EXACT = DeformationSettings(outline=True, outline_levels=None)
@@ -314,12 +314,12 @@ class Fitter:
         self.contour = shape_head(head, 0)  # contour candidates for the outline rows
         self.idx = jnp.asarray([head.fdp[n] for n in NAMES19])
 
-    def prior(self, pose, y, mask, settings=None, outline=None):
+    def prior(self, pose, y, mask, settings=None, outline=None, idx=None):
         settings = IdentitySettings() if settings is None else settings
         o, om = (None, None) if outline is None else padded(outline)
         fit = fit_identity(
             self.sh,
-            self.idx,
+            self.idx if idx is None else idx,
             jnp.asarray(y),
             jnp.asarray(mask),
             pose,
@@ -329,34 +329,40 @@ class Fitter:
         )
         return np.asarray(fit.vertices, np.float64), fit.pose, float(fit.noise_px)
 
-    def all(self, y, mask, yaw, line):
-        h = self.head
-        pose = rigid_pose(h, y, mask, yaw)
-        out = {"rigid": h.vertices.astype(np.float64)}
+    def all(self, y, mask, pose, line, idx=None):
+        """Every method's fitted vertices and pose from the rigid ``pose``: ``{method: (V,
+        pose)}``, the worst given-point error after any MRBF step, and the default prior's
+        chosen noise."""
+        h, idx = self.head, self.idx if idx is None else idx
         v0 = h.vertices.astype(np.float64)
-        out["MRBF (old default)"], e0 = mrbf(v0, h, pose, y, mask, self.idx, OLD)
-        out["MRBF"], e1 = mrbf(v0, h, pose, y, mask, self.idx)
-        pv, ppose, noise = self.prior(pose, y, mask)
-        out["prior"] = pv
-        out["prior+MRBF (old default)"], e4 = mrbf(pv, h, ppose, y, mask, self.idx, OLD)
-        out["prior+MRBF"], e2 = mrbf(pv, h, ppose, y, mask, self.idx)
-        out["prior+stereo+MRBF"], e3 = mrbf(pv, h, ppose, y, mask, self.idx, noise=noise)
-        dv, dpose, dnoise = self.prior(pose, y, mask, DEFINED)
-        out["prior 4.2 mm+MRBF"], e5 = mrbf(dv, h, dpose, y, mask, self.idx)
-        out["prior 4.2 mm+stereo+MRBF"], e6 = mrbf(dv, h, dpose, y, mask, self.idx, noise=dnoise)
         c = self.contour
-        out["MRBF+outline"], e7 = mrbf(v0, h, pose, y, mask, self.idx, outline=line, sh=c)
-        out["MRBF+outline exact"], e9 = mrbf(
-            v0, h, pose, y, mask, self.idx, EXACT, outline=line, sh=c
-        )
-        ov, opose, _ = self.prior(pose, y, mask, DEFINED, outline=line)
-        out["prior 4.2 mm+outline+MRBF+outline"], e8 = mrbf(
-            ov, h, opose, y, mask, self.idx, outline=line, sh=c
-        )
-        out["prior 4.2 mm+outline+MRBF+outline exact"], e10 = mrbf(
-            ov, h, opose, y, mask, self.idx, EXACT, outline=line, sh=c
-        )
-        return out, max(e0, e1, e2, e3, e4, e5, e6, e7, e8, e9, e10), noise
+        px = []
+
+        def rbf(vertices, at, settings=None, noise=None, outline=None):
+            v, e = mrbf(vertices, h, at, y, mask, idx, settings, noise, outline, c)
+            px.append(e)
+            return v, at
+
+        out = {
+            "rigid": (v0, pose),
+            "MRBF (old default)": rbf(v0, pose, OLD),
+            "MRBF (no prior)": rbf(v0, pose),
+            "MRBF+outline": rbf(v0, pose, outline=line),
+            "MRBF+outline exact": rbf(v0, pose, EXACT, outline=line),
+        }
+        noise = float("nan")
+        if self.sh is not None:
+            zv, zpose, znoise = self.prior(pose, y, mask, NO_SPREAD, idx=idx)
+            out["prior 0 mm"] = (zv, zpose)
+            out["prior 0 mm+stereo+MRBF"] = rbf(zv, zpose, noise=znoise)
+            pv, ppose, noise = self.prior(pose, y, mask, idx=idx)
+            out["prior"] = (pv, ppose)
+            out["prior+MRBF (constant depth)"] = rbf(pv, ppose)
+            out["prior+stereo+MRBF (default)"] = rbf(pv, ppose, noise=noise)
+            ov, opose, _ = self.prior(pose, y, mask, outline=line, idx=idx)
+            out["prior+outline+MRBF+outline"] = rbf(ov, opose, outline=line)
+            out["prior+outline+MRBF+outline exact"] = rbf(ov, opose, EXACT, outline=line)
+        return out, max(px), noise
 
 
 # ------------------------------------------------------------------------------ Sharaku
@@ -378,53 +384,10 @@ def sharaku(fitters):
         idx = jnp.asarray([h.fdp[n] for n in names])
         held = [h.fdp[n] for n in SHARAKU_HELD_OUT]
         truth = np.array([pts[n] for n in SHARAKU_HELD_OUT])
-
-        def err(vertices, pose, held=held, truth=truth):
+        out, _, _ = f.all(y, mask, reg.pose, line, idx)
+        for method, (vertices, pose) in out.items():
             q = np.asarray(project(pose, jnp.asarray(vertices[held])))
-            return float(np.linalg.norm(q - truth, axis=1).mean())
-
-        v0 = h.vertices.astype(np.float64)
-        rows[(label, "rigid")] = err(v0, reg.pose)
-        old = mrbf(v0, h, reg.pose, y, mask, idx, OLD)[0]
-        rows[(label, "MRBF (old default)")] = err(old, reg.pose)
-        rows[(label, "MRBF")] = err(mrbf(v0, h, reg.pose, y, mask, idx)[0], reg.pose)
-        if f.sh is not None:
-            fit = fit_identity(f.sh, idx, jnp.asarray(y), jnp.asarray(mask), reg.pose)
-            pv = np.asarray(fit.vertices, np.float64)
-            rows[(label, "prior")] = err(pv, fit.pose)
-            old = mrbf(pv, h, fit.pose, y, mask, idx, OLD)[0]
-            rows[(label, "prior+MRBF (old default)")] = err(old, fit.pose)
-            rows[(label, "prior+MRBF")] = err(mrbf(pv, h, fit.pose, y, mask, idx)[0], fit.pose)
-            sv = mrbf(pv, h, fit.pose, y, mask, idx, noise=float(fit.noise_px))[0]
-            rows[(label, "prior+stereo+MRBF")] = err(sv, fit.pose)
-            fit = fit_identity(f.sh, idx, jnp.asarray(y), jnp.asarray(mask), reg.pose, DEFINED)
-            dv = np.asarray(fit.vertices, np.float64)
-            rows[(label, "prior 4.2 mm+MRBF")] = err(
-                mrbf(dv, h, fit.pose, y, mask, idx)[0], fit.pose
-            )
-            sv = mrbf(dv, h, fit.pose, y, mask, idx, noise=float(fit.noise_px))[0]
-            rows[(label, "prior 4.2 mm+stereo+MRBF")] = err(sv, fit.pose)
-            c = f.contour
-            ov = mrbf(v0, h, reg.pose, y, mask, idx, outline=line, sh=c)[0]
-            rows[(label, "MRBF+outline")] = err(ov, reg.pose)
-            ov = mrbf(v0, h, reg.pose, y, mask, idx, EXACT, outline=line, sh=c)[0]
-            rows[(label, "MRBF+outline exact")] = err(ov, reg.pose)
-            o, om = padded(line)
-            fit = fit_identity(
-                f.sh,
-                idx,
-                jnp.asarray(y),
-                jnp.asarray(mask),
-                reg.pose,
-                DEFINED,
-                outline=o,
-                outline_mask=om,
-            )
-            pv = np.asarray(fit.vertices, np.float64)
-            ov = mrbf(pv, h, fit.pose, y, mask, idx, outline=line, sh=c)
-            rows[(label, "prior 4.2 mm+outline+MRBF+outline")] = err(ov[0], fit.pose)
-            ov = mrbf(pv, h, fit.pose, y, mask, idx, EXACT, outline=line, sh=c)
-            rows[(label, "prior 4.2 mm+outline+MRBF+outline exact")] = err(ov[0], fit.pose)
+            rows[(label, method)] = float(np.linalg.norm(q - truth, axis=1).mean())
     return rows
 
 
@@ -472,10 +435,11 @@ def main(argv=None):
                     )
                 for label in heads:
                     f = fitters[label]
-                    out, px, noise = f.all(y, mask, yaw, line)
+                    pose = rigid_pose(f.head, y, mask, yaw)
+                    out, px, noise = f.all(y, mask, pose, line)
                     worst_px = max(worst_px, px)
                     noises.append(noise)
-                    for method, verts in out.items():
+                    for method, (verts, _) in out.items():
                         key = (set_name, label, method, yaw)
                         table.setdefault(key, []).append(score(verts, f.head, gt, gt_head))
         print(f"{set_name} done ({time.perf_counter() - t0:.0f} s)", flush=True)
@@ -489,7 +453,7 @@ def main(argv=None):
         f = fitters[label]
         v0 = f.head.vertices.astype(np.float64)
         runs[(label, "rigid+MRBF")] = partial(_rigid_then_mrbf, f, v0, y, mask)
-        for name, settings in (("rigid+prior+MRBF", None), ("rigid+prior 4.2 mm+MRBF", DEFINED)):
+        for name, settings in (("rigid+prior 0 mm+MRBF", NO_SPREAD), ("rigid+prior+MRBF", None)):
             runs[(label, name)] = partial(_prior_then_mrbf, f, y, mask, settings)
     samples = {k: [] for k in runs}
     for fn in runs.values():
@@ -516,10 +480,11 @@ def _rigid_then_mrbf(f, v0, y, mask):
 
 
 def _prior_then_mrbf(f, y, mask, settings=None):
-    """The timed pipeline with the prior: rigid registration, identity prior, then the MRBF."""
+    """The timed pipeline with the prior: rigid registration, identity prior, then the MRBF
+    with the symmetry-stereo targets (as the pipeline runs it)."""
     pose = rigid_pose(f.head, y, mask, 45)
-    pv, ppose, _ = f.prior(pose, y, mask, settings)
-    return mrbf(pv, f.head, ppose, y, mask, f.idx)
+    pv, ppose, noise = f.prior(pose, y, mask, settings)
+    return mrbf(pv, f.head, ppose, y, mask, f.idx, noise=noise)
 
 
 def render(table, sets, worst_px, noises, times, sh_rows, n_faces):
@@ -561,7 +526,7 @@ def render(table, sets, worst_px, noises, times, sh_rows, n_faces):
         lines.append("")
     lines += [
         f"Given points after every MRBF step: worst reprojection error {worst_px:.2e} px.",
-        f"Point noise chosen by the evidence: median {np.median(noises):.2f} px "
+        f"Point noise chosen by the default prior: median {np.median(noises):.2f} px "
         f"(true 0.5 px; the rest is model mismatch), range {min(noises):.2f}–{max(noises):.2f}.",
         "",
         "## Sharaku print: held-out points",

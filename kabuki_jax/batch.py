@@ -440,17 +440,27 @@ def _stack_outlines(items: Sequence[_Prepared], rows: int, dtype) -> tuple[np.nd
     return outline, mask
 
 
-def resolve_identity(identity, head: FaceModel) -> IdentitySettings | None:
-    """The identity-prior settings to use; ``DEFAULT`` is off (``None``).
+def _default_identity(head: FaceModel) -> IdentitySettings | None:
+    return IdentitySettings() if head.identity is not None else None
 
-    Off by default because, measured, the prior's joint pose fit moves the pose on the suite's
-    MakeHuman-morph drawings (``tests/test_pipeline.py``'s, MakeHuman head, truth pitch 5°):
-    pitch +3.1° at yaw 0°, yaw −1.9° at 35° (``landmark_std=4.2e-3``: +0.15°, −1.2°), and
-    their face projects worse than without it in all four views (2.16 against 1.53 px at
-    0°), although prior + MRBF wins on the held-out Surrey faces
-    (``benchmarks/RESULTS_fidelity.md``).
+
+def resolve_identity(identity, head: FaceModel) -> IdentitySettings | None:
+    """The identity-prior settings to use: ``DEFAULT`` is ``IdentitySettings()`` for a head
+    with an identity basis (both bundled heads), ``None`` (no prior) for one without.
+
+    On by default (issue 9 §1) because on cross-model faces, the stand-in for real ones, the
+    prior with its default ``landmark_std`` wins at every yaw: 20 held-out Surrey faces from
+    19 points, ICT head, 0.71/0.69/0.74× the rigid MakeHuman head's 3D error at 0/45/90°
+    against 0.76/0.74/0.75× for the MRBF alone (``benchmarks/RESULTS_fidelity.md``). Its
+    cost, measured: on drawings made of the fitted head's own morph targets (in-model for
+    the RBF, ``tests/test_pipeline.py``'s, MakeHuman head, about 40 points) the prior's modes
+    cannot follow the morphs and the front view's 3D error rises from 0.69 to 1.12 mm (pose
+    within 0.15°; at 35° yaw 1.2° off against 0.5°); pass ``identity=None`` for the paper's
+    rigid registration and RBF alone.
     """
-    if identity is DEFAULT or identity is None:
+    if identity is DEFAULT:
+        return _default_identity(head)
+    if identity is None:
         return None
     if not isinstance(identity, IdentitySettings):
         raise KabukiInputError(

@@ -123,17 +123,18 @@ def _add_fit_options(p: argparse.ArgumentParser, head: str | None = None) -> Non
     g.add_argument(
         "--prior",
         action=argparse.BooleanOptionalAction,
-        default=False,
-        help="fit the head's identity prior with the pose before the RBF (default: off)",
+        default=True,
+        help="fit the head's identity prior with the pose before the RBF (default: on; "
+        "--no-prior: the registration and RBF alone)",
     )
     g.add_argument(
         "--landmark-std",
         type=float,
         default=None,
         metavar="METRES",
-        help="with --prior: the spread between the drawing's and the head's landmark "
-        "definitions, a floor under the chosen point noise (default 0; 0.0042 is the two "
-        "heads' measured disagreement)",
+        help="the prior's spread between the drawing's and the head's landmark "
+        "definitions, a floor under the chosen point noise (default 0.0042, the two heads' "
+        "measured disagreement; 0: the points' noise alone)",
     )
     g.add_argument(
         "--texture-size",
@@ -340,13 +341,15 @@ def _fit_kwargs(args: argparse.Namespace) -> dict:
     identity = None
     if args.landmark_std is not None:
         if not args.prior:
-            raise KabukiInputError("--landmark-std is only used with --prior")
+            raise KabukiInputError("--landmark-std is the prior's: it cannot go with --no-prior")
         if not (math.isfinite(args.landmark_std) and args.landmark_std >= 0):
             raise KabukiInputError(
                 f"--landmark-std should be a finite number ≥ 0 (metres), got {args.landmark_std}"
             )
-    if args.prior:
-        identity = IdentitySettings(landmark_std=args.landmark_std or 0.0)
+    if args.prior and args.landmark_std is None:
+        identity = IdentitySettings()
+    elif args.prior:
+        identity = IdentitySettings(landmark_std=args.landmark_std)
     return dict(
         registration=registration,
         deformation=deformation,

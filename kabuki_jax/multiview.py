@@ -258,9 +258,9 @@ def fit_views(
         that view's registration). Points are matched across views by name (their head vertex).
     head, registration, deformation, texture : as for :func:`~kabuki_jax.fit_drawing`.
     identity : :class:`~kabuki_jax.shape.IdentitySettings` of the joint pose-and-identity
-        fit, or ``None`` / the default: no prior, the joint solve refines the poses only and
-        the generic head's shape goes to the RBF (off by default as for ``fit_drawing``; the
-        measurements are in ``benchmarks/RESULTS_fidelity.md``).
+        fit (default ``IdentitySettings()``, as for ``fit_drawing``), or ``None``: no prior,
+        the joint solve refines the poses only and the generic head's shape goes to the RBF
+        (the measurements are in ``benchmarks/RESULTS_fidelity.md``).
     stereo : :class:`~kabuki_jax.shape.StereoSettings` of the targets (default
         ``StereoSettings()``; the noise is the joint fit's).
     kumadori : optionally a :class:`~kabuki_jax.KumadoriInput`: the make-up painted over the

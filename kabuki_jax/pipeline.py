@@ -560,8 +560,9 @@ def fit_drawing(
     identity : :class:`~kabuki_jax.shape.IdentitySettings` of the identity prior fitted
         with the pose after the rigid registration (issue 9 §1; the points' outline, if any,
         is matched to the head's occluding contour); the RBF then takes the residual to
-        exactness as before. ``None`` or the default: no prior (see
-        :func:`kabuki_jax.batch.resolve_identity` for why it is off by default).
+        exactness as before. The default: ``IdentitySettings()`` (for a head without an
+        identity basis, none); ``None``: no prior, the paper's registration and RBF alone
+        (see :func:`kabuki_jax.batch.resolve_identity` for the measurements).
     kumadori : a make-up image with its points, mapped onto the face part and composited.
     progress : called with a short message as each stage starts.
     throw : raise :class:`FitError` when the fit fails (a pose facing away, a solve that did

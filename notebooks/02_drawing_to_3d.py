@@ -154,7 +154,8 @@ save(fig, "demo_input")
 #
 # One call runs the whole system. The registration uses a Huber loss: the drawn face is not the
 # generic head, and its most individual features (here a wide mouth, a long nose) would
-# otherwise tilt the pose.
+# otherwise tilt the pose. `identity=None` runs the paper's pipeline alone; by default the
+# identity prior runs between registration and deformation (section "Beyond the paper").
 
 # %%
 t0 = time.perf_counter()
@@ -163,6 +164,7 @@ fit = kabuki_jax.fit_drawing(
     drawing.points,
     texture=kabuki_jax.TextureSettings(size=TEXTURE_SIZE),
     head=MAKEHUMAN,
+    identity=None,
 )
 print(
     f"fit in {time.perf_counter() - t0:.1f} s; stages:",
@@ -200,6 +202,7 @@ single = kabuki_jax.fit_drawing(
     deformation=kabuki_jax.DeformationSettings(max_levels=1),
     texture=None,
     head=MAKEHUMAN,
+    identity=None,
 )
 single_errors = np.array([single.point_errors_px()[n] for n in single.names])
 
@@ -297,17 +300,15 @@ errors_3d = {"rigid head": error_3d_mm(HEAD.vertices), "front, MRBF": error_3d_m
 #
 # Pose and identity coefficients of the head's statistical model (the ICT Face Model's modes,
 # carried onto this head) fitted together by MAP least squares, the point noise chosen by the
-# evidence; the multilevel RBF then takes the residual to exactness as before
-# (`identity=kabuki_jax.IdentitySettings()`).
+# evidence and floored by the landmark-definition spread (`landmark_std`, 4.2 mm); the
+# multilevel RBF then takes the residual to exactness as before. This is the pipeline's default
+# (`identity=kabuki_jax.IdentitySettings()`). This actor is made of the head's own shape
+# targets, which the RBF alone recovers almost exactly, so here the prior's modes (from other
+# faces' scans) can only cost a little; on faces that are no morph of the head (held-out scans,
+# `benchmarks/RESULTS_fidelity.md`) it is what brings the 3D error down.
 
 # %%
-prior = kabuki_jax.fit_drawing(
-    drawing.image,
-    drawing.points,
-    texture=None,
-    identity=kabuki_jax.IdentitySettings(),
-    head=MAKEHUMAN,
-)
+prior = kabuki_jax.fit_drawing(drawing.image, drawing.points, texture=None, head=MAKEHUMAN)
 errors_3d["front, prior + MRBF"] = error_3d_mm(prior.vertices)
 key("prior_max_point_error_px", max(prior.point_errors_px().values()))
 key("prior_point_noise_px", float(prior.identity.noise_px))
@@ -321,13 +322,16 @@ key("prior_point_noise_px", float(prior.identity.noise_px))
 
 # %%
 three_q = demo.draw_kabuki("three_quarter", size=(360, 480))
-flat = kabuki_jax.fit_drawing(three_q.image, three_q.points, texture=None, head=MAKEHUMAN)
+flat = kabuki_jax.fit_drawing(
+    three_q.image, three_q.points, texture=None, head=MAKEHUMAN, identity=None
+)
 stereo = kabuki_jax.fit_drawing(
     three_q.image,
     three_q.points,
     texture=None,
     deformation=kabuki_jax.DeformationSettings(stereo=True),
     head=MAKEHUMAN,
+    identity=None,
 )
 errors_3d["three-quarter, constant depth"] = error_3d_mm(flat.vertices)
 errors_3d["three-quarter, stereo"] = error_3d_mm(stereo.vertices)
@@ -341,17 +345,21 @@ key("stereo_max_point_error_px", max(stereo.point_errors_px().values()))
 # triangulated (the two views' normal equations summed, then a bundle adjustment), one
 # multilevel RBF through the 3D targets, and one texture blended from both drawings by view
 # angle. (On the command line: `kabuki-jax fit front.png --points front.json --view
-# profile.png profile.json --out OUT`.)
+# profile.png profile.json --out OUT`.) Here without the prior (`identity=None`), against the
+# single views without it, so that the comparison is of the views alone.
 
 # %%
 side = demo.draw_kabuki("profile", size=(360, 480))
-side_fit = kabuki_jax.fit_drawing(side.image, side.points, texture=None, head=MAKEHUMAN)
+side_fit = kabuki_jax.fit_drawing(
+    side.image, side.points, texture=None, head=MAKEHUMAN, identity=None
+)
 t0 = time.perf_counter()
 both = kabuki_jax.fit_views(
     [drawing.image, side.image],
     [drawing.points, side.points],
     texture=kabuki_jax.TextureSettings(size=TEXTURE_SIZE),
     head=MAKEHUMAN,
+    identity=None,
 )
 print(f"two views fitted in {time.perf_counter() - t0:.1f} s")
 for i, v in enumerate(both.views):

@@ -48,8 +48,11 @@ N = int(os.environ.get("KABUKI_BATCH_N", "240"))
 CHUNK = 48
 # The faces are the MakeHuman head morphed by its shape targets, and their extra points are
 # its vertices, so they are fitted with that head (`head=`, whichever head is the package's
-# default).
+# default), and by the paper's registration and RBF alone (`identity=None`): the RBF
+# recovers the head's own morphs almost exactly, where the default identity prior, made for
+# faces that are no morph of the head, would only blur them (`kj.fit_drawings`' default).
 head = kj.load_head("makehuman")
+PAPER = dict(texture=None, chunk=CHUNK, head=head, identity=None)
 
 # %% [markdown]
 # ## The collection
@@ -70,10 +73,10 @@ print(f"points per drawing: {n_points.min()}–{n_points.max()} (median {np.medi
 # %%
 points = [d.points for d in collection]
 t0 = time.perf_counter()
-kj.fit_drawings(None, points[:CHUNK], texture=None, chunk=CHUNK, head=head)
+kj.fit_drawings(None, points[:CHUNK], **PAPER)
 print(f"first chunk (with compilation): {time.perf_counter() - t0:.1f} s")
 t0 = time.perf_counter()
-items = kj.fit_drawings(None, points, texture=None, chunk=CHUNK, head=head)
+items = kj.fit_drawings(None, points, **PAPER)
 elapsed = time.perf_counter() - t0
 print(f"throughput_drawings_per_s = {N / elapsed:.1f}")
 statuses = {s: sum(it.status == s for it in items) for s in {it.status for it in items}}

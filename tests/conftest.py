@@ -178,3 +178,17 @@ def makehuman_default():
     with pytest.MonkeyPatch.context() as patch:
         patch.setattr(model, "DEFAULT_HEAD", "makehuman")
         yield
+
+
+@pytest.fixture(scope="module")
+def paper_pipeline():
+    """No identity prior by default (the paper's registration and RBF alone, as
+    ``identity=None``) for the tests of one module whose ground truth is made of the fitted
+    head's own morph targets: the RBF alone recovers those almost exactly, and the prior's
+    modes, which cannot follow them, would blur what the module measures (measured in
+    :func:`kabuki_jax.batch.resolve_identity`). The prior's own tests pass it explicitly."""
+    import kabuki_jax.batch as batch
+
+    with pytest.MonkeyPatch.context() as patch:
+        patch.setattr(batch, "_default_identity", lambda head: None)
+        yield

@@ -26,8 +26,9 @@ from kabuki_jax.cli import main
 from kabuki_jax.face import load_head
 from kabuki_jax.io import KabukiInputError, write_image
 
-# The ground truth here is made of MakeHuman morph targets (conftest.makehuman_default).
-pytestmark = pytest.mark.usefixtures("makehuman_default")
+# The ground truth here is made of MakeHuman morph targets (conftest.makehuman_default,
+# conftest.paper_pipeline).
+pytestmark = pytest.mark.usefixtures("makehuman_default", "paper_pipeline")
 
 pygltflib = pytest.importorskip("pygltflib")
 

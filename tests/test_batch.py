@@ -23,8 +23,9 @@ from kabuki_jax.face import load_head
 from kabuki_jax.io import FeaturePoints
 from kabuki_jax.render import camera_from_pose, visible_vertices
 
-# The ground truth here is made of MakeHuman morph targets (conftest.makehuman_default).
-pytestmark = pytest.mark.usefixtures("makehuman_default")
+# The ground truth here is made of MakeHuman morph targets (conftest.makehuman_default,
+# conftest.paper_pipeline).
+pytestmark = pytest.mark.usefixtures("makehuman_default", "paper_pipeline")
 
 SIZE = (600, 800)
 BLANK = np.full((SIZE[1], SIZE[0], 3), 255, np.uint8)
@@ -214,7 +215,8 @@ SHARDED = textwrap.dedent(
 
     kj.batch._geometry_chunk = spy
     head = kj.load_head("makehuman")  # the collection's faces are made of its shape targets
-    items = kj.fit_drawings(None, pts, head=head, texture=None, chunk=4)
+    # identity=None: this process has no conftest, so the module's paper_pipeline is spelt out
+    items = kj.fit_drawings(None, pts, head=head, texture=None, chunk=4, identity=None)
     print(json.dumps({
         "status": [it.status for it in items],
         "errors": [np.asarray(it.fit.registration.errors).tolist() for it in items],

@@ -30,6 +30,7 @@ from kabuki_jax.cli import MAX_TEXTURE_SIZE, main
 from kabuki_jax.demo import draw_kabuki
 from kabuki_jax.export import OUTPUT_FILES
 from kabuki_jax.io import KabukiInputError, write_image, write_points
+from kabuki_jax.shape import LANDMARK_STD
 
 SCRIPT = Path(sys.executable).with_name("kabuki-jax")
 PROGRESS_LINE = re.compile(r"^\[\s*\d+\.\ds\] \S")
@@ -273,8 +274,8 @@ ERROR_CASES = {
     ),
     "kernel": (lambda i: i.fit("--kernel", "sinc"), r"unknown --kernel 'sinc'.*gaussian"),
     "landmark-std-without-prior": (
-        lambda i: i.fit("--landmark-std", "0.004"),
-        r"--landmark-std is only used with --prior",
+        lambda i: i.fit("--no-prior", "--landmark-std", "0.004"),
+        r"--landmark-std is the prior's: it cannot go with --no-prior",
     ),
     "landmark-std-negative": (
         lambda i: i.fit("--prior", "--landmark-std", "-1"),
@@ -577,8 +578,10 @@ def test_prior_flags_reach_the_identity_settings(tmp_path):
         argv = ["fit", "d.png", "--points", "p.json", "--out", str(tmp_path), *flags]
         return _fit_kwargs(build_parser().parse_args(argv))["identity"]
 
-    assert identity() is None
-    assert float(identity("--prior").landmark_std) == 0.0
+    assert identity("--no-prior") is None
+    assert float(identity().landmark_std) == pytest.approx(LANDMARK_STD)
+    assert float(identity("--prior").landmark_std) == pytest.approx(LANDMARK_STD)
+    assert float(identity("--landmark-std", "0").landmark_std) == 0.0
     assert float(identity("--prior", "--landmark-std", "0.0042").landmark_std) == pytest.approx(
         0.0042
     )

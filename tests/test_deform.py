@@ -16,8 +16,9 @@ from kabuki_jax.deform import (
 from kabuki_jax.face import IBUG68_TO_MPEG4, load_head
 from kabuki_jax.rbf import fit_multilevel
 
-# The ground truth here is made of MakeHuman morph targets (conftest.makehuman_default).
-pytestmark = pytest.mark.usefixtures("makehuman_default")
+# The ground truth here is made of MakeHuman morph targets (conftest.makehuman_default,
+# conftest.paper_pipeline).
+pytestmark = pytest.mark.usefixtures("makehuman_default", "paper_pipeline")
 
 NAMES = ("2.1", "3.12", "3.7", "3.11", "3.8", "8.4", "8.3", "9.3", "4.1", "4.2", "10.9", "10.10")
 

@@ -389,7 +389,8 @@ def test_save_writes_what_fit_reads(client, session, scene):
     body["fix"] = {"yaw_deg": 10.0}
     r = post(client, "api/save", body)
     assert r.status_code == 200, r.text
-    assert r.json()["fit_args"] == ["--fix yaw_deg=10"]
+    # the page's prior is off (its default), which `fit` spells --no-prior
+    assert r.json()["fit_args"] == ["--fix yaw_deg=10", "--no-prior"]
     saved = read_points(session.points_path, image_size=SIZE)
     assert saved.view == "front"
     assert dict(zip(saved.names, saved.xy.tolist(), strict=True)) == body["points"]
@@ -401,7 +402,7 @@ def test_save_writes_the_outline_as_fit_reads_it(client, session, scene):
     outline = [[60.0, 200.5], [80.0, 330.0], [200.0, 420.0], [320.0, 330.25], [340.0, 200.0]]
     r = post(client, "api/save", payload(scene[1], outline=outline, prior=True))
     assert r.status_code == 200, r.text
-    assert r.json()["fit_args"] == ["--prior"]
+    assert r.json()["fit_args"] == []  # the prior on, as `fit` runs it by default
     on_disk = json.loads(session.points_path.read_text())
     assert on_disk["outline"] == outline  # in the order drawn
     np.testing.assert_array_equal(read_points(session.points_path).outline, outline)

@@ -21,8 +21,9 @@ from kabuki_jax.export import MIN_PREVIEW_SIZE, OUTPUT_FILES, PREVIEW_VIEWS, exp
 from kabuki_jax.io import OutputExistsError
 from kabuki_jax.pipeline import TextureSettings, fit_drawing
 
-# The demo drawing's truth is made of MakeHuman morph targets (conftest.makehuman_default).
-pytestmark = pytest.mark.usefixtures("makehuman_default")
+# The demo drawing's truth is made of MakeHuman morph targets (conftest.makehuman_default,
+# conftest.paper_pipeline).
+pytestmark = pytest.mark.usefixtures("makehuman_default", "paper_pipeline")
 
 # float32 round-off on coordinates of at most ~0.3 m, with margin.
 F32_ATOL = 1e-7

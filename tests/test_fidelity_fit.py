@@ -6,6 +6,8 @@ morphed by its own artist shape targets, while the prior's modes are the ICT ide
 carried onto that head. Drawings are projections with a known pose.
 """
 
+import dataclasses
+
 import numpy as np
 import pytest
 
@@ -74,12 +76,23 @@ def test_prior_runs_in_the_batch_and_points_stay_exact(head, fits):
     assert summary["deformation"]["stereo"] is None
 
 
-def test_prior_off_by_default_is_the_old_fit(head, truth, fits):
+def test_the_prior_is_the_default_and_none_is_the_paper_fit(head, truth, fits):
     points, (item, _) = fits
-    off = kj.fit_drawing(None, points, texture=None)
+    on = kj.fit_drawing(None, points, texture=None)
+    assert on.identity_settings == IdentitySettings() and on.identity is not None
+    # the same fit as the batch's explicit IdentitySettings() (float32, another chunk size)
+    np.testing.assert_allclose(on.vertices, item.fit.vertices, atol=1e-4)
+    off = kj.fit_drawing(None, points, texture=None, identity=None)
     assert off.identity is None and off.summary()["settings"]["identity"] is None
     assert max(off.point_errors_px().values()) < 1e-3
     assert np.abs(off.vertices - item.fit.vertices).max() > 1e-5
+    # a head without an identity basis fits without a prior by default (and refuses one)
+    bare = dataclasses.replace(head, identity=None)
+    plain = kj.fit_drawing(None, points, texture=None, head=bare)
+    assert plain.identity is None
+    np.testing.assert_allclose(plain.vertices, off.vertices, atol=1e-6)
+    with pytest.raises(KabukiInputError, match="no identity basis"):
+        kj.fit_drawing(None, points, texture=None, head=bare, identity=IdentitySettings())
 
 
 def test_identity_settings_are_checked(head, fits):
@@ -157,10 +170,14 @@ def test_cli_flags_choose_the_head_and_the_prior():
     from kabuki_jax.cli import _fit_kwargs, build_parser
 
     base = ["fit", "d.png", "--points", "p.json", "--out", "o"]
-    on = _fit_kwargs(build_parser().parse_args([*base, "--prior", "--head", "ict"]))
+    on = _fit_kwargs(build_parser().parse_args([*base, "--head", "ict"]))
     assert on["identity"] == IdentitySettings() and on["head"].name == "ict"
-    off = _fit_kwargs(build_parser().parse_args(base))
+    assert _fit_kwargs(build_parser().parse_args([*base, "--prior"]))["identity"] == on["identity"]
+    off = _fit_kwargs(build_parser().parse_args([*base, "--no-prior"]))
     assert off["identity"] is None and off["head"].name == "makehuman"
-    assert _fit_kwargs(build_parser().parse_args([*base, "--no-prior"]))["identity"] is None
+    spread = _fit_kwargs(build_parser().parse_args([*base, "--landmark-std", "0"]))
+    assert spread["identity"] == IdentitySettings(landmark_std=0.0)
+    with pytest.raises(KabukiInputError, match="cannot go with --no-prior"):
+        _fit_kwargs(build_parser().parse_args([*base, "--no-prior", "--landmark-std", "0.001"]))
     with pytest.raises(SystemExit):
         build_parser().parse_args([*base, "--head", "bust"])

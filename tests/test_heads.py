@@ -14,7 +14,7 @@ from kabuki_jax.face import (
     IdentityBasis,
     load_head,
 )
-from kabuki_jax.shape import IBUG68_MIRROR, IBUG68_OUTLINE, IBUG68_PLANE
+from kabuki_jax.shape import IBUG68_MIRROR, IBUG68_OUTLINE, IBUG68_PLANE, LANDMARK_STD
 
 DATA = pathlib.Path(__file__).resolve().parent.parent / "kabuki_jax" / "face" / "data"
 
@@ -223,8 +223,9 @@ def test_ict_head_specifics():
 
 
 def test_the_heads_landmark_disagreement():
-    """IdentitySettings.landmark_std's documented value: the two heads' 19 crosswalk points
-    after a least-squares similarity (Umeyama) differ by 4.2 mm RMS per coordinate."""
+    """The default IdentitySettings.landmark_std (shape.LANDMARK_STD): the two heads' 19
+    crosswalk points after a least-squares similarity (Umeyama) differ by 4.2 mm RMS per
+    coordinate."""
     names = list(IBUG68_TO_MPEG4.values())
     mh, ict = load_head("makehuman"), load_head("ict")
     a = np.array([pos(mh, n) for n in names])
@@ -234,4 +235,4 @@ def test_the_heads_landmark_disagreement():
     d = np.diag([1.0, 1.0, np.sign(np.linalg.det(u @ vt))])
     k = np.trace(np.diag(s) @ d) / np.sum((a - ma) ** 2)
     moved = k * (a - ma) @ (u @ d @ vt).T + mb
-    assert np.sqrt(np.mean((moved - b) ** 2)) == pytest.approx(4.2e-3, abs=5e-5)
+    assert np.sqrt(np.mean((moved - b) ** 2)) == pytest.approx(LANDMARK_STD, abs=5e-5)

@@ -281,7 +281,9 @@ def test_each_views_outline_reaches_the_joint_identity(head, truth, views):
     pose = Pose.from_yaw_pitch_roll(-90.0, 4.0, 0.0, t=(300.0, 400.0), scale=2500.0)
     line = profile_outline(head, truth, pose)
     side = FeaturePoints(views[1].names, views[1].xy, view="right", outline=line)
-    prior = kj.shape.IdentitySettings(num_modes=10)
+    # The points are the head's own vertices: no landmark-definition spread (with the
+    # default 4.2 mm the floored noise weighs the outline less: 0.83× here, not < 0.8×).
+    prior = kj.shape.IdentitySettings(num_modes=10, landmark_std=0.0)
     fit = kj.fit_views(None, [views[0], side], identity=prior, texture=None)
     assert fit.ok
     errs = np.asarray(fit.shape.outline_errors_px)
@@ -302,5 +304,5 @@ def test_each_views_outline_reaches_the_joint_identity(head, truth, views):
 
     assert across(fit) < 0.8 * across(points_only)
     # Without the prior the outline is ignored, as for one drawing.
-    plain_fit = kj.fit_views(None, [views[0], side], texture=None)
+    plain_fit = kj.fit_views(None, [views[0], side], texture=None, identity=None)
     assert plain_fit.shape.outline_index.shape == (2, 0)

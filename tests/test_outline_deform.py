@@ -13,8 +13,9 @@ from kabuki_jax.face import IBUG68_TO_MPEG4, load_head
 from kabuki_jax.io import FeaturePoints
 from kabuki_jax.shape import contour_vertices, match_outline, outline_constraints, shape_head
 
-# The ground truth here is made of MakeHuman morph targets (conftest.makehuman_default).
-pytestmark = pytest.mark.usefixtures("makehuman_default")
+# The ground truth here is made of MakeHuman morph targets (conftest.makehuman_default,
+# conftest.paper_pipeline).
+pytestmark = pytest.mark.usefixtures("makehuman_default", "paper_pipeline")
 
 NAMES = tuple(IBUG68_TO_MPEG4.values())
 

@@ -14,8 +14,9 @@ from kabuki_jax.face import load_head
 from kabuki_jax.io import ExtraPoint, FeaturePoints, KabukiInputError
 from kabuki_jax.render import camera_from_pose
 
-# The ground truth here is made of MakeHuman morph targets (conftest.makehuman_default).
-pytestmark = pytest.mark.usefixtures("makehuman_default")
+# The ground truth here is made of MakeHuman morph targets (conftest.makehuman_default,
+# conftest.paper_pipeline).
+pytestmark = pytest.mark.usefixtures("makehuman_default", "paper_pipeline")
 
 SHAPE = {
     "nose-scale-horiz-incr": 1.0,

@@ -88,6 +88,11 @@ def test_evidence_finds_the_noise():
 # ------------------------------------------------------------------------ identity fit
 
 
+# The synthetic faces below are drawn from the fitted head's own model, with its own landmark
+# definitions: no landmark-definition spread (IdentitySettings' landmark_std is for drawings).
+IN_MODEL = IdentitySettings(landmark_std=0.0)
+
+
 @pytest.fixture(scope="module")
 def ict_problem(ict):
     """An ICT identity (modes 0–19) seen at 30° yaw through its 51 inner iBUG points."""
@@ -105,7 +110,7 @@ def ict_problem(ict):
 def test_fit_identity_recovers_shape_and_pose(ict, ict_problem):
     sh, X, idx, y, _, start = ict_problem
     mask = jnp.ones(len(idx), bool)
-    fit = fit_identity(sh, idx, y, mask, start)
+    fit = fit_identity(sh, idx, y, mask, start, IN_MODEL)
     assert fit.result == optx.RESULTS.successful
     face = ict.regions["face_part"]
     before = aligned_error(sh.vertices[face], X[face])
@@ -178,7 +183,7 @@ def test_landmark_std_floors_the_chosen_noise(ict_problem):
     larger noise means a stronger prior, so the identity moves less."""
     sh, _, idx, y, _, start = ict_problem
     mask = jnp.ones(len(idx), bool)
-    free = fit_identity(sh, idx, y, mask, start)
+    free = fit_identity(sh, idx, y, mask, start, IN_MODEL)
     floored = fit_identity(sh, idx, y, mask, start, IdentitySettings(landmark_std=2e-3))
     assert float(free.noise_px) < 1.0  # the clicks' 0.5 px, below the floor
     assert float(floored.noise_px) == pytest.approx(2e-3 * float(floored.pose.scale), rel=1e-6)

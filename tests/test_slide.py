@@ -13,7 +13,7 @@ from kabuki_jax.deform import constraint_count
 from kabuki_jax.io import FeaturePoints
 from kabuki_jax.shape import SLIDING_POINTS, slide_points, slide_table
 
-pytestmark = pytest.mark.usefixtures("makehuman_default")
+pytestmark = pytest.mark.usefixtures("makehuman_default", "paper_pipeline")
 
 # The drawing's points besides the hairline: eyes, brows, nose, mouth, chin, ears.
 FACE = (

@@ -11,8 +11,8 @@ side strip of the face fitted to it.
 The pose, the registration error and the per-point errors are printed for every fit.
 
 Run by hand: ``python tools/render_sharaku.py [--preview-size 512] [--texture-size 1024]
-[--skip-demo] [--prior] [--out DIR]`` (``--prior``: fit with the identity prior; ``--out``:
-default docs/).
+[--skip-demo] [--no-prior] [--out DIR]`` (the pipeline's defaults, the identity prior
+included; ``--no-prior``: the registration and RBF alone; ``--out``: default docs/).
 """
 
 from __future__ import annotations
@@ -121,19 +121,24 @@ def main() -> None:
     ap.add_argument("--preview-size", type=int, default=512)
     ap.add_argument("--texture-size", type=int, default=1024)
     ap.add_argument("--skip-demo", action="store_true", help="only the Sharaku figures")
-    ap.add_argument("--prior", action="store_true", help="fit with the identity prior")
+    ap.add_argument(
+        "--prior",
+        action=argparse.BooleanOptionalAction,
+        default=True,
+        help="the identity prior (default: on, as fit_drawing)",
+    )
     ap.add_argument("--out", type=pathlib.Path, default=DOCS, help="where the PNGs go")
     args = ap.parse_args()
     out = args.out
     out.mkdir(parents=True, exist_ok=True)
-    identity = kabuki_jax.IdentitySettings() if args.prior else None
+    identity = {} if args.prior else {"identity": None}
 
     if PRINT.exists():
         fit = kabuki_jax.fit_drawing(
             read_image(PRINT),
             read_points(POINTS),
             texture=kabuki_jax.TextureSettings(size=args.texture_size),
-            identity=identity,
+            **identity,
         )
         report("sharaku", fit)
         for view in ("front", "three_quarter", "side"):
@@ -149,7 +154,7 @@ def main() -> None:
             d.points,
             head=kabuki_jax.load_head("makehuman"),  # as the demo: its actor's head
             texture=kabuki_jax.TextureSettings(size=args.texture_size),
-            identity=identity,
+            **identity,
         )
         true = np.asarray(d.pose.yaw_pitch_roll_deg())
         print(f"demo {view}: true yaw {true[0]:.1f}°, pitch {true[1]:.1f}°, roll {true[2]:.1f}°")

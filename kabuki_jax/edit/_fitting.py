@@ -12,19 +12,18 @@ import numpy as np
 
 from ..face import FaceModel
 from ..io import FeaturePoints
-from ..pipeline import FaceFit, KumadoriInput, TextureSettings, fit_drawing
+from ..pipeline import DEFAULT, FaceFit, KumadoriInput, TextureSettings, fit_drawing
 from ..register import FIXABLE_PARAMETERS, RegistrationSettings
 
 __all__ = ["FIXABLE_PARAMETERS", "fit_full", "fit_live"]
 
 
 def _identity(prior: bool):
-    """The identity prior as ``kabuki-jax fit --prior`` sets it (``None``: off)."""
-    if not prior:
-        return None
-    from ..shape import IdentitySettings
-
-    return IdentitySettings()
+    """The identity prior as ``kabuki-jax fit`` sets it by default (on for a head with an
+    identity basis), or ``None``: off. The page starts with it off (``edit --prior``: on):
+    a live refit per drag with it recompiles whenever the drawn outline changes its bucket
+    (``benchmarks/RESULTS_edit.md``: p90 6 s against 130 ms)."""
+    return DEFAULT if prior else None
 
 
 def fit_live(

@@ -534,7 +534,7 @@ class EditSession:
             "saved": str(self.points_path),
             "n_points": len(points.names) + len(points.extra),
             "fit_args": [f"--fix {k}={v:.6g}" for k, v in fix.items()]
-            + (["--prior"] if prior else []),
+            + ([] if prior else ["--no-prior"]),  # `fit` fits the prior by default
         }
 
     def export(self, payload: Any) -> dict[str, Any]:

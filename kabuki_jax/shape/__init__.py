@@ -13,6 +13,7 @@ view, the points triangulated: :func:`fit_views_shape`, §5). Pure JAX functions
 from ._head import ShapeHead as ShapeHead
 from ._head import shape_head as shape_head
 from ._head import vertex_normals as vertex_normals
+from ._identity import LANDMARK_STD as LANDMARK_STD
 from ._identity import IdentityFit as IdentityFit
 from ._identity import IdentitySettings as IdentitySettings
 from ._identity import choose_noise as choose_noise

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import weakref
+
 import equinox as eqx
 import jax
 import jax.numpy as jnp
@@ -71,6 +73,20 @@ def shape_head(
     if not isinstance(head, FaceModel):
         raise ValueError(f"`head` should be a FaceModel, not {type(head).__name__}.")
     dtype = jnp.result_type(float) if dtype is None else dtype
+    # A FaceModel is frozen, so its arrays are built once per head and settings: every
+    # fit_drawing with the prior (the default) needs them, and building the ICT head's 100
+    # modes takes 40-140 ms, as long as the compiled fit itself.
+    key = (num_modes, jnp.dtype(dtype).name, bool(symmetric))
+    cached = _CACHE.setdefault(head, {}) if contour is None else {}
+    if key not in cached:
+        cached[key] = _build(head, num_modes, dtype, symmetric, contour)
+    return cached[key]
+
+
+_CACHE: weakref.WeakKeyDictionary[FaceModel, dict] = weakref.WeakKeyDictionary()
+
+
+def _build(head: FaceModel, num_modes, dtype, symmetric: bool, contour) -> ShapeHead:
     n = len(head.vertices)
     basis = head.identity
     k_all = 0 if basis is None else basis.num_modes

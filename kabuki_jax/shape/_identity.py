@@ -55,9 +55,15 @@ from ..camera import Pose, _project_rt, rotvec_to_matrix
 from ._head import ShapeHead
 from ._outline import line_projector, match_outline
 
-__all__ = ["IdentityFit", "IdentitySettings", "choose_noise", "fit_identity"]
+__all__ = ["LANDMARK_STD", "IdentityFit", "IdentitySettings", "choose_noise", "fit_identity"]
 
 _RULES = ("evidence", "gcv", "fixed")
+
+#: The default :attr:`IdentitySettings.landmark_std` (metres): the RMS disagreement per
+#: coordinate of the MakeHuman and ICT heads' 19 iBUG-crosswalk points after a similarity
+#: (``tests/test_heads.py`` measures it), i.e. how far two careful definitions of the same
+#: landmarks differ, which a drawing's clicks inherit.
+LANDMARK_STD = 4.2e-3
 
 
 class IdentitySettings(eqx.Module):
@@ -78,12 +84,14 @@ class IdentitySettings(eqx.Module):
     landmark_std : () the spread (model units: metres) between where a drawing puts a landmark
         and the head's definition of it, which no identity explains; the chosen noise is
         at least ``landmark_std × pose scale`` pixels (the evidence or GCV maximised over
-        ``s`` at or above it). Default 0: the noise is the data's alone. Our two heads' 19
-        iBUG-crosswalk points disagree by 4.2e-3 m RMS per coordinate after a similarity
-        (10–13 mm at the brows); with ``landmark_std=4.2e-3`` the ICT prior's 3D error on 20
-        cross-model (Surrey) faces went 0.76/0.76/0.77× → 0.71/0.69/0.74× the rigid MakeHuman
-        head at 0/45/90° (``benchmarks/RESULTS_fidelity.md``); for points known to follow the
-        head's own definitions (synthetic faces of its model) leave it at 0.
+        ``s`` at or above it). Default :data:`LANDMARK_STD` = 4.2e-3 m: our two heads' 19
+        iBUG-crosswalk points disagree by that much RMS per coordinate after a similarity
+        (10–13 mm at the brows), and a drawing follows neither head's definitions. With it
+        the ICT prior's 3D error on 20 cross-model (Surrey) faces is 0.71/0.69/0.74× the rigid
+        MakeHuman head at 0/45/90° against 0.76/0.76/0.77× with 0 (the data's noise alone),
+        and the joint pose fit tilts a MakeHuman-shaped front view by 0.15° against 3.1°
+        (``benchmarks/RESULTS_fidelity.md``). For points known to follow the head's own
+        definitions (synthetic faces of its own model) set 0.
     rounds : outer rounds (outline re-matching and noise re-estimation).
     solver : the least-squares solver of each round.
     max_steps : its step limit.
@@ -96,7 +104,7 @@ class IdentitySettings(eqx.Module):
     fit_pose: Bool[Array, ""] = eqx.field(default=True, converter=jnp.asarray)
     outline_weight: Float[Array, ""] = eqx.field(default=1.0, converter=jnp.asarray)
     robust_dof: Float[Array, ""] = eqx.field(default=math.inf, converter=jnp.asarray)
-    landmark_std: Float[Array, ""] = eqx.field(default=0.0, converter=jnp.asarray)
+    landmark_std: Float[Array, ""] = eqx.field(default=LANDMARK_STD, converter=jnp.asarray)
     rounds: int = eqx.field(static=True, default=4)
     # The damped steps solve the normal equations by Cholesky: the prior rows make them
     # positive definite, and on CPU they are 50–80× faster than lineax's default QR at
