@@ -513,7 +513,7 @@ def render(table, sets, worst_px, noises, times, sh_rows, n_faces):
                     e = np.mean(table[(set_name, label, method, y)])
                     cells.append(f"{e:.2f} mm ({e / base[y]:.2f}×)")
                 route = "(b)" if label == "makehuman" else "(a)"
-                route = route if "prior" in method else ""
+                route = route if "prior" in method.replace("no prior", "") else ""
                 lines.append(f"| {label} | {method} {route} | " + " | ".join(cells) + " |")
         if set_name == "surrey":
             cells = []

@@ -441,6 +441,7 @@ def _stack_outlines(items: Sequence[_Prepared], rows: int, dtype) -> tuple[np.nd
 
 
 def _default_identity(head: FaceModel) -> IdentitySettings | None:
+    """What ``identity=DEFAULT`` means for ``head`` (see :func:`resolve_identity`)."""
     return IdentitySettings() if head.identity is not None else None
 
 

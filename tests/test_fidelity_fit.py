@@ -73,6 +73,7 @@ def test_prior_runs_in_the_batch_and_points_stay_exact(head, fits):
     np.testing.assert_allclose(np.asarray(fit.registration.errors), err, atol=1e-2)
     summary = fit.summary()["settings"]
     assert summary["identity"]["modes"] == k and summary["identity"]["rule"] == "evidence"
+    assert summary["identity"]["landmark_std_m"] == pytest.approx(4.2e-3)
     assert summary["deformation"]["stereo"] is None
 
 
