@@ -68,7 +68,9 @@ class _Progress:
             print(f"[{time.perf_counter() - self.t0:6.1f}s] {message}", file=sys.stderr, flush=True)
 
 
-def _add_fit_options(p: argparse.ArgumentParser, head: str | None = None) -> None:
+def _add_fit_options(
+    p: argparse.ArgumentParser, head: str | None = None, prior: bool = True
+) -> None:
     """The fitting options; ``head``: the default ``--head`` (``None``: ``DEFAULT_HEAD``)."""
     g = p.add_argument_group("fitting")
     g.add_argument("--camera", choices=("ortho", "perspective"), default="ortho")
@@ -123,9 +125,9 @@ def _add_fit_options(p: argparse.ArgumentParser, head: str | None = None) -> Non
     g.add_argument(
         "--prior",
         action=argparse.BooleanOptionalAction,
-        default=True,
-        help="fit the head's identity prior with the pose before the RBF (default: on; "
-        "--no-prior: the registration and RBF alone)",
+        default=prior,
+        help="fit the head's identity prior with the pose before the RBF (default: "
+        + ("on; --no-prior: the registration and RBF alone)" if prior else "off)"),
     )
     g.add_argument(
         "--landmark-std",
@@ -203,8 +205,11 @@ def build_parser() -> argparse.ArgumentParser:
     )
     demo.add_argument("--out", type=Path, required=True, help="output directory")
     # The demo's actor is made of the MakeHuman head's shape targets: fitted with that head,
-    # its errors are the method's, not the two heads' disagreement.
-    _add_fit_options(demo, head="makehuman")
+    # its errors are the method's, not the two heads' disagreement; and without the identity
+    # prior, whose modes (other faces' scans) cannot follow the head's own morphs, which the
+    # RBF alone meets (measured: front pose 0.0° against 0.9° of pitch with it, the two views
+    # as one head met to 2e-3 px against 6e-2 px). --prior shows it.
+    _add_fit_options(demo, head="makehuman", prior=False)
     from .animate import _cli as animate_cli
 
     animate_cli.add_parser(sub)
