@@ -11,8 +11,9 @@ side strip of the face fitted to it.
 The pose, the registration error and the per-point errors are printed for every fit.
 
 Run by hand: ``python tools/render_sharaku.py [--preview-size 512] [--texture-size 1024]
-[--skip-demo] [--no-prior] [--out DIR]`` (the pipeline's defaults, the identity prior
-included; ``--no-prior``: the registration and RBF alone; ``--out``: default docs/).
+[--skip-demo] [--no-prior] [--out DIR]`` (the print with the pipeline's defaults, the
+identity prior included, ``--no-prior``: the registration and RBF alone; the demo drawings as
+``kabuki-jax demo`` fits them, without the prior; ``--out``: default docs/).
 """
 
 from __future__ import annotations
@@ -125,7 +126,7 @@ def main() -> None:
         "--prior",
         action=argparse.BooleanOptionalAction,
         default=True,
-        help="the identity prior (default: on, as fit_drawing)",
+        help="the identity prior for the print (default: on, as fit_drawing)",
     )
     ap.add_argument("--out", type=pathlib.Path, default=DOCS, help="where the PNGs go")
     args = ap.parse_args()
@@ -152,9 +153,9 @@ def main() -> None:
         fit = kabuki_jax.fit_drawing(
             d.image,
             d.points,
-            head=kabuki_jax.load_head("makehuman"),  # as the demo: its actor's head
+            head=kabuki_jax.load_head("makehuman"),  # as the demo: its actor's head,
             texture=kabuki_jax.TextureSettings(size=args.texture_size),
-            **identity,
+            identity=None,  # and no prior (`kabuki-jax demo` fits without it)
         )
         true = np.asarray(d.pose.yaw_pitch_roll_deg())
         print(f"demo {view}: true yaw {true[0]:.1f}°, pitch {true[1]:.1f}°, roll {true[2]:.1f}°")
