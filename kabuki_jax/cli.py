@@ -206,9 +206,9 @@ def build_parser() -> argparse.ArgumentParser:
     demo.add_argument("--out", type=Path, required=True, help="output directory")
     # The demo's actor is made of the MakeHuman head's shape targets: fitted with that head,
     # its errors are the method's, not the two heads' disagreement; and without the identity
-    # prior, whose modes (other faces' scans) cannot follow the head's own morphs, which the
-    # RBF alone meets (measured: front pose 0.0° against 0.9° of pitch with it, the two views
-    # as one head met to 2e-3 px against 6e-2 px). --prior shows it.
+    # prior: the RBF alone meets the head's own morphs, and with the prior the 3D error is
+    # about the same while the front pose tilts 0.9° and the two views as one head are met
+    # to 6e-2 px, not 2e-3 px (measured; benchmarks/RESULTS_fidelity.md). --prior shows it.
     _add_fit_options(demo, head="makehuman", prior=False)
     from .animate import _cli as animate_cli
 
