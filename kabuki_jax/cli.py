@@ -351,10 +351,9 @@ def _fit_kwargs(args: argparse.Namespace) -> dict:
             raise KabukiInputError(
                 f"--landmark-std should be a finite number ≥ 0 (metres), got {args.landmark_std}"
             )
-    if args.prior and args.landmark_std is None:
-        identity = IdentitySettings()
-    elif args.prior:
-        identity = IdentitySettings(landmark_std=args.landmark_std)
+    if args.prior:
+        spread = {} if args.landmark_std is None else {"landmark_std": args.landmark_std}
+        identity = IdentitySettings(**spread)
     return dict(
         registration=registration,
         deformation=deformation,

@@ -29,6 +29,7 @@ from kabuki_jax import demo
 from kabuki_jax.camera import project
 from kabuki_jax.export import preview
 from kabuki_jax.io import read_image, read_points
+from kabuki_jax.pipeline import DEFAULT
 from kabuki_jax.render import camera_from_pose, rasterize, render, save_png
 
 ROOT = pathlib.Path(__file__).resolve().parent.parent
@@ -132,14 +133,14 @@ def main() -> None:
     args = ap.parse_args()
     out = args.out
     out.mkdir(parents=True, exist_ok=True)
-    identity = {} if args.prior else {"identity": None}
+    identity = DEFAULT if args.prior else None
 
     if PRINT.exists():
         fit = kabuki_jax.fit_drawing(
             read_image(PRINT),
             read_points(POINTS),
             texture=kabuki_jax.TextureSettings(size=args.texture_size),
-            **identity,
+            identity=identity,
         )
         report("sharaku", fit)
         for view in ("front", "three_quarter", "side"):
