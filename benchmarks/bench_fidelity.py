@@ -14,12 +14,12 @@ fitted with the other.
     (``ict-40``, route (a)): modes 40–99 of the truth lie outside the fitted ones, but modes
     0–39 are shared, so this row is partly in-model (an upper bound for route (a)).
 
-Each face is seen at yaw 0°, 45° and 90° through the 19 iBUG-crosswalk FDPs (points whose
-surface faces away from the camera are dropped), in a scaled orthographic camera at 2000 px/m
-(a face about 400 px tall) with 0.5 px clicking noise. Score: the mean distance from the
-ground-truth face (``face_part`` vertices) to the fitted surface after a similarity
-alignment on the 19 points' 3D positions (the issue's protocol), in mm; ratios are against the
-rigid generic (MakeHuman) head at the same yaw.
+Each face is seen at yaw 0°, 45° and 90° through the 19 iBUG-crosswalk FDPs (points that skin
+occludes, or whose surface faces away beyond a grazing angle, are dropped: ``observe``), in a
+scaled orthographic camera at 2000 px/m (a face about 400 px tall) with 0.5 px clicking noise.
+Score: the mean distance from the ground-truth face (``face_part`` vertices) to the fitted
+surface after a similarity alignment on the 19 points' 3D positions (the issue's protocol), in
+mm; ratios are against the rigid generic (MakeHuman) head at the same yaw.
 
 Methods: the rigid head; the MRBF alone (default and old default; ``identity=None``, the
 paper's pipeline); the identity prior (noise by the evidence, floored by the default
@@ -182,9 +182,7 @@ def score(fitted, head, gt, gt_head):
     src = fitted[[head.fdp[n] for n in NAMES19]]
     dst = gt[[gt_head.fdp[n] for n in NAMES19]]
     aligned = similarity(src, dst)(fitted)
-    parts = getattr(head, "parts", None)
-    skin_faces = head.faces if parts is None else head.faces[parts["skin"][head.faces].all(1)]
-    d, _ = surface_tree(aligned, skin_faces).query(gt[gt_head.regions["face_part"]])
+    d, _ = surface_tree(aligned, skin_faces(head)).query(gt[gt_head.regions["face_part"]])
     return 1e3 * float(d.mean())
 
 
@@ -192,14 +190,50 @@ def score(fitted, head, gt, gt_head):
 
 
 def observe(gt, gt_head, yaw, rng):
-    """Image points of the 19 FDPs at ``yaw`` and which of them face the camera."""
+    """Image points of the 19 FDPs at ``yaw`` and which of them the camera sees.
+
+    A point is seen when no skin lies between it and the camera (:func:`occluded`, an exact
+    ray test) and its surface does not face away by more than a grazing angle (``n·v >
+    -0.1``): the profile line's chin, nose and lip points are seen at 90°, as a profile
+    drawing shows them, and an eye corner behind the nose at 45° is not.
+    """
     pose = Pose.from_yaw_pitch_roll(yaw, 0.0, 0.0, t=(400.0, 400.0), scale=SCALE)
     idx = np.array([gt_head.fdp[n] for n in NAMES19])
     normals = np.asarray(vertex_normals(jnp.asarray(gt), jnp.asarray(gt_head.faces)))
     view = np.asarray(pose.matrix())[2]
-    mask = normals[idx] @ view > 0.05
+    mask = (normals[idx] @ view > -0.1) & ~occluded(gt, skin_faces(gt_head), gt[idx], view)
     y = np.asarray(project(pose, jnp.asarray(gt[idx]))) + NOISE * rng.standard_normal((19, 2))
     return y, mask
+
+
+def skin_faces(head):
+    """The head's skin triangles (all of them for a head without parts)."""
+    parts = getattr(head, "parts", None)
+    return head.faces if parts is None else head.faces[parts["skin"][head.faces].all(1)]
+
+
+def occluded(vertices, faces, points, toward, slack=5e-3):
+    """Whether a triangle lies more than ``slack`` (metres) in front of each point along the
+    unit direction ``toward`` the camera (Möller–Trumbore ray–triangle intersection).
+
+    The slack is a crease's depth: eye and lip corners sit in folds whose own walls are a few
+    millimetres in front of them but which a drawing shows (the nose in front of a far eye
+    corner, or the face in front of its far side, is centimetres away)."""
+    a, b, c = (vertices[faces[:, k]] for k in range(3))
+    e1, e2 = b - a, c - a
+    p = np.cross(toward, e2)
+    det = np.einsum("fd,fd->f", e1, p)
+    ok = np.abs(det) > 1e-18
+    inv = np.where(ok, 1.0 / np.where(ok, det, 1.0), 0.0)
+    hidden = np.zeros(len(points), bool)
+    for i, origin in enumerate(points):
+        s = origin - a
+        u = np.einsum("fd,fd->f", s, p) * inv
+        q = np.cross(s, e1)
+        v = (q @ toward) * inv
+        t = np.einsum("fd,fd->f", e2, q) * inv
+        hidden[i] = np.any(ok & (u >= 0) & (v >= 0) & (u + v <= 1) & (t > slack))
+    return hidden
 
 
 def drawn_outline(gt, gt_head, yaw, step=8.0):
@@ -472,6 +506,9 @@ def main(argv=None):
     old = args.out.read_text() if args.out.is_file() else ""
     notes = old[old.index(NOTES) :] if NOTES in old else ""
     args.out.write_text(report + ("\n" + notes if notes else ""))
+    # Every face's score, for ratios to more digits than the tables print.
+    raw = {" | ".join(f"{k}" for k in key): v for key, v in table.items()}
+    args.out.with_suffix(".json").write_text(json.dumps(raw, indent=0) + "\n")
 
 
 def _rigid_then_mrbf(f, v0, y, mask):

@@ -16,8 +16,9 @@ similarity alignment on the 19 points), on the MakeHuman head:
 Each single view is the ordinary fit (:func:`kabuki_jax.fit_drawing`); the views together are
 :func:`kabuki_jax.fit_views`. Without the identity prior, with it, and with it plus the
 profile's drawn outline (the true face's silhouette in the profile, from brow to chin: what a
-printmaker draws as the profile line; the prior fits an outline, issue 9 §3). Also the time of
-a two-view fit against two single fits (compiled, interleaved medians).
+printmaker draws as the profile line; the prior fits an outline, issue 9 §3). Also what the
+19 points could give at best (:func:`oracle`: the head fitted to their true 3D positions), and
+the time of a two-view fit against two single fits (compiled, interleaved medians).
 
 Run: ``python benchmarks/bench_multiview.py [--faces 4]``; the section
 ``## Several views of one face`` of ``benchmarks/RESULTS_fidelity.md`` is replaced (it is kept
@@ -44,13 +45,16 @@ from bench_fidelity import (
     mh_target_faces,
     observe,
     score,
+    similarity,
 )
+from scipy.interpolate import RBFInterpolator
 
 import kabuki_jax as kj
 from kabuki_jax import demo
 from kabuki_jax.camera import Pose, project
 from kabuki_jax.face import load_head
 from kabuki_jax.io import FeaturePoints
+from kabuki_jax.shape import LANDMARK_STD
 
 ROOT = pathlib.Path(__file__).resolve().parent.parent
 HEADER = "## Several views of one face (issue 9 §5)"
@@ -122,10 +126,17 @@ def main(argv=None):
     }
     table: dict[tuple[str, str, str], list[float]] = {}
     worst_px = []
+    shared = {}  # ground truth → how many points each face's two views both see
     t0 = time.perf_counter()
     for set_name, (gt_head, faces) in sets.items():
         for gt in faces:
             points = {v: points_at(gt, gt_head, yaw, rng) for v, yaw in VIEWS.items()}
+            shared.setdefault(set_name, []).append(seen_twice(points))
+            shown = set(points["front"].names) | set(points["profile"].names)
+            for method, verts in oracle(gt, gt_head, shown).items():
+                table.setdefault((set_name, "oracle", method), []).append(
+                    score(verts, HEAD, gt, gt_head)
+                )
             line = profile_line(gt, gt_head, observed_pose(VIEWS["profile"]))
             for prior in PRIORS:
                 if prior == PRIORS[2]:
@@ -140,6 +151,7 @@ def main(argv=None):
     truth = demo.demo_face().astype(np.float64)
     drawings = {v: demo.draw_kabuki(v) for v in VIEWS}
     demo_points = {v: d.points for v, d in drawings.items()}
+    shared["demo actor"] = [seen_twice(demo_points)]
     line = profile_line(truth, mh, drawings["profile"].pose)  # the drawing's own camera
     for prior in PRIORS:
         if prior == PRIORS[2]:
@@ -167,7 +179,7 @@ def main(argv=None):
             samples[label].append(time.perf_counter() - t)
     times = {k: float(np.median(v)) for k, v in samples.items()}
 
-    report = render(table, max(worst_px), times, args.faces)
+    report = render(table, max(worst_px), times, args.faces, shared)
     print(report)
     old = args.out.read_text() if args.out.is_file() else ""
     keep = old[: old.index(HEADER)].rstrip() if HEADER in old else old.rstrip()
@@ -176,7 +188,39 @@ def main(argv=None):
     args.out.write_text(keep + "\n\n" + report + ("\n" + notes if notes else ""))
 
 
-def render(table, worst_px, times, n_faces):
+ORACLES = ("RBF", "prior + RBF", "RBF, shown points", "prior + RBF, shown points")
+
+
+def oracle(gt, gt_head, shown):
+    """The MakeHuman head fitted to the 19 points' *true 3D positions* (after a similarity
+    into the head's frame), all of them or those either view shows: a thin-plate RBF of the
+    displacements, or first the identity modes by ridge at the default landmark spread. What
+    any fit of these points could reach at best with this head: ``{method: (V, 3)}``."""
+    v0 = HEAD.vertices.astype(np.float64)
+    idx = np.array([HEAD.fdp[n] for n in NAMES19])
+    true = gt[[gt_head.fdp[n] for n in NAMES19]]
+    target = similarity(true, v0[idx])(true)
+    basis = HEAD.identity
+    modes = basis.modes.astype(np.float64) * basis.std[:, None, None]
+    out = {}
+    for label, sel in (("", np.ones(19, bool)), (", shown points", np.isin(NAMES19, list(shown)))):
+        i, t = idx[sel], target[sel]
+        a = modes[:, i].reshape(len(basis.std), -1).T
+        z = np.linalg.solve(
+            a.T @ a + LANDMARK_STD**2 * np.eye(a.shape[1]), a.T @ (t - v0[i]).ravel()
+        )
+        for name, start in (("RBF", v0), ("prior + RBF", v0 + np.einsum("k,kvd->vd", z, modes))):
+            d = RBFInterpolator(start[i], t - start[i], kernel="thin_plate_spline")(start)
+            out[name + label] = start + d
+    return out
+
+
+def seen_twice(points):
+    """How many named points both views give."""
+    return len(set(points["front"].names) & set(points["profile"].names))
+
+
+def render(table, worst_px, times, n_faces, shared):
     when = dt.datetime.now(dt.UTC).strftime("%Y-%m-%d %H:%M UTC")
     lines = [
         HEADER,
@@ -203,13 +247,28 @@ def render(table, worst_px, times, n_faces):
                 f"| {set_name} | {prior} | {row['front']:.2f} mm | "
                 f"{row['profile']:.2f} mm | {row['both']:.2f} mm | {ratio:.2f}× |"
             )
+    lines += [
+        "",
+        "At best, with these points (`oracle`): the MakeHuman head fitted to the 19 points' "
+        "true 3D positions, or to those of the points either view shows.",
+        "",
+        "| ground truth | " + " | ".join(ORACLES) + " | 0.9 × the better view (with the prior) |",
+        "| --- | " + " | ".join("---" for _ in ORACLES) + " | --- |",
+    ]
+    for set_name in ("mh-targets", "ict-ids"):
+        best = min(np.mean(table[(set_name, "yes", m)]) for m in ("front", "profile"))
+        cells = [f"{np.mean(table[(set_name, 'oracle', m)]):.2f} mm" for m in ORACLES]
+        lines.append(f"| {set_name} | " + " | ".join(cells) + f" | {0.9 * best:.2f} mm |")
     rigid = table[("demo actor", "no", "rigid")][0]
+    counts = ", ".join(
+        f"{k} {min(v)}–{max(v)}" if min(v) < max(v) else f"{k} {v[0]}" for k, v in shared.items()
+    )
     t2, tv = times["two fit_drawing"], times["fit_views (2 views)"]
     lines += [
         "",
         f"Demo actor, rigid generic head: {rigid:.2f} mm. Worst reprojection error of a given "
-        f"point in any view after the multi-view fit: {worst_px:.2e} px. With fewer than 12 "
-        "points seen in both views (3 here) the bundle adjustment does not run, and a point "
+        f"point in any view after the multi-view fit: {worst_px:.2e} px. Points seen in both "
+        f"views: {counts}. With fewer than 12 the bundle adjustment does not run, and a point "
         "seen twice keeps the two registrations' disagreement; with enough of them "
         "noise-free views are met to 1e-9 px in float64 (`tests/test_multiview.py`).",
         "",
