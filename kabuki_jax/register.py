@@ -211,7 +211,10 @@ class RegistrationSettings(eqx.Module):
         ``"yaw_deg"``, ``"pitch_deg"``, ``"roll_deg"`` (degrees), ``"tx"``, ``"ty"`` (pixels:
         where the model origin lands) and ``"scale"`` (pixels per model unit).
     max_steps
-        Solver steps (default 256 for least squares, 2048 for a minimiser).
+        Solver steps (default 1024 for least squares, 2048 for a minimiser). With the robust
+        losses Levenberg–Marquardt converges only linearly when points sit near the loss's
+        bend: of 360 cross-model views of 60 Surrey faces the median solve took 37–39 steps and
+        the slowest 388 (float64), which the former default of 256 reported as a failure.
     ambiguity
         Candidate poses whose losses differ by less than this fraction are not told apart by
         the points; the most frontal of them is kept (issue: a symmetric face fitted at +31° or
@@ -364,7 +367,7 @@ def _solver_for(settings: RegistrationSettings, dtype) -> tuple[Solver, int]:
     if isinstance(getattr(solver, "search", None), optx.ClassicalTrustRegion):
         solver = eqx.tree_at(lambda s: s.search, solver, _SameDtypeTrustRegion(solver.search))
     least_squares = isinstance(solver, optx.AbstractLeastSquaresSolver)
-    max_steps = settings.max_steps or (256 if least_squares else 2048)
+    max_steps = settings.max_steps or (1024 if least_squares else 2048)
     return solver, max_steps
 
 

@@ -340,6 +340,65 @@ def test_real_head_fdps(problems):
         assert fit32.success and angle_error_deg(fit32.pose, R) < 0.2
 
 
+# A front view of a face made of MakeHuman shape targets, through the 13 crosswalk points it
+# shows (pixels, 0.5 px noise), fitted with the MakeHuman head's FDPs: its Huber solve
+# converges linearly (points sit near the loss's bend) and needs 364 steps.
+SLOW_NAMES = ("2.1", "4.6", "4.4", "4.2", "4.1", "4.3", "4.5", "9.3", "3.8", "3.11", "8.1", "8.2")
+SLOW_NAMES += ("2.3",)
+SLOW_VIEW = np.array(
+    [
+        (400.0504228208027, 624.3545934603743),
+        (294.28872816849963, 372.89387381191557),
+        (339.5487515060488, 370.70499170739606),
+        (355.5435113430018, 372.90385177297827),
+        (444.84842027371076, 371.9360293786948),
+        (461.85995786279864, 370.4896413348117),
+        (504.83770741435313, 372.73572766509545),
+        (400.77765902819766, 496.78279613032817),
+        (355.24668861526135, 403.6964977963887),
+        (444.55262893858395, 402.45665517736984),
+        (400.7228413688636, 520.4701542021925),
+        (399.8866205709241, 544.6744444947686),
+        (399.05660928920935, 535.8037436003763),
+    ]
+)
+
+
+def test_a_slowly_converging_huber_solve_succeeds_at_the_optimum():
+    """The default registration converges where 256 steps did not, at the optimum of an
+    independent NumPy implementation of the documented Huber cost minimised by scipy."""
+    from scipy.optimize import least_squares
+
+    from kabuki_jax.face import load_head
+    from kabuki_jax.register import _AUTO_LOSS_SCALE
+
+    p = load_head("makehuman").fdp_positions(SLOW_NAMES).astype(np.float64)
+    q = SLOW_VIEW
+    fit = register(p, q)
+    assert fit.success and fit.num_steps > 256
+    assert not register(p, q, RegistrationSettings(max_steps=256)).success
+
+    # ρ(e) = e² up to δ, 2δe − δ² beyond, per point; δ = 0.02 × the points' RMS radius.
+    delta = _AUTO_LOSS_SCALE * np.sqrt(np.mean(np.sum((q - q.mean(0)) ** 2, axis=1)))
+
+    def residual(x):
+        d = reference_ortho(reference_matrix(*x[:3]), x[3:5], x[5], p) - q
+        e = np.linalg.norm(d, axis=1)
+        w = np.where(e > delta, np.sqrt(2 * delta * np.maximum(e, delta) - delta**2), e)
+        return (d * (w / np.maximum(e, 1e-300))[:, None]).ravel()
+
+    # From a start 5° off: scipy stops (its xtol) in the flat valley's floor; ours is as low
+    # or lower, and the pose the same to the valley's flatness (1e-3°).
+    start = [5.0, 3.0, 0.0, *q.mean(0), 1.05 * float(fit.pose.scale)]
+    ref = least_squares(residual, start, method="lm", xtol=1e-15, ftol=1e-15, gtol=1e-15)
+    ours = np.concatenate([fit.pose.yaw_pitch_roll_deg(), fit.pose.t, fit.pose.scale[None]])
+    cost = lambda x: 0.5 * float(residual(x) @ residual(x))
+    assert cost(ours) <= cost(ref.x) * (1 + 1e-12)
+    np.testing.assert_allclose(ours[:3], ref.x[:3], atol=1e-3)
+    np.testing.assert_allclose(ours[3:5], ref.x[3:5], atol=1e-3)
+    np.testing.assert_allclose(ours[5], ref.x[5], rtol=1e-6)
+
+
 def test_minimum_points(problems):
     p, q = problems["points"], problems["clean"][1]
     mask = np.zeros(len(p), bool)
