@@ -452,12 +452,12 @@ def resolve_identity(identity, head: FaceModel) -> IdentitySettings | None:
     On by default (issue 9 §1) because on cross-model faces, the stand-in for real ones, the
     prior with its default ``landmark_std`` wins at every yaw: 20 held-out Surrey faces from
     19 points, ICT head, 0.71/0.69/0.70× the rigid MakeHuman head's 3D error at 0/45/90°
-    against 0.76/0.73/0.74× for the MRBF alone (``benchmarks/RESULTS_fidelity.md``). Its
-    cost, measured: on drawings made of the fitted head's own morph targets (in-model for
-    the RBF, ``tests/test_pipeline.py``'s, MakeHuman head, about 40 points) the prior's modes
-    cannot follow the morphs and the front view's 3D error rises from 0.69 to 1.12 mm (pose
-    within 0.15°; at 35° yaw 1.2° off against 0.5°); pass ``identity=None`` for the paper's
-    rigid registration and RBF alone.
+    (0.76/0.74/0.76× on 60 faces) against 0.76/0.73/0.74× for the MRBF alone
+    (``benchmarks/RESULTS_fidelity.md``). Its cost, measured: on drawings made of the fitted
+    head's own morph targets (in-model for the RBF, ``tests/test_pipeline.py``'s, MakeHuman
+    head, about 40 points) the prior's modes cannot follow the morphs and the front view's 3D
+    error rises from 0.69 to 1.12 mm (pose within 0.15°; at 35° yaw 1.2° off against 0.5°);
+    pass ``identity=None`` for the paper's rigid registration and RBF alone.
     """
     if identity is DEFAULT:
         return _default_identity(head)
