@@ -507,8 +507,8 @@ def main(argv=None):
     notes = old[old.index(NOTES) :] if NOTES in old else ""
     args.out.write_text(report + ("\n" + notes if notes else ""))
     # Every face's score, for ratios to more digits than the tables print.
-    raw = {" | ".join(f"{k}" for k in key): v for key, v in table.items()}
-    args.out.with_suffix(".json").write_text(json.dumps(raw, indent=0) + "\n")
+    rows = (f"{json.dumps(' | '.join(map(str, k)))}: {json.dumps(v)}" for k, v in table.items())
+    args.out.with_suffix(".json").write_text("{\n" + ",\n".join(rows) + "\n}\n")
 
 
 def _rigid_then_mrbf(f, v0, y, mask):
