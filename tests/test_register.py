@@ -343,8 +343,10 @@ def test_real_head_fdps(problems):
 # A front view of a face made of MakeHuman shape targets, through the 13 crosswalk points it
 # shows (pixels, 0.5 px noise), fitted with the MakeHuman head's FDPs: its Huber solve
 # converges linearly (points sit near the loss's bend) and needs 364 steps.
-SLOW_NAMES = ("2.1", "4.6", "4.4", "4.2", "4.1", "4.3", "4.5", "9.3", "3.8", "3.11", "8.1", "8.2")
-SLOW_NAMES += ("2.3",)
+SLOW_NAMES = (
+    *("2.1", "4.6", "4.4", "4.2", "4.1", "4.3", "4.5"),
+    *("9.3", "3.8", "3.11", "8.1", "8.2", "2.3"),
+)
 SLOW_VIEW = np.array(
     [
         (400.0504228208027, 624.3545934603743),

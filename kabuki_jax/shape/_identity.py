@@ -89,10 +89,9 @@ class IdentitySettings(eqx.Module):
         (10–13 mm at the brows), and a drawing follows neither head's definitions. With it
         the ICT prior's 3D error on 20 cross-model (Surrey) faces is 0.71/0.69/0.70× the rigid
         MakeHuman head at 0/45/90° (0.76/0.74/0.76× on 60) against 0.76/0.76/0.76× with 0
-        (the data's noise alone),
-        and the joint pose fit tilts a MakeHuman-shaped front view by 0.15° against 3.1°
-        (``benchmarks/RESULTS_fidelity.md``). For points known to follow the head's own
-        definitions (synthetic faces of its own model) set 0.
+        (the data's noise alone), and the joint pose fit tilts a MakeHuman-shaped front view
+        by 0.15° against 3.1° (``benchmarks/RESULTS_fidelity.md``). For points known to
+        follow the head's own definitions (synthetic faces of its own model) set 0.
     rounds : outer rounds (outline re-matching and noise re-estimation).
     solver : the least-squares solver of each round.
     max_steps : its step limit.
