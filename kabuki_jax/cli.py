@@ -136,7 +136,8 @@ def _add_fit_options(
         metavar="METRES",
         help="the prior's spread between the drawing's and the head's landmark "
         "definitions, a floor under the chosen point noise (default 0.0042, the two heads' "
-        "measured disagreement; 0: the points' noise alone)",
+        "measured RMS disagreement, scaled per landmark by their disagreement at each point; "
+        "0: the points' noise alone)",
     )
     g.add_argument(
         "--texture-size",

@@ -124,6 +124,7 @@ def _identity_json(fit: FaceFit) -> dict[str, Any] | None:
         "modes": int(np.asarray(idf.z).shape[0]),
         "point_noise_px": float(idf.noise_px),
         "landmark_std_m": float(s.landmark_std),
+        "per_landmark": bool(s.per_landmark),
         "outline_points": len(fit.points.outline),
         "solver_steps": int(idf.num_steps),
     }

@@ -74,6 +74,7 @@ def test_prior_runs_in_the_batch_and_points_stay_exact(head, fits):
     summary = fit.summary()["settings"]
     assert summary["identity"]["modes"] == k and summary["identity"]["rule"] == "evidence"
     assert summary["identity"]["landmark_std_m"] == pytest.approx(4.2e-3)
+    assert summary["identity"]["per_landmark"] is True
     assert summary["deformation"]["stereo"] is None
 
 

@@ -14,7 +14,13 @@ from kabuki_jax.face import (
     IdentityBasis,
     load_head,
 )
-from kabuki_jax.shape import IBUG68_MIRROR, IBUG68_OUTLINE, IBUG68_PLANE, LANDMARK_STD
+from kabuki_jax.shape import (
+    IBUG68_MIRROR,
+    IBUG68_OUTLINE,
+    IBUG68_PLANE,
+    LANDMARK_SPREAD,
+    LANDMARK_STD,
+)
 
 DATA = pathlib.Path(__file__).resolve().parent.parent / "kabuki_jax" / "face" / "data"
 
@@ -236,3 +242,12 @@ def test_the_heads_landmark_disagreement():
     k = np.trace(np.diag(s) @ d) / np.sum((a - ma) ** 2)
     moved = k * (a - ma) @ (u @ d @ vt).T + mb
     assert np.sqrt(np.mean((moved - b) ** 2)) == pytest.approx(LANDMARK_STD, abs=5e-5)
+    # Each point's own (shape.LANDMARK_SPREAD): its distance per coordinate, equal on both
+    # sides, 0.9 mm (inner lower lip) to 7.6 mm (inner brows).
+    own = np.linalg.norm(moved - b, axis=1) / np.sqrt(3)
+    assert sorted(LANDMARK_SPREAD) == sorted(names)
+    np.testing.assert_allclose([LANDMARK_SPREAD[n] for n in names], own, atol=1e-5)
+    table = np.array([LANDMARK_SPREAD[n] for n in names])
+    assert np.sqrt(np.mean(table**2)) == pytest.approx(LANDMARK_STD, abs=5e-5)
+    mirror = {n: IBUG68_TO_MPEG4[IBUG68_MIRROR[k]] for k, n in IBUG68_TO_MPEG4.items()}
+    assert all(LANDMARK_SPREAD[n] == LANDMARK_SPREAD[m] for n, m in mirror.items())

@@ -5,12 +5,15 @@ import jax.numpy as jnp
 import numpy as np
 import optimistix as optx
 import pytest
+import scipy.optimize
 import trimesh
 
 from kabuki_jax.camera import Pose, project
 from kabuki_jax.deform import unproject_at_depth
 from kabuki_jax.face import load_head
 from kabuki_jax.shape import (
+    LANDMARK_SPREAD,
+    LANDMARK_STD,
     IdentitySettings,
     StereoSettings,
     choose_noise,
@@ -198,6 +201,43 @@ def test_landmark_std_floors_the_chosen_noise(ict_problem):
     assert float(views.noise_px) == pytest.approx(float(floored.noise_px), rel=1e-6)
 
 
+def test_per_landmark_spreads_weigh_each_point(ict, ict_problem):
+    """With ``per_landmark`` each crosswalk point's noise is its own spread in pixels
+    (``LANDMARK_SPREAD[name] × pose scale``, every other point ``LANDMARK_STD``'s), floored by
+    the rule's noise: the fit is the MAP estimate of that weighted problem, found here by an
+    independent solver (scipy's trust-region least squares from the starting pose), and it
+    differs from the equally weighted fit."""
+    sh, _, idx, y, _, start = ict_problem
+    mask = jnp.ones(len(idx), bool)
+    fit = fit_identity(sh, idx, y, mask, start, IdentitySettings(rounds=6))
+    flat = fit_identity(sh, idx, y, mask, start, IdentitySettings(rounds=6, per_landmark=False))
+    rel = np.ones(len(idx))
+    for name, metres in LANDMARK_SPREAD.items():
+        rel[np.asarray(idx) == ict.fdp[name]] = metres / LANDMARK_STD
+    assert np.sum(rel != 1) == 17  # the crosswalk among the inner 51 (ICT's 9.3 is its own)
+    np.testing.assert_allclose(np.asarray(sh.spread)[np.asarray(idx)], rel, rtol=1e-12)
+    others = np.setdiff1d(np.arange(len(ict.vertices)), [ict.fdp[n] for n in LANDMARK_SPREAD])
+    assert np.all(np.asarray(sh.spread)[others] == 1)
+    sigma = LANDMARK_STD * rel * float(fit.pose.scale)
+    assert float(fit.noise_px) == pytest.approx(LANDMARK_STD * float(fit.pose.scale))
+    base = np.asarray(sh.vertices)[np.asarray(idx)]
+    modes = np.asarray(sh.modes * sh.std[:, None, None])[:, np.asarray(idx)]
+
+    def residuals(p):
+        at = Pose(p[:3], p[3:5], np.exp(p[5]))
+        q = np.asarray(project(at, jnp.asarray(base + np.einsum("k,knd->nd", p[6:], modes))))
+        return np.concatenate([((q - np.asarray(y)) / sigma[:, None]).ravel(), p[6:]])
+
+    p0 = np.concatenate(
+        [start.rotvec, start.t, [np.log(float(start.scale))], np.zeros(len(sh.std))]
+    )
+    ref = scipy.optimize.least_squares(residuals, p0, xtol=1e-12, ftol=1e-12, gtol=1e-12)
+    assert ref.success
+    np.testing.assert_allclose(fit.z, ref.x[6:], atol=1e-4)
+    np.testing.assert_allclose(fit.pose.rotvec, ref.x[:3], atol=1e-6)
+    assert float(jnp.max(jnp.abs(flat.z - ref.x[6:]))) > 0.05
+
+
 def test_shape_head_errors(mh):
     with pytest.raises(ValueError, match="`head` should be a FaceModel"):
         shape_head("ict")
@@ -358,7 +398,8 @@ def test_a_profile_outline_improves_the_identity(ict, ict_problem, profile_probl
     """The outline is fitted across the silhouette, not to its vertices: the fitted face's
     profile meets the drawn line, from one view and as one of two views, and the face stays
     as close to the truth (a point-to-vertex residual also pulls along the line: it left the
-    line 1.4 px off and made this kind of face 1.5-3x worse)."""
+    line 1.4 px off and made this kind of face 1.5-3x worse). The face is the head's own
+    model, its points the head's own definitions: no landmark spread (``IN_MODEL``)."""
     sh, X, idx, y, _, start = ict_problem
     _, line, outline, seen, y_side, start_side = profile_problem
     face = ict.regions["face_part"]
@@ -367,8 +408,8 @@ def test_a_profile_outline_improves_the_identity(ict, ict_problem, profile_probl
     def err(v):
         return aligned_error(np.asarray(v)[face], np.asarray(X)[face])
 
-    one = fit_identity(sh, idx, y_side, seen, start_side, outline=outline)
-    bare = fit_identity(sh, idx, y_side, seen, start_side)
+    one = fit_identity(sh, idx, y_side, seen, start_side, IN_MODEL, outline=outline)
+    bare = fit_identity(sh, idx, y_side, seen, start_side, IN_MODEL)
     assert err(one.vertices) < 1.1 * err(bare.vertices)
     off = np.median(line_distance(bare.vertices, sh, bare.pose, outline))
     assert np.median(line_distance(one.vertices, sh, one.pose, outline)) < min(0.5, 0.5 * off)
@@ -382,8 +423,10 @@ def test_a_profile_outline_improves_the_identity(ict, ict_problem, profile_probl
     ys, masks = jnp.stack([y, y_side]), jnp.stack([jnp.ones(len(idx), bool), seen])
     outlines = jnp.stack([jnp.zeros((m, 2)), outline])
     omask = jnp.stack([jnp.zeros(m, bool), jnp.ones(m, bool)])
-    both = fit_views_shape(sh, idx, ys, masks, poses, outlines=outlines, outline_mask=omask)
-    points_only = fit_views_shape(sh, idx, ys, masks, poses)
+    both = fit_views_shape(
+        sh, idx, ys, masks, poses, IN_MODEL, outlines=outlines, outline_mask=omask
+    )
+    points_only = fit_views_shape(sh, idx, ys, masks, poses, IN_MODEL)
     assert both.result == optx.RESULTS.successful
     assert not np.any(np.asarray(both.outline_errors_px[0]))  # the front drew none
     assert np.median(both.outline_errors_px[1]) < 0.5  # the fitted rows (joint poses)

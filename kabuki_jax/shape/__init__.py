@@ -13,7 +13,6 @@ view, the points triangulated: :func:`fit_views_shape`, §5). Pure JAX functions
 from ._head import ShapeHead as ShapeHead
 from ._head import shape_head as shape_head
 from ._head import vertex_normals as vertex_normals
-from ._identity import LANDMARK_STD as LANDMARK_STD
 from ._identity import IdentityFit as IdentityFit
 from ._identity import IdentitySettings as IdentitySettings
 from ._identity import choose_noise as choose_noise
@@ -22,6 +21,8 @@ from ._landmarks import IBUG68_INNER as IBUG68_INNER
 from ._landmarks import IBUG68_MIRROR as IBUG68_MIRROR
 from ._landmarks import IBUG68_OUTLINE as IBUG68_OUTLINE
 from ._landmarks import IBUG68_PLANE as IBUG68_PLANE
+from ._landmarks import LANDMARK_SPREAD as LANDMARK_SPREAD
+from ._landmarks import LANDMARK_STD as LANDMARK_STD
 from ._multiview import ViewsShape as ViewsShape
 from ._multiview import fit_views_shape as fit_views_shape
 from ._outline import MAX_OUTLINE_ROWS as MAX_OUTLINE_ROWS

@@ -11,6 +11,7 @@ import numpy as np
 from jaxtyping import Array, Bool, Float, Int
 
 from ..face import FaceModel
+from ._landmarks import LANDMARK_SPREAD, LANDMARK_STD
 
 __all__ = ["ShapeHead", "shape_head", "vertex_normals"]
 
@@ -38,6 +39,9 @@ class ShapeHead(eqx.Module):
         the hair (none for a head without those points or a ``"scalp"`` region): a drawn
         outline point whose closest contour vertex is one of these is the drawing's hair, not
         its face, and is not matched (:func:`~kabuki_jax.shape.match_outline`).
+    spread : (V,) each vertex's landmark spread relative to the common one: at the 19
+        crosswalk FDPs ``LANDMARK_SPREAD[name] / LANDMARK_STD``, 1 elsewhere (read by
+        :class:`~kabuki_jax.shape.IdentitySettings`' ``per_landmark``).
     """
 
     vertices: Float[Array, "V 3"]
@@ -47,6 +51,7 @@ class ShapeHead(eqx.Module):
     mirror: Int[Array, " V"]
     contour: Int[Array, " C"]
     hair: Bool[Array, " C"]
+    spread: Float[Array, " V"]
 
     def shape(self, z: Float[Array, " K"]) -> Float[Array, "V 3"]:
         """Vertices of the identity with whitened coefficients ``z`` (prior ``z ~ N(0, I)``)."""
@@ -129,7 +134,17 @@ def _build(head: FaceModel, num_modes, dtype, symmetric: bool, contour) -> Shape
         mirror=jnp.asarray(head.mirror, jnp.int32),
         contour=jnp.asarray(np.flatnonzero(contour), jnp.int32),
         hair=jnp.asarray(scalp[contour]),
+        spread=jnp.asarray(_relative_spread(head), dtype),
     )
+
+
+def _relative_spread(head: FaceModel) -> np.ndarray:
+    """(V,) ``LANDMARK_SPREAD / LANDMARK_STD`` at the head's crosswalk FDP vertices, else 1."""
+    spread = np.ones(len(head.vertices))
+    for name, metres in LANDMARK_SPREAD.items():
+        if name in head.fdp:
+            spread[head.fdp[name]] = metres / LANDMARK_STD
+    return spread
 
 
 def vertex_normals(vertices: Float[Array, "V 3"], faces: Int[Array, "F 3"]) -> Float[Array, "V 3"]:

@@ -53,17 +53,12 @@ from jaxtyping import Array, ArrayLike, Bool, Float, Int
 from .._blas import blas_limited
 from ..camera import Pose, _project_rt, rotvec_to_matrix
 from ._head import ShapeHead
+from ._landmarks import LANDMARK_STD
 from ._outline import line_projector, match_outline
 
-__all__ = ["LANDMARK_STD", "IdentityFit", "IdentitySettings", "choose_noise", "fit_identity"]
+__all__ = ["IdentityFit", "IdentitySettings", "choose_noise", "fit_identity"]
 
 _RULES = ("evidence", "gcv", "fixed")
-
-#: The default :attr:`IdentitySettings.landmark_std` (metres): the RMS disagreement per
-#: coordinate of the MakeHuman and ICT heads' 19 iBUG-crosswalk points after a similarity
-#: (``tests/test_heads.py`` measures it), i.e. how far two careful definitions of the same
-#: landmarks differ, which a drawing's clicks inherit.
-LANDMARK_STD = 4.2e-3
 
 
 class IdentitySettings(eqx.Module):
@@ -92,6 +87,13 @@ class IdentitySettings(eqx.Module):
         (the data's noise alone), and the joint pose fit tilts a MakeHuman-shaped front view
         by 0.15° against 3.1° (``benchmarks/RESULTS_fidelity.md``). For points known to
         follow the head's own definitions (synthetic faces of its own model) set 0.
+    per_landmark : () True (default): each point's spread is ``landmark_std`` scaled by the
+        head's :attr:`ShapeHead.spread` (:data:`LANDMARK_SPREAD`: the two heads disagree
+        by 1–1.5 mm on the nose tip, nostrils and mouth, by 6–8 mm on the brows), so a point
+        with a well-agreed definition weighs more in the identity and the pose, a brow point
+        less; False: every point takes ``landmark_std``. Measured on 60 cross-model (Surrey)
+        faces, ICT head: 0.748/0.710/0.733× the rigid MakeHuman head at 0/45/90° against
+        0.764/0.735/0.756× with False (``benchmarks/RESULTS_fidelity.md``).
     rounds : outer rounds (outline re-matching and noise re-estimation).
     solver : the least-squares solver of each round.
     max_steps : its step limit.
@@ -105,6 +107,7 @@ class IdentitySettings(eqx.Module):
     outline_weight: Float[Array, ""] = eqx.field(default=1.0, converter=jnp.asarray)
     robust_dof: Float[Array, ""] = eqx.field(default=math.inf, converter=jnp.asarray)
     landmark_std: Float[Array, ""] = eqx.field(default=LANDMARK_STD, converter=jnp.asarray)
+    per_landmark: Bool[Array, ""] = eqx.field(default=True, converter=jnp.asarray)
     rounds: int = eqx.field(static=True, default=4)
     # The damped steps solve the normal equations by Cholesky: the prior rows make them
     # positive definite, and on CPU they are 50–80× faster than lineax's default QR at
@@ -143,6 +146,18 @@ class IdentitySettings(eqx.Module):
             raise ValueError(f"`landmark_std` should be >= 0 (metres), not {self.landmark_std}.")
         if not (isinstance(self.rounds, int) and self.rounds >= 1):
             raise ValueError(f"`rounds` should be an int >= 1, not {self.rounds!r}.")
+
+
+def landmark_spread(
+    head: ShapeHead, vertex_index: Int[Array, " n"], settings: IdentitySettings, m: int = 0
+) -> Float[Array, " rows"]:
+    """The landmark-definition spread (metres) of each feature point, then of ``m`` outline
+    points: ``landmark_std``, scaled per point by the head's :attr:`ShapeHead.spread` when
+    ``per_landmark`` (the outline's rows always take ``landmark_std``)."""
+    dtype = head.vertices.dtype
+    rel = jnp.where(settings.per_landmark, head.spread[vertex_index].astype(dtype), 1.0)
+    rel = jnp.concatenate([rel, jnp.ones(m, dtype)])
+    return settings.landmark_std.astype(dtype) * rel
 
 
 class IdentityFit(eqx.Module):
@@ -303,6 +318,14 @@ def fit_identity(
     grid = _noise_grid(radius)
     scaled = head.modes * head.std[:, None, None]
 
+    spread = landmark_spread(head, vertex_index, settings, m)
+
+    def floored(x: Array, noise: Array, spread: Array) -> Array:
+        """The rule's noise ``s`` raised to the landmark spread in pixels (rows or scalar)."""
+        if settings.rule == "fixed":
+            return jnp.broadcast_to(noise, spread.shape)
+        return jnp.maximum(noise, spread * _pose_params(x, pose, radius, settings.fit_pose)[2])
+
     def make_args(x: Array, noise: Array, rw: Array) -> tuple[_Args, Array, Array]:
         o_index, o_mask = jnp.zeros((m,), jnp.int32), outline_mask
         o_proj = jnp.zeros((m, 2, 2), dtype)
@@ -322,7 +345,7 @@ def fit_identity(
             pose0=pose,
             radius=radius,
             fit_pose=settings.fit_pose,
-            noise=noise,
+            noise=floored(x, noise, spread),
         )
         return args, o_index, o_mask
 
@@ -335,12 +358,7 @@ def fit_identity(
         J = jnp.einsum("nij,njk->nik", args.proj, J * args.w[:, None, None]).reshape(-1, k)
         r0 = jnp.einsum("nij,nj->ni", args.proj, (args.y - _points(x, args)) * args.w[:, None])
         r0 = r0.reshape(-1) + J @ x[6:]
-        noise = choose_noise(J, r0, n_valid, grid, settings.rule)
-        floor = (
-            settings.landmark_std.astype(dtype)
-            * _pose_params(x, pose, radius, settings.fit_pose)[2]
-        )
-        return jnp.maximum(noise, floor)
+        return choose_noise(J, r0, n_valid, grid, settings.rule)
 
     def round_(carry, _):
         x, noise, rw, steps, _result = carry
@@ -353,7 +371,7 @@ def fit_identity(
         # Student-t reweighting (IRLS): unit weights when ν is infinite.
         nu = jnp.asarray(settings.robust_dof, dtype)
         e = jnp.einsum("nij,nj->ni", args.proj, _points(x, args) - args.y)
-        r2 = jnp.sum(e**2, axis=1) / noise**2
+        r2 = jnp.sum(e**2, axis=1) / floored(x, noise, spread) ** 2
         finite = jnp.isfinite(nu)
         nu_f = jnp.where(finite, nu, 1.0)
         rw = jnp.where(finite, (nu_f + 2.0) / (nu_f + r2), 1.0)
@@ -384,7 +402,7 @@ def fit_identity(
         errors_px=jnp.where(mask, err[:n], 0.0),
         outline_errors_px=jnp.where(o_mask, err[n:], 0.0),
         outline_index=o_index,
-        noise_px=noise,
+        noise_px=floored(x, noise, settings.landmark_std.astype(dtype)),
         result=result,
         num_steps=steps,
     )

@@ -35,7 +35,14 @@ from __future__ import annotations
 from collections.abc import Mapping
 from types import MappingProxyType
 
-__all__ = ["IBUG68_INNER", "IBUG68_MIRROR", "IBUG68_OUTLINE", "IBUG68_PLANE"]
+__all__ = [
+    "IBUG68_INNER",
+    "IBUG68_MIRROR",
+    "IBUG68_OUTLINE",
+    "IBUG68_PLANE",
+    "LANDMARK_SPREAD",
+    "LANDMARK_STD",
+]
 
 
 def _mirror_table() -> dict[int, int]:
@@ -62,3 +69,34 @@ IBUG68_OUTLINE: tuple[int, ...] = tuple(range(1, 18))
 
 IBUG68_INNER: tuple[int, ...] = tuple(range(18, 69))
 """The 51 inner points, used as vertex points."""
+
+#: The default :attr:`IdentitySettings.landmark_std` (metres): the RMS disagreement per
+#: coordinate of the MakeHuman and ICT heads' 19 iBUG-crosswalk points after a similarity
+#: (``tests/test_heads.py`` measures it), i.e. how far two careful definitions of the same
+#: landmarks differ, which a drawing's clicks inherit.
+LANDMARK_STD = 4.2e-3
+
+#: Each crosswalk landmark's own spread (metres): the two heads' disagreement at that point,
+#: per coordinate (``‖a − b‖ / √3`` after the same similarity; ``tests/test_heads.py``
+#: measures it). Its RMS over the 19 points is :data:`LANDMARK_STD`. The two heads agree on
+#: the nose and the mouth to 1–1.5 mm and disagree on the brows by 6–8 mm: a drawing's brow
+#: point says little about where the head's brow vertex belongs. Only these 19 points are two
+#: independent definitions (the MakeHuman head's FDPs and the ICT scans' landmarks); every
+#: other point takes :data:`LANDMARK_STD`.
+LANDMARK_SPREAD: Mapping[str, float] = MappingProxyType(
+    {
+        "2.1": 4.40e-3,
+        "4.6": 5.69e-3, "4.5": 5.69e-3,
+        "4.4": 5.69e-3, "4.3": 5.69e-3,
+        "4.2": 7.60e-3, "4.1": 7.60e-3,
+        "9.3": 1.03e-3,
+        "9.15": 1.17e-3,
+        "3.12": 2.80e-3, "3.7": 2.80e-3,
+        "3.8": 4.00e-3, "3.11": 4.00e-3,
+        "8.4": 1.45e-3, "8.3": 1.45e-3,
+        "8.1": 2.29e-3,
+        "8.2": 3.62e-3,
+        "2.2": 0.94e-3,
+        "2.3": 1.31e-3,
+    }
+)  # fmt: skip

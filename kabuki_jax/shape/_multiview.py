@@ -57,7 +57,14 @@ from .._blas import blas_limited
 from ..camera import Pose, _project_rt, project, rotvec_to_matrix
 from ..deform import unproject_at_depth
 from ._head import ShapeHead
-from ._identity import IdentitySettings, _noise_grid, _pose_params, _to_pose, choose_noise
+from ._identity import (
+    IdentitySettings,
+    _noise_grid,
+    _pose_params,
+    _to_pose,
+    choose_noise,
+    landmark_spread,
+)
 from ._outline import line_projector, match_outline
 from ._stereo import StereoSettings, mirror_partners
 
@@ -139,7 +146,8 @@ class _JointArgs(eqx.Module):
     pose0: Pose
     radius: Array  # (V,)
     fit_pose: Array
-    noise: Array
+    noise: Array  # (n,) each point's noise (its landmark spread or more)
+    o_noise: Array  # () the outline rows' noise
     o_base: Array  # (V, m, 3) each view's matched contour vertices
     o_modes: Array  # (K, V, m, 3) their σ-scaled modes
     o_y: Array  # (V, m, 2) the outline points
@@ -164,7 +172,7 @@ def _joint_residuals(x: Array, a: _JointArgs):
     nv = a.y.shape[0]
     r = (_joint_points(x, a) - a.y) * (a.w / a.noise)[..., None]
     r_o = jnp.einsum("vmij,vmj->vmi", a.o_proj, _outline_points(x, a) - a.o_y)
-    r_o = r_o * (a.o_w / a.noise)[..., None]
+    r_o = r_o * (a.o_w / a.o_noise)[..., None]
     return r, r_o, x[6 * nv :]
 
 
@@ -176,7 +184,7 @@ class _BAArgs(eqx.Module):
     pose0: Pose
     radius: Array
     fit_pose: Array
-    noise: Array
+    noise: Array  # (n,)
     tau: Array
     seen: Array  # (n,) seen by some view
     size: Array  # () RMS radius of the points, model units
@@ -319,6 +327,18 @@ def fit_views_shape(
         outline_mask = jnp.zeros((nv, 0), bool)
     o_y = jnp.where(outline_mask[..., None], outlines, 0.0).astype(dtype)
     n_valid = n_valid + jnp.sum(outline_mask)  # one row per outline point
+    spread = landmark_spread(head, vertex_index, identity)
+
+    def floored(x, noise, spread):
+        """The rule's noise raised to each spread (metres) in pixels at the views' mean scale."""
+        if identity.rule == "fixed":
+            return jnp.broadcast_to(noise, spread.shape)
+        scale = jax.vmap(lambda xv, pv, rv: _pose_params(xv, pv, rv, fit_pose)[2])(
+            x[: 6 * nv].reshape(nv, 6), poses, radius
+        )
+        return jnp.maximum(noise, spread * jnp.mean(scale))
+
+    common = identity.landmark_std.astype(dtype)
 
     def joint_args(x, noise):
         """The joint problem at the estimate ``x``: each view's outline re-matched to the
@@ -344,7 +364,8 @@ def fit_views_shape(
             poses,
             radius,
             fit_pose,
-            noise,
+            floored(x, noise, spread),
+            floored(x, noise, common),
             head.vertices[o_index],
             scaled[:, o_index],
             o_y,
@@ -373,11 +394,7 @@ def fit_views_shape(
         o_t = jnp.einsum("vmij,vmj->vmi", args.o_proj, o_y) * args.o_w[..., None]
         target = jnp.concatenate([(y * w[..., None]).reshape(-1), o_t.reshape(-1)])
         r0 = target - rows(x[6 * nv :]) + J @ x[6 * nv :]
-        noise = choose_noise(J, r0, n_valid, grid, identity.rule)
-        scale = jax.vmap(lambda xv, pv, rv: _pose_params(xv, pv, rv, fit_pose)[2])(
-            x[: 6 * nv].reshape(nv, 6), poses, radius
-        )
-        return jnp.maximum(noise, identity.landmark_std.astype(dtype) * jnp.mean(scale))
+        return choose_noise(J, r0, n_valid, grid, identity.rule)
 
     def round_(carry, _):
         x, noise, steps, result = carry
@@ -411,6 +428,7 @@ def fit_views_shape(
     partner, on_plane = mirror_partners(head.vertices, vertex_index, seen, head.mirror)
     if not pairs:
         partner = jnp.full_like(partner, -1)
+    point_noise, noise = floored(x, noise, spread), floored(x, noise, common)
     st = eqx.tree_at(lambda s: s.noise_px, stereo, noise)
     d0, paired = _stereo_displacements(fitted, points, y, mask, partner, on_plane, st)
 
@@ -425,7 +443,7 @@ def fit_views_shape(
 
     def ba_round(carry, tau):
         xb, steps = carry
-        args = _BAArgs(points, d0, y, w, fitted, radius, fit_pose, noise, tau, seen, size)
+        args = _BAArgs(points, d0, y, w, fitted, radius, fit_pose, point_noise, tau, seen, size)
         sol = optx.least_squares(
             _ba_residuals, ba_solver, xb, args, max_steps=identity.max_steps, throw=False
         )
