@@ -22,15 +22,22 @@ surface after a similarity alignment on the 19 points' 3D positions (the issue's
 mm; ratios are against the rigid generic (MakeHuman) head at the same yaw.
 
 Methods: the rigid head; the MRBF alone (default and old default; ``identity=None``, the
-paper's pipeline); the identity prior (noise by the evidence, floored by the default
-landmark-definition spread ``IdentitySettings().landmark_std`` = 4.2 mm, the RMS disagreement
-of the two heads' 19 crosswalk points) alone and then the MRBF with constant-depth or
-symmetry-stereo targets (the latter is the pipeline's default, ``fit_drawing``'s); and the
-prior without that spread ("0 mm", ``landmark_std=0``: the data's noise alone). The
+paper's pipeline); the identity prior (noise by the evidence, floored per point by the
+default landmark-definition spread: ``IdentitySettings().landmark_std`` = 4.2 mm, the RMS
+disagreement of the two heads' 19 crosswalk points, scaled per point by their disagreement
+there, ``shape.LANDMARK_SPREAD``) alone and then the MRBF with constant-depth or
+symmetry-stereo targets (the latter is the pipeline's default, ``fit_drawing``'s); the
+default before stop 20, one spread of 4.2 mm for every point ("one spread",
+``per_landmark=False``); and the prior without any spread ("0 mm", ``landmark_std=0``: the
+data's noise alone). The
 "+outline" rows also get the true face's silhouette as a drawn outline (:func:`drawn_outline`:
 more data than the 19 points), fitted by the prior and made deformation constraints
 (``DeformationSettings(outline=True)``: in the two widest RBF levels, the default; "exact":
 ``outline_levels=None``, every level); on the Sharaku print, its annotated outline.
+
+The default pipeline and the one-spread prior also run on more Surrey faces (``--more-faces``,
+default 60: the table's and more from the same generator) for a tighter ratio, with bootstrap
+intervals over the faces.
 
 Also the Sharaku print's own held-out points: fit on 17 annotated points and predict the held-out
 eyelids, brow middles, nostril, nose base and lip middles (pixels), and the time per drawing.
@@ -271,6 +278,8 @@ OLD = DeformationSettings(kernel="gaussian", lambda_floor=1e-4)  # the default b
 # The prior with no landmark-definition spread (IdentitySettings' default before stop 18: the
 # chosen noise is the data's alone); the default is IdentitySettings() (4.2 mm).
 NO_SPREAD = IdentitySettings(landmark_std=0.0)
+# The default before stop 20: one spread (4.2 mm) for every point, not each crosswalk point's.
+ONE_SPREAD = IdentitySettings(per_landmark=False)
 METHODS = (
     "rigid",
     "MRBF (old default)",
@@ -280,6 +289,7 @@ METHODS = (
     "prior",
     "prior+MRBF (constant depth)",
     "prior+stereo+MRBF (default)",
+    "prior (one spread)+stereo+MRBF",
     "MRBF+outline",
     "MRBF+outline exact",
     "prior+outline+MRBF+outline",
@@ -393,6 +403,8 @@ class Fitter:
             out["prior"] = (pv, ppose)
             out["prior+MRBF (constant depth)"] = rbf(pv, ppose)
             out["prior+stereo+MRBF (default)"] = rbf(pv, ppose, noise=noise)
+            qv, qpose, qnoise = self.prior(pose, y, mask, ONE_SPREAD, idx=idx)
+            out["prior (one spread)+stereo+MRBF"] = rbf(qv, qpose, noise=qnoise)
             ov, opose, _ = self.prior(pose, y, mask, outline=line, idx=idx)
             out["prior+outline+MRBF+outline"] = rbf(ov, opose, outline=line)
             out["prior+outline+MRBF+outline exact"] = rbf(ov, opose, EXACT, outline=line)
@@ -431,6 +443,12 @@ def sharaku(fitters):
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--faces", type=int, default=6)
+    ap.add_argument(
+        "--more-faces",
+        type=int,
+        default=60,
+        help="Surrey faces for the default pipeline's own table (0: none)",
+    )
     ap.add_argument("--out", type=pathlib.Path, default=ROOT / "benchmarks" / "RESULTS_fidelity.md")
     ap.add_argument(
         "--sets",
@@ -500,7 +518,8 @@ def main(argv=None):
     times = {k: float(np.median(v)) for k, v in samples.items()}
 
     sh_rows = sharaku({k: fitters[k] for k in ("makehuman", "ict")})
-    report = render(table, sets, worst_px, noises, times, sh_rows, args.faces)
+    more = more_faces(surrey, fitters, args.more_faces) if "surrey" in sets else None
+    report = render(table, sets, worst_px, noises, times, sh_rows, args.faces, more)
     print(report)
     # Hand-written notes below the tables survive a re-run.
     old = args.out.read_text() if args.out.is_file() else ""
@@ -509,6 +528,43 @@ def main(argv=None):
     # Every face's score, for ratios to more digits than the tables print.
     rows = (f"{json.dumps(' | '.join(map(str, k)))}: {json.dumps(v)}" for k, v in table.items())
     args.out.with_suffix(".json").write_text("{\n" + ",\n".join(rows) + "\n}\n")
+
+
+MORE = ("prior+stereo+MRBF (default)", "prior (one spread)+stereo+MRBF")
+
+
+def more_faces(surrey, fitters, n):
+    """The default pipeline and the one-spread prior on ``n`` Surrey faces (the tables' first
+    faces and more from the same generator; clicking noise from a generator of its own): per
+    head, method and yaw the ratio of mean errors against the rigid MakeHuman head, with a 95 %
+    bootstrap interval over the faces. ``None`` for ``n = 0``."""
+    if not n:
+        return None
+    rng = np.random.default_rng(0)
+    faces = [surrey.sample(rng) for _ in range(n)]
+    rng = np.random.default_rng(7)
+    mh = fitters["makehuman"].head
+    errors = {}
+    for yaw in YAWS:
+        for gt in faces:
+            y, mask = observe(gt, surrey, yaw, rng)
+            base = score(mh.vertices.astype(np.float64), mh, gt, surrey)
+            for label in ("makehuman", "ict"):
+                f = fitters[label]
+                pose = rigid_pose(f.head, y, mask, yaw)
+                for method, settings in zip(MORE, (None, ONE_SPREAD), strict=True):
+                    v, p, noise = f.prior(pose, y, mask, settings)
+                    v, _ = mrbf(v, f.head, p, y, mask, f.idx, noise=noise)
+                    errors.setdefault((label, method, yaw), []).append(
+                        (base, score(v, f.head, gt, surrey))
+                    )
+    boot = np.random.default_rng(1).integers(0, n, (4000, n))
+    out = {}
+    for key, rows in errors.items():
+        e = np.asarray(rows)
+        ratios = e[boot, 1].mean(1) / e[boot, 0].mean(1)
+        out[key] = (e[:, 1].mean() / e[:, 0].mean(), *np.percentile(ratios, [2.5, 97.5]))
+    return n, out
 
 
 def _rigid_then_mrbf(f, v0, y, mask):
@@ -524,7 +580,7 @@ def _prior_then_mrbf(f, y, mask, settings=None):
     return mrbf(pv, f.head, ppose, y, mask, f.idx, noise=noise)
 
 
-def render(table, sets, worst_px, noises, times, sh_rows, n_faces):
+def render(table, sets, worst_px, noises, times, sh_rows, n_faces, more=None):
     lines = [
         "# Fidelity benchmark (issue 9)",
         "",
@@ -566,6 +622,25 @@ def render(table, sets, worst_px, noises, times, sh_rows, n_faces):
         f"Point noise chosen by the default prior: median {np.median(noises):.2f} px "
         f"(true 0.5 px; the rest is model mismatch), range {min(noises):.2f}–{max(noises):.2f}.",
         "",
+    ]
+    if more is not None:
+        n, rows = more
+        lines += [
+            f"## Ground truth: surrey, {n} faces (the default pipeline)",
+            "",
+            f"The first {n_faces} faces above and {n - n_faces} more from the same generator, "
+            "new clicking noise; ratio of mean errors against the rigid MakeHuman head, "
+            "[95 % bootstrap interval over the faces].",
+            "",
+            "| head | method | " + " | ".join(f"yaw {y:.0f}°" for y in YAWS) + " |",
+            "| --- | --- | " + " | ".join("---" for _ in YAWS) + " |",
+        ]
+        for label in ("makehuman", "ict"):
+            for method in MORE:
+                cells = ["{:.3f}× [{:.2f}–{:.2f}]".format(*rows[(label, method, y)]) for y in YAWS]
+                lines.append(f"| {label} | {method} | " + " | ".join(cells) + " |")
+        lines.append("")
+    lines += [
         "## Sharaku print: held-out points",
         "",
         "Fit on 17 annotated points, predict the 10 held-out ones "

@@ -13,6 +13,7 @@ from kabuki_jax.deform import unproject_at_depth
 from kabuki_jax.face import load_head
 from kabuki_jax.shape import (
     LANDMARK_SPREAD,
+    LANDMARK_SPREAD_MIN,
     LANDMARK_STD,
     IdentitySettings,
     StereoSettings,
@@ -203,17 +204,17 @@ def test_landmark_std_floors_the_chosen_noise(ict_problem):
 
 def test_per_landmark_spreads_weigh_each_point(ict, ict_problem):
     """With ``per_landmark`` each crosswalk point's noise is its own spread in pixels
-    (``LANDMARK_SPREAD[name] × pose scale``, every other point ``LANDMARK_STD``'s), floored by
-    the rule's noise: the fit is the MAP estimate of that weighted problem, found here by an
-    independent solver (scipy's trust-region least squares from the starting pose), and it
-    differs from the equally weighted fit."""
+    (``max(LANDMARK_SPREAD[name], LANDMARK_SPREAD_MIN) × pose scale``, every other point
+    ``LANDMARK_STD``'s), floored by the rule's noise: the fit is the MAP estimate of that
+    weighted problem, found here by an independent solver (scipy's trust-region least squares
+    from the starting pose), and it differs from the equally weighted fit."""
     sh, _, idx, y, _, start = ict_problem
     mask = jnp.ones(len(idx), bool)
     fit = fit_identity(sh, idx, y, mask, start, IdentitySettings(rounds=6))
     flat = fit_identity(sh, idx, y, mask, start, IdentitySettings(rounds=6, per_landmark=False))
     rel = np.ones(len(idx))
     for name, metres in LANDMARK_SPREAD.items():
-        rel[np.asarray(idx) == ict.fdp[name]] = metres / LANDMARK_STD
+        rel[np.asarray(idx) == ict.fdp[name]] = max(metres, LANDMARK_SPREAD_MIN) / LANDMARK_STD
     assert np.sum(rel != 1) == 17  # the crosswalk among the inner 51 (ICT's 9.3 is its own)
     np.testing.assert_allclose(np.asarray(sh.spread)[np.asarray(idx)], rel, rtol=1e-12)
     others = np.setdiff1d(np.arange(len(ict.vertices)), [ict.fdp[n] for n in LANDMARK_SPREAD])
@@ -235,7 +236,7 @@ def test_per_landmark_spreads_weigh_each_point(ict, ict_problem):
     assert ref.success
     np.testing.assert_allclose(fit.z, ref.x[6:], atol=1e-4)
     np.testing.assert_allclose(fit.pose.rotvec, ref.x[:3], atol=1e-6)
-    assert float(jnp.max(jnp.abs(flat.z - ref.x[6:]))) > 0.05
+    assert float(jnp.max(jnp.abs(flat.z - ref.x[6:]))) > 0.02  # 200× the agreement above
 
 
 def test_shape_head_errors(mh):

@@ -22,6 +22,7 @@ from ._landmarks import IBUG68_MIRROR as IBUG68_MIRROR
 from ._landmarks import IBUG68_OUTLINE as IBUG68_OUTLINE
 from ._landmarks import IBUG68_PLANE as IBUG68_PLANE
 from ._landmarks import LANDMARK_SPREAD as LANDMARK_SPREAD
+from ._landmarks import LANDMARK_SPREAD_MIN as LANDMARK_SPREAD_MIN
 from ._landmarks import LANDMARK_STD as LANDMARK_STD
 from ._multiview import ViewsShape as ViewsShape
 from ._multiview import fit_views_shape as fit_views_shape

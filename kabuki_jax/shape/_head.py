@@ -11,7 +11,7 @@ import numpy as np
 from jaxtyping import Array, Bool, Float, Int
 
 from ..face import FaceModel
-from ._landmarks import LANDMARK_SPREAD, LANDMARK_STD
+from ._landmarks import LANDMARK_SPREAD, LANDMARK_SPREAD_MIN, LANDMARK_STD
 
 __all__ = ["ShapeHead", "shape_head", "vertex_normals"]
 
@@ -40,7 +40,8 @@ class ShapeHead(eqx.Module):
         outline point whose closest contour vertex is one of these is the drawing's hair, not
         its face, and is not matched (:func:`~kabuki_jax.shape.match_outline`).
     spread : (V,) each vertex's landmark spread relative to the common one: at the 19
-        crosswalk FDPs ``LANDMARK_SPREAD[name] / LANDMARK_STD``, 1 elsewhere (read by
+        crosswalk FDPs ``max(LANDMARK_SPREAD[name], LANDMARK_SPREAD_MIN) / LANDMARK_STD``
+        (0.71–1.81), 1 elsewhere (read by
         :class:`~kabuki_jax.shape.IdentitySettings`' ``per_landmark``).
     """
 
@@ -139,11 +140,12 @@ def _build(head: FaceModel, num_modes, dtype, symmetric: bool, contour) -> Shape
 
 
 def _relative_spread(head: FaceModel) -> np.ndarray:
-    """(V,) ``LANDMARK_SPREAD / LANDMARK_STD`` at the head's crosswalk FDP vertices, else 1."""
+    """(V,) ``max(LANDMARK_SPREAD, LANDMARK_SPREAD_MIN) / LANDMARK_STD`` at the head's crosswalk
+    FDP vertices, 1 elsewhere."""
     spread = np.ones(len(head.vertices))
     for name, metres in LANDMARK_SPREAD.items():
         if name in head.fdp:
-            spread[head.fdp[name]] = metres / LANDMARK_STD
+            spread[head.fdp[name]] = max(metres, LANDMARK_SPREAD_MIN) / LANDMARK_STD
     return spread
 
 

@@ -41,6 +41,7 @@ __all__ = [
     "IBUG68_OUTLINE",
     "IBUG68_PLANE",
     "LANDMARK_SPREAD",
+    "LANDMARK_SPREAD_MIN",
     "LANDMARK_STD",
 ]
 
@@ -100,3 +101,14 @@ LANDMARK_SPREAD: Mapping[str, float] = MappingProxyType(
         "2.3": 1.31e-3,
     }
 )  # fmt: skip
+
+#: The least spread (metres) a point is given (:attr:`~kabuki_jax.shape.ShapeHead.spread`):
+#: each entry of :data:`LANDMARK_SPREAD` is one 3D sample of a definition's spread, and where
+#: it measured 0.9–1.5 mm (nose tip, nostrils, mouth corners, inner lips) its 95 % upper
+#: confidence bound (χ² with 3 degrees of freedom) is about 3 mm. Measured on held-out faces
+#: (``benchmarks/RESULTS_fidelity.md``): the raw spreads and this floor fit cross-model faces
+#: alike (60 Surrey faces, ICT head: 0.748/0.710/0.733× against 0.740/0.706/0.732× the rigid
+#: MakeHuman head at 0/45/90°), but the raw ones weigh the nose and the mouth up to 17× a
+#: common point and cost more where a drawing follows the head's own definitions (MakeHuman
+#: morph targets, MakeHuman head: 0.885× against 0.855× at 0°; 0.849× with one spread).
+LANDMARK_SPREAD_MIN = 3e-3
