@@ -450,13 +450,13 @@ def resolve_identity(identity, head: FaceModel) -> IdentitySettings | None:
     with an identity basis (both bundled heads), ``None`` (no prior) for one without.
 
     On by default (issue 9 §1) because on cross-model faces, the stand-in for real ones, the
-    prior with its default ``landmark_std`` wins at every yaw: 20 held-out Surrey faces from
-    19 points, ICT head, 0.71/0.69/0.70× the rigid MakeHuman head's 3D error at 0/45/90°
-    (0.76/0.74/0.76× on 60 faces) against 0.76/0.73/0.74× for the MRBF alone
+    prior with its default spreads wins at every yaw: 20 held-out Surrey faces from 19
+    points, ICT head, 0.69/0.66/0.68× the rigid MakeHuman head's 3D error at 0/45/90°
+    (0.74/0.71/0.73× on 60 faces) against 0.76/0.73/0.74× for the MRBF alone
     (``benchmarks/RESULTS_fidelity.md``). Its cost, measured: on drawings made of the fitted
     head's own morph targets (in-model for the RBF, ``tests/test_pipeline.py``'s, MakeHuman
-    head, about 40 points) the prior's modes cannot follow the morphs and the front view's 3D
-    error rises from 0.69 to 1.12 mm (pose within 0.15°; at 35° yaw 1.2° off against 0.5°);
+    head, about 60 points) the prior's modes cannot follow the morphs and the front view's 3D
+    error rises from 0.69 to 1.27 mm (pose within 0.2°; at 35° yaw 1.3° off against 0.5°);
     pass ``identity=None`` for the paper's rigid registration and RBF alone.
     """
     if identity is DEFAULT:

@@ -300,7 +300,8 @@ errors_3d = {"rigid head": error_3d_mm(HEAD.vertices), "front, MRBF": error_3d_m
 #
 # Pose and identity coefficients of the head's statistical model (the ICT Face Model's modes,
 # carried onto this head) fitted together by MAP least squares, the point noise chosen by the
-# evidence and floored by the landmark-definition spread (`landmark_std`, 4.2 mm); the
+# evidence and floored by each point's landmark-definition spread (`landmark_std`, 4.2 mm,
+# scaled per point: 3 mm on the nose and mouth, up to 7.6 mm on the brows); the
 # multilevel RBF then takes the residual to exactness as before. This is the pipeline's default
 # (`identity=kabuki_jax.IdentitySettings()`). This actor is made of the head's own shape
 # targets, which the RBF alone recovers almost exactly, so here the prior's modes (from other

@@ -4,13 +4,17 @@ Between the paper's rigid registration and its exact multilevel RBF deformation 
 Tanaka §3) the head takes the most probable identity of its statistical model. The model is
 ``X(z) = X̄ + Σ_k z_k σ_k B_k`` with whitened coefficients ``z ~ N(0, I)`` (``B_k`` unit-RMS
 modes, ``σ_k`` their standard deviations), and the image points ``y_i = P_θ(X_i(z)) + ε_i``,
-``ε_i ~ N(0, s² I)`` with ``s`` the point noise in pixels. The MAP estimate minimises
+``ε_i ~ N(0, s_i² I)`` with ``s_i`` the point's noise in pixels. The MAP estimate minimises
 
-.. math::  \\sum_i \\lVert P_θ(X_i(z)) - y_i \\rVert^2 / s^2 + \\lVert z \\rVert^2
+.. math::  \\sum_i \\lVert P_θ(X_i(z)) - y_i \\rVert^2 / s_i^2 + \\lVert z \\rVert^2
 
 jointly over the pose θ (rotation vector, image translation, log scale) and ``z``, by
-``optimistix`` least squares (Levenberg–Marquardt by default). The ridge weight is ``λ = s²``
-(pixels²): it is the point noise, and it is *chosen from the data*, not set by hand:
+``optimistix`` least squares (Levenberg–Marquardt by default). Each ``s_i = max(s, δ_i ·
+scale)`` is the point noise ``s`` raised to the point's landmark-definition spread ``δ_i``
+(metres: :attr:`IdentitySettings.landmark_std`, scaled per point when ``per_landmark``) in
+pixels at the pose's scale. The ridge weight is ``λ = s²`` (pixels²): it is the point noise,
+and it is *chosen from the data*, not set by hand (the rules see every row with the same
+noise; the spreads enter as floors):
 
 ``rule="evidence"`` (default)
     type-II maximum likelihood of ``s²`` (MacKay 1992; Bishop, *PRML* §3.5): with the
@@ -82,17 +86,19 @@ class IdentitySettings(eqx.Module):
         ``s`` at or above it). Default :data:`LANDMARK_STD` = 4.2e-3 m: our two heads' 19
         iBUG-crosswalk points disagree by that much RMS per coordinate after a similarity
         (10–13 mm at the brows), and a drawing follows neither head's definitions. With it
-        the ICT prior's 3D error on 20 cross-model (Surrey) faces is 0.71/0.69/0.70× the rigid
-        MakeHuman head at 0/45/90° (0.76/0.74/0.76× on 60) against 0.76/0.76/0.76× with 0
-        (the data's noise alone), and the joint pose fit tilts a MakeHuman-shaped front view
-        by 0.15° against 3.1° (``benchmarks/RESULTS_fidelity.md``). For points known to
-        follow the head's own definitions (synthetic faces of its own model) set 0.
+        (one spread for every point, ``per_landmark=False``) the ICT prior's 3D error on 20
+        cross-model (Surrey) faces is 0.71/0.69/0.70× the rigid MakeHuman head at 0/45/90°
+        (0.76/0.74/0.76× on 60) against 0.76/0.76/0.76× with 0 (the data's noise alone), and
+        the joint pose fit tilts a MakeHuman-shaped front view by 0.15° against 3.1°
+        (``benchmarks/RESULTS_fidelity.md``). For points known to follow the head's own
+        definitions (synthetic faces of its own model) set 0.
     per_landmark : () True (default): each point's spread is ``landmark_std`` scaled by the
-        head's :attr:`ShapeHead.spread` (:data:`LANDMARK_SPREAD`: the two heads disagree
-        by 1–1.5 mm on the nose tip, nostrils and mouth, by 6–8 mm on the brows), so a point
-        with a well-agreed definition weighs more in the identity and the pose, a brow point
-        less; False: every point takes ``landmark_std``. Measured on 60 cross-model (Surrey)
-        faces, ICT head: 0.748/0.710/0.733× the rigid MakeHuman head at 0/45/90° against
+        head's :attr:`ShapeHead.spread` (:data:`LANDMARK_SPREAD`, at least
+        :data:`LANDMARK_SPREAD_MIN`: the two heads disagree by 1–1.5 mm on the nose tip,
+        nostrils and mouth, taken as 3 mm, and by 6–8 mm on the brows), so a point with a
+        well-agreed definition weighs more in the identity and the pose, a brow point less;
+        False: every point takes ``landmark_std``. Measured on 60 cross-model (Surrey) faces,
+        ICT head: 0.740/0.706/0.732× the rigid MakeHuman head at 0/45/90° against
         0.764/0.735/0.756× with False (``benchmarks/RESULTS_fidelity.md``).
     rounds : outer rounds (outline re-matching and noise re-estimation).
     solver : the least-squares solver of each round.
