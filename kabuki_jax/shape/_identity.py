@@ -97,7 +97,8 @@ class IdentitySettings(eqx.Module):
         :data:`LANDMARK_SPREAD_MIN`: the two heads disagree by 1–1.5 mm on the nose tip,
         nostrils and mouth, taken as 3 mm, and by 6–8 mm on the brows), so a point with a
         well-agreed definition weighs more in the identity and the pose, a brow point less;
-        False: every point takes ``landmark_std``. Measured on 60 cross-model (Surrey) faces,
+        False: every point takes ``landmark_std``. (The spreads floor a chosen noise: with
+        ``rule="fixed"`` every point takes ``noise_px``.) Measured on 60 cross-model (Surrey) faces,
         ICT head: 0.740/0.706/0.732× the rigid MakeHuman head at 0/45/90° against
         0.764/0.735/0.756× with False (``benchmarks/RESULTS_fidelity.md``).
     rounds : outer rounds (outline re-matching and noise re-estimation).
@@ -328,7 +329,7 @@ def fit_identity(
 
     def floored(x: Array, noise: Array, spread: Array) -> Array:
         """The rule's noise ``s`` raised to the landmark spread in pixels (rows or scalar)."""
-        if settings.rule == "fixed":
+        if settings.rule == "fixed" or not k:  # the noise is given, not chosen: no floor
             return jnp.broadcast_to(noise, spread.shape)
         return jnp.maximum(noise, spread * _pose_params(x, pose, radius, settings.fit_pose)[2])
 

@@ -331,7 +331,7 @@ def fit_views_shape(
 
     def floored(x, noise, spread):
         """The rule's noise raised to each spread (metres) in pixels at the views' mean scale."""
-        if identity.rule == "fixed":
+        if identity.rule == "fixed" or not k:  # the noise is given, not chosen: no floor
             return jnp.broadcast_to(noise, spread.shape)
         scale = jax.vmap(lambda xv, pv, rv: _pose_params(xv, pv, rv, fit_pose)[2])(
             x[: 6 * nv].reshape(nv, 6), poses, radius
