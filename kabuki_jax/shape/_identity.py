@@ -98,8 +98,8 @@ class IdentitySettings(eqx.Module):
         nostrils and mouth, taken as 3 mm, and by 6–8 mm on the brows), so a point with a
         well-agreed definition weighs more in the identity and the pose, a brow point less;
         False: every point takes ``landmark_std``. (The spreads floor a chosen noise: with
-        ``rule="fixed"`` every point takes ``noise_px``.) Measured on 60 cross-model (Surrey) faces,
-        ICT head: 0.740/0.706/0.732× the rigid MakeHuman head at 0/45/90° against
+        ``rule="fixed"`` every point takes ``noise_px``.) Measured on 60 cross-model (Surrey)
+        faces, ICT head: 0.740/0.706/0.732× the rigid MakeHuman head at 0/45/90° against
         0.764/0.735/0.756× with False (``benchmarks/RESULTS_fidelity.md``).
     rounds : outer rounds (outline re-matching and noise re-estimation).
     solver : the least-squares solver of each round.
