@@ -531,13 +531,15 @@ def main(argv=None):
 
 
 MORE = ("prior+stereo+MRBF (default)", "prior (one spread)+stereo+MRBF")
+EOS_ROW = ("eos 1.5 (Surrey, in-model)", "linear shape fit")
 
 
 def more_faces(surrey, fitters, n):
     """The default pipeline and the one-spread prior on ``n`` Surrey faces (the tables' first
-    faces and more from the same generator; clicking noise from a generator of its own): per
-    head, method and yaw the ratio of mean errors against the rigid MakeHuman head, with a 95 %
-    bootstrap interval over the faces. ``None`` for ``n = 0``."""
+    faces and more from the same generator; clicking noise from a generator of its own), and
+    eos on its own model from the same points: per head, method and yaw the ratio of mean
+    errors against the rigid MakeHuman head, with a 95 % bootstrap interval over the faces.
+    ``None`` for ``n = 0``."""
     if not n:
         return None
     rng = np.random.default_rng(0)
@@ -549,6 +551,9 @@ def more_faces(surrey, fitters, n):
         for gt in faces:
             y, mask = observe(gt, surrey, yaw, rng)
             base = score(mh.vertices.astype(np.float64), mh, gt, surrey)
+            errors.setdefault((*EOS_ROW, yaw), []).append(
+                (base, score(surrey.fit_eos(y, mask), surrey, gt, surrey))
+            )
             for label in ("makehuman", "ict"):
                 f = fitters[label]
                 pose = rigid_pose(f.head, y, mask, yaw)
@@ -635,10 +640,9 @@ def render(table, sets, worst_px, noises, times, sh_rows, n_faces, more=None):
             "| head | method | " + " | ".join(f"yaw {y:.0f}°" for y in YAWS) + " |",
             "| --- | --- | " + " | ".join("---" for _ in YAWS) + " |",
         ]
-        for label in ("makehuman", "ict"):
-            for method in MORE:
-                cells = ["{:.3f}× [{:.2f}–{:.2f}]".format(*rows[(label, method, y)]) for y in YAWS]
-                lines.append(f"| {label} | {method} | " + " | ".join(cells) + " |")
+        for label, method in [(h, m) for h in ("makehuman", "ict") for m in MORE] + [EOS_ROW]:
+            cells = ["{:.3f}× [{:.2f}–{:.2f}]".format(*rows[(label, method, y)]) for y in YAWS]
+            lines.append(f"| {label} | {method} | " + " | ".join(cells) + " |")
         lines.append("")
     lines += [
         "## Sharaku print: held-out points",
