@@ -140,6 +140,12 @@ def _add_fit_options(
         "0: the points' noise alone)",
     )
     g.add_argument(
+        "--one-spread",
+        action="store_true",
+        help="give every landmark the prior's common spread instead of each its own "
+        "(IdentitySettings(per_landmark=False))",
+    )
+    g.add_argument(
         "--texture-size",
         type=int,
         default=1024,
@@ -352,8 +358,12 @@ def _fit_kwargs(args: argparse.Namespace) -> dict:
             raise KabukiInputError(
                 f"--landmark-std should be a finite number ≥ 0 (metres), got {args.landmark_std}"
             )
+    if args.one_spread and not args.prior:
+        raise KabukiInputError("--one-spread is the prior's: it cannot go with --no-prior")
     if args.prior:
         spread = {} if args.landmark_std is None else {"landmark_std": args.landmark_std}
+        if args.one_spread:
+            spread["per_landmark"] = False
         identity = IdentitySettings(**spread)
     return dict(
         registration=registration,

@@ -277,6 +277,10 @@ ERROR_CASES = {
         lambda i: i.fit("--no-prior", "--landmark-std", "0.004"),
         r"--landmark-std is the prior's: it cannot go with --no-prior",
     ),
+    "one-spread-without-prior": (
+        lambda i: i.fit("--no-prior", "--one-spread"),
+        r"--one-spread is the prior's: it cannot go with --no-prior",
+    ),
     "landmark-std-negative": (
         lambda i: i.fit("--prior", "--landmark-std", "-1"),
         r"--landmark-std should be a finite number ≥ 0",

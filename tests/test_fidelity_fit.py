@@ -181,5 +181,10 @@ def test_cli_flags_choose_the_head_and_the_prior():
     assert spread["identity"] == IdentitySettings(landmark_std=0.0)
     with pytest.raises(KabukiInputError, match="cannot go with --no-prior"):
         _fit_kwargs(build_parser().parse_args([*base, "--no-prior", "--landmark-std", "0.001"]))
+    one = _fit_kwargs(build_parser().parse_args([*base, "--one-spread"]))
+    assert one["identity"] == IdentitySettings(per_landmark=False)
+    assert not bool(one["identity"].per_landmark) and bool(on["identity"].per_landmark)
+    with pytest.raises(KabukiInputError, match="--one-spread is the prior's"):
+        _fit_kwargs(build_parser().parse_args([*base, "--no-prior", "--one-spread"]))
     with pytest.raises(SystemExit):
         build_parser().parse_args([*base, "--head", "bust"])
