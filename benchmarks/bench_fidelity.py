@@ -35,9 +35,9 @@ more data than the 19 points), fitted by the prior and made deformation constrai
 (``DeformationSettings(outline=True)``: in the two widest RBF levels, the default; "exact":
 ``outline_levels=None``, every level); on the Sharaku print, its annotated outline.
 
-The default pipeline and the one-spread prior also run on more Surrey faces (``--more-faces``,
-default 60: the table's and more from the same generator) for a tighter ratio, with bootstrap
-intervals over the faces.
+The default pipeline, the one-spread prior and eos also run on more Surrey faces
+(``--more-faces``, default 60: the table's and more from the same generator) for a tighter
+ratio, with bootstrap intervals over the faces.
 
 Also the Sharaku print's own held-out points: fit on 17 annotated points and predict the held-out
 eyelids, brow middles, nostril, nose base and lip middles (pixels), and the time per drawing.

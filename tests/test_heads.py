@@ -246,8 +246,8 @@ def test_the_heads_landmark_disagreement():
     # sides, 0.9 mm (inner lower lip) to 7.6 mm (inner brows).
     own = np.linalg.norm(moved - b, axis=1) / np.sqrt(3)
     assert sorted(LANDMARK_SPREAD) == sorted(names)
-    np.testing.assert_allclose([LANDMARK_SPREAD[n] for n in names], own, atol=1e-5)
     table = np.array([LANDMARK_SPREAD[n] for n in names])
+    np.testing.assert_allclose(table, own, atol=1e-5)
     assert np.sqrt(np.mean(table**2)) == pytest.approx(LANDMARK_STD, abs=5e-5)
     mirror = {n: IBUG68_TO_MPEG4[IBUG68_MIRROR[k]] for k, n in IBUG68_TO_MPEG4.items()}
     assert all(LANDMARK_SPREAD[n] == LANDMARK_SPREAD[m] for n, m in mirror.items())

@@ -167,6 +167,17 @@ def landmark_spread(
     return settings.landmark_std.astype(dtype) * rel
 
 
+def floor_noise(
+    noise: Array, spread: Array, scale: Array, settings: IdentitySettings, k: int
+) -> Array:
+    """The rule's point noise ``s`` (pixels) raised to each landmark spread (metres, rows or a
+    scalar) at ``scale`` pixels per metre; a given noise (``rule="fixed"``, or a pose-only fit
+    with ``k = 0`` modes) is not floored."""
+    if settings.rule == "fixed" or not k:
+        return jnp.broadcast_to(noise, jnp.shape(spread))
+    return jnp.maximum(noise, spread * scale)
+
+
 class IdentityFit(eqx.Module):
     """The result of :func:`fit_identity`.
 
@@ -328,10 +339,8 @@ def fit_identity(
     spread = landmark_spread(head, vertex_index, settings, m)
 
     def floored(x: Array, noise: Array, spread: Array) -> Array:
-        """The rule's noise ``s`` raised to the landmark spread in pixels (rows or scalar)."""
-        if settings.rule == "fixed" or not k:  # the noise is given, not chosen: no floor
-            return jnp.broadcast_to(noise, spread.shape)
-        return jnp.maximum(noise, spread * _pose_params(x, pose, radius, settings.fit_pose)[2])
+        scale = _pose_params(x, pose, radius, settings.fit_pose)[2]
+        return floor_noise(noise, spread, scale, settings, k)
 
     def make_args(x: Array, noise: Array, rw: Array) -> tuple[_Args, Array, Array]:
         o_index, o_mask = jnp.zeros((m,), jnp.int32), outline_mask

@@ -63,6 +63,7 @@ from ._identity import (
     _pose_params,
     _to_pose,
     choose_noise,
+    floor_noise,
     landmark_spread,
 )
 from ._outline import line_projector, match_outline
@@ -329,16 +330,16 @@ def fit_views_shape(
     n_valid = n_valid + jnp.sum(outline_mask)  # one row per outline point
     spread = landmark_spread(head, vertex_index, identity)
 
-    def floored(x, noise, spread):
-        """The rule's noise raised to each spread (metres) in pixels at the views' mean scale."""
-        if identity.rule == "fixed" or not k:  # the noise is given, not chosen: no floor
-            return jnp.broadcast_to(noise, spread.shape)
+    common = identity.landmark_std.astype(dtype)
+
+    def floored(x, noise):
+        """Each point's noise and the outline rows' (:func:`floor_noise`), at the views' mean
+        scale."""
         scale = jax.vmap(lambda xv, pv, rv: _pose_params(xv, pv, rv, fit_pose)[2])(
             x[: 6 * nv].reshape(nv, 6), poses, radius
         )
-        return jnp.maximum(noise, spread * jnp.mean(scale))
-
-    common = identity.landmark_std.astype(dtype)
+        scale = jnp.mean(scale)
+        return tuple(floor_noise(noise, sp, scale, identity, k) for sp in (spread, common))
 
     def joint_args(x, noise):
         """The joint problem at the estimate ``x``: each view's outline re-matched to the
@@ -364,8 +365,7 @@ def fit_views_shape(
             poses,
             radius,
             fit_pose,
-            floored(x, noise, spread),
-            floored(x, noise, common),
+            *floored(x, noise),
             head.vertices[o_index],
             scaled[:, o_index],
             o_y,
@@ -428,7 +428,7 @@ def fit_views_shape(
     partner, on_plane = mirror_partners(head.vertices, vertex_index, seen, head.mirror)
     if not pairs:
         partner = jnp.full_like(partner, -1)
-    point_noise, noise = floored(x, noise, spread), floored(x, noise, common)
+    point_noise, noise = floored(x, noise)
     st = eqx.tree_at(lambda s: s.noise_px, stereo, noise)
     d0, paired = _stereo_displacements(fitted, points, y, mask, partner, on_plane, st)
 
