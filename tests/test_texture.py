@@ -1256,6 +1256,41 @@ def test_face_region_edge_is_feathered(verts, head, framed_face):
     assert feathered < 0.3 * cut, (cut, feathered)
 
 
+def test_a_hairline_outside_the_outline_is_smooth_where_the_pixels_stretch():
+    """Dark hair outside the drawn outline, bounded by a straight oblique line, baked onto a
+    face quad the drawing's pixels stretch over (~7 texels a pixel): the texels taken for hair
+    are those on one side of a straight line parallel to the drawn one, to 0.4 px (0.29
+    measured: a texel is 0.15 px), with no pixel staircase (the former 0-or-1 weight per
+    pixel made a saw-tooth edge 0.94 px across, as on the far side of the Sharaku print's
+    head)."""
+    verts, faces, uvs, _ = _quad_mesh([_quad(np.zeros(3), 0.0)])
+    pose = Pose.from_yaw_pitch_roll(0.0, t=(50.0, 50.0), scale=500.0)
+    skin, ink = np.array([235, 215, 190], np.uint8), np.array([25, 25, 30], np.uint8)
+    rows, cols = np.mgrid[0:100, 0:100] + 0.5
+    slope, at = 0.3, 42.0  # hair above y = at + slope (x - 50), in pixel centres
+
+    def signed(x, y):  # distance below the line, in pixels
+        return (y - at - slope * (x - 50.0)) / np.hypot(1.0, slope)
+
+    image = np.where((signed(cols, rows) < 0)[..., None], ink, skin).astype(np.uint8)
+    # Away from the line (the outline's feather does not reach it), a face to take the tone.
+    outline = np.array([[36.0, 48.0], [64.0, 48.0], [64.0, 64.0], [36.0, 64.0]])
+    region = FaceRegion(outline=outline, background_tol=None)
+    baked = bake_drawing_texture(
+        verts, faces, uvs, pose, image, size=SIZE, fill="skin", face_region=region
+    )
+    surface, _, inner = _quad_texels(faces, uvs, 1)
+    xy = np.asarray(project(pose, surface.interpolate(verts, faces)))
+    d = signed(xy[:, 0], xy[:, 1])
+    hair = baked.weight.ravel()[surface.flat] > 0.5
+    band = inner & (np.abs(d) < 4.0)
+    assert hair[band & (d < -2.5)].all() and not hair[band & (d > 2.5)].any()
+    # One side of a line parallel to the drawn one: the hair's deepest texel below the line
+    # and the skin's highest overlap by no more than a texel and the blur's residual ripple.
+    overlap = d[band & hair].max() - d[band & ~hair].min()
+    assert overlap < 0.4, overlap
+
+
 # --- the bake's rules at the vertices (the editor's live view) --------------------------------
 
 

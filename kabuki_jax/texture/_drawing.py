@@ -134,7 +134,10 @@ class FaceRegion(eqx.Module):
         Outside the outline, pixels darker than this share of the face tone's luminance (the
         hair where the head's face part reaches above the drawn hairline, and ink) still
         count as seen, so that the hairline follows the drawing rather than the mesh's
-        triangles; None: nothing outside the outline counts.
+        triangles; None: nothing outside the outline counts. With a ``feather`` their edge
+        (and the background's, where they meet it) is a smooth contour between the pixels,
+        not the pixels' steps, so that a drawn hairline stays smooth where the surface
+        stretches the drawing.
     feather
         Width, in drawing pixels, of the hand-over from the drawing to the fill at the
         region's edge: the drawing's weight on face triangles is multiplied by the smoothstep
@@ -250,9 +253,16 @@ def face_skin_tone(
     return np.median(pixels, axis=0).astype(np.float64)
 
 
+# σ (drawing pixels after averaging) of the blur whose ½ contour is the edge of the dark areas
+# that count as hair outside a drawn outline (FaceRegion.hair_ratio).
+_HAIR_EDGE = 0.7
+
+
 def _region_masks(region, outline, img, face_ids, face_on, factor):
     """Per pixel (flat) of the drawing averaged by ``factor`` (:func:`_averaged`): where face
-    triangles may sample; and the skin tone (or None), from a :class:`FaceRegion`. Worked out
+    triangles may sample; the skin tone (or None); and with a feather, (h, w, 2) the feathered
+    weight inside the outline and the hair level (hair where at least ½), or None; from a
+    :class:`FaceRegion`. Worked out
     in the head's bounding box (with room for the background ring): nothing outside it is on
     the mesh anyway."""
     h, w = img.shape[:2]
@@ -289,7 +299,7 @@ def _region_masks(region, outline, img, face_ids, face_on, factor):
         not_bg = ~cv2.dilate(background, np.ones((3, 3), np.uint8)).astype(bool)
         tone = face_skin_tone(img, core & not_bg) if tone is not None else None
     width = float(region.feather) / factor
-    fade = None
+    fade = level = None
     if width > 0 and outline is not None:
         dist = cv2.distanceTransform(inside.astype(np.uint8), cv2.DIST_L2, 3)
         t = np.clip(dist / width, 0.0, 1.0)
@@ -297,20 +307,35 @@ def _region_masks(region, outline, img, face_ids, face_on, factor):
     if outline is not None and region.hair_ratio is not None and tone is not None:
         luma = np.array([0.299, 0.587, 0.114])
         dark = img.astype(np.float32) @ luma.astype(np.float32)
-        hair = (dark < region.hair_ratio * float(tone @ luma)).astype(np.uint8)
-        # Only the core of a dark area: not the paper its bilinear samples blend in at the edge.
-        hair = cv2.erode(hair, np.ones((3, 3), np.uint8)).astype(bool) & not_bg
-        if fade is not None:
-            fade[hair] = 1.0
+        dark = (dark < region.hair_ratio * float(tone @ luma)).astype(np.uint8)
+        # Only the core of a dark area, and not the background's edge: not the paper or the
+        # ground its bilinear samples blend in at the edge.
+        core, ground_free = (cv2.erode(m, np.ones((3, 3), np.uint8)) for m in (dark, not_bg))
+        if fade is None:
+            hair = core.astype(bool) & not_bg
+        else:
+            # A hair level, as a smooth image: the bake takes a point for hair where its
+            # bilinear sample is at least ½, so that the hairline is that level's contour
+            # between the pixels. A 0-or-1 weight per pixel, stretched over the far side of a
+            # three-quarter print's head, drew a saw-toothed sideburn there (looked at). The
+            # weight itself stays 0 or 1: a soft one blends the black hair with the fill into
+            # the print's grey. (Doubled, the blurred core's ½ contour is the core's edge; the
+            # ground's, not doubled, keeps the hair half a pixel inside its eroded edge.)
+            blur = functools.partial(cv2.GaussianBlur, ksize=(0, 0), sigmaX=_HAIR_EDGE)
+            level = np.clip(2.0 * blur(core.astype(np.float32)), 0.0, 1.0)
+            level *= blur(ground_free.astype(np.float32))
+            hair = level >= 0.5
         inside |= hair
     # Inside a drawn outline everything is face (its ink lines' grey edges too); without one,
     # the silhouette less the background.
     keep[y0:y1, x0:x1] = inside if outline is not None else inside & not_bg
     weight = None
     if fade is not None:
-        weight = np.zeros((h, w), dtype=np.float32)
-        weight[y0:y1, x0:x1] = fade
-        weight = weight.ravel()
+        # Per pixel: the feathered weight inside the outline, and the hair level.
+        weight = np.zeros((h, w, 2), dtype=np.float32)
+        weight[y0:y1, x0:x1, 0] = fade
+        if level is not None:
+            weight[y0:y1, x0:x1, 1] = level
     return keep.ravel(), tone, weight
 
 
@@ -623,6 +648,8 @@ def bake_drawing_texture(
     depth, face_ids = _depth_buffer(screen, camera)
     if face_region is not None:
         keep_face, tone, fade = _region_masks(face_region, outline, img, face_ids, face_on, factor)
+        if fade is not None:  # near the hair's edge its bilinear level decides, not a pixel
+            keep_face = keep_face | (fade[..., 1].ravel() > 0)
         region = (face_on, keep_face, fade, body)
         if skin is None and tone is not None:
             skin = tone
@@ -873,8 +900,13 @@ class _DrawingView:
             dot /= np.maximum(distance, 1e-300)
         cosine = np.divide(dot, length, out=np.zeros_like(dot), where=length > 0)
         angle = _angle_weight(cosine, self.min_cos, self.cos_ramp)
-        if self.region is not None and self.region[2] is not None:
-            angle *= np.where(on[seen], fade[row[seen]], 1.0)
+        if self.region is not None and fade is not None:
+            # (h, w, 2): the feathered weight and the hair level, on face triangles; bilinear,
+            # as the colour: a nearest-pixel weight steps where the surface stretches the
+            # drawing's pixels.
+            face = np.flatnonzero(on[seen])
+            f = remap(fade, x[seen[face]], y[seen[face]])
+            angle[face] *= np.maximum(f[:, 0], f[:, 1] >= 0.5)
         weighted = np.flatnonzero(angle > 0)
         shown = seen[weighted]
         sampled = remap(self.source, x[shown], y[shown])
