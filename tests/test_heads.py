@@ -4,6 +4,8 @@ import pathlib
 
 import numpy as np
 import pytest
+import scipy.sparse
+import scipy.sparse.csgraph
 
 from kabuki_jax.face import (
     DEFAULT_HEAD,
@@ -189,16 +191,25 @@ def uv_cover(uvs, faces, size=512, margin=0.05):
 def test_uv_islands_lie_in_one_atlas_and_do_not_overlap(head):
     """The texture bake writes one [0, 1]² atlas: a texel held by two triangles takes the
     colour of one of them only. The skin (and the teeth) hold each texel once; the eyes, the
-    skin and the teeth hold disjoint texels, and so do the two eyes (the ICT eyeballs' iris
-    and sclera layers share texels within one eye, where the bake paints the eye itself)."""
-    uv, f, x = head.uvs, head.faces, head.vertices[:, 0]
+    skin and the teeth hold disjoint texels, and so does each connected piece of an eye (the
+    ICT eyeball's sclera with its cornea, and the iris behind it, in three pieces), which
+    holds its texels once but for folds behind the cornea (the ICT iris: 83 of its 8,713
+    texels at 512²)."""
+    uv, f = head.uvs, head.faces
     assert uv.min() >= 0.0 and uv.max() <= 1.0
     islands = {}
     for name, part in head.parts.items():
         tri = f[part[f].all(1)]
         if name == "eyes":
-            for side, sign in (("left eye", 1), ("right eye", -1)):
-                islands[side] = uv_cover(uv, tri[sign * x[tri].mean(1) > 0]) > 0
+            pieces = scipy.sparse.coo_matrix(
+                (np.ones(tri.size), (np.repeat(np.arange(len(tri)), 3), tri.ravel()))
+            ).tocsr()
+            n, piece = scipy.sparse.csgraph.connected_components(pieces @ pieces.T)
+            assert n >= 4, n  # two pieces or more per eye
+            for k in range(n):
+                cover = uv_cover(uv, tri[piece == k])
+                assert (cover > 1).sum() <= 0.01 * (cover > 0).sum(), f"eye piece {k}"
+                islands[f"eye piece {k}"] = cover > 0
         elif len(tri):
             cover = uv_cover(uv, tri)
             assert cover.max() <= 1, f"{name}: {int((cover > 1).sum())} texels held twice"

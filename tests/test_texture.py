@@ -22,7 +22,13 @@ from kabuki_jax import demo
 from kabuki_jax.camera import Pose, project, view_depth
 from kabuki_jax.face import load_head
 from kabuki_jax.io import ExtraPoint, FeaturePoints
-from kabuki_jax.render import camera_from_pose, rasterize, render, visible_vertices
+from kabuki_jax.render import (
+    camera_from_pose,
+    rasterize,
+    render,
+    view_camera,
+    visible_vertices,
+)
 from kabuki_jax.texture import (
     OSHIROI,
     SKIN_COLOR,
@@ -861,8 +867,11 @@ def _edge_texels(texels) -> np.ndarray:
 
 def _assert_matches_reference(new, old, size, head):
     """Within one intensity level away from triangle edges; masks and weights alike."""
-    interior = ~_edge_texels(reference.Texels(head.faces, head.uvs.astype(np.float64), size))
-    assert interior.sum() > 0.5 * size * size
+    texels = reference.Texels(head.faces, head.uvs.astype(np.float64), size)
+    interior = ~_edge_texels(texels)
+    # Enough surface texels to compare: at 256² most of the MakeHuman head's texels lie by a
+    # triangle edge (6 % of the atlas are on a triangle and away from one; 18 % at 512²).
+    assert (interior & (texels.scatter(texels.face, -1) >= 0)).sum() > 0.04 * size * size
     diff = np.abs(new.texture.astype(int) - old["texture"].astype(int)).max(axis=2)
     assert diff[interior].max() <= 1
     assert np.mean(diff > 0) < 1e-3
@@ -1193,6 +1202,12 @@ def test_no_background_grey_on_the_sharaku_face(any_head):
 
 
 def test_painted_eyes_have_a_pupil_and_no_streaks(any_head):
+    """The painted texels: pupil, iris ring and sclera where the angle from each ball's
+    forward axis puts them, in one colour each; and what renders: seen head-on and at 45°, an
+    eye pixel shows the colour of the point seen there. (Each ICT eyeball is two shells, the
+    sclera with its cornea in front of the iris; while they shared their texels the last one
+    painted won, and 53 % of the sclera pixels and 19 % of the iris pixels seen head-on came
+    out flecked.)"""
     from kabuki_jax.texture._drawing import IRIS, IRIS_ANGLE, PUPIL, PUPIL_ANGLE, SCLERA
 
     head = any_head
@@ -1211,6 +1226,7 @@ def test_painted_eyes_have_a_pupil_and_no_streaks(any_head):
     # The pupil's direction, independently: towards +z from the centre of the sphere through
     # each ball's vertices (by a least-squares fit of |x - c|² = r²; a whole ball's centroid, but
     # the ICT head's eyeballs are front halves).
+    centres = []
     for sign in (1.0, -1.0):
         ball = verts[eye & (np.sign(verts[:, 0]) == sign)]
 
@@ -1231,7 +1247,41 @@ def test_painted_eyes_have_a_pupil_and_no_streaks(any_head):
         # Along the iris ring the colour is one colour, not streaks of lid ink.
         assert np.abs(c[ring] - IRIS).max() < 12
         assert c[ring].std(axis=0).max() < 4
+        centres.append(centre)
     assert not baked.coverage.ravel()[texels.flat[on]].any()
+
+    # Rendered unshaded (ambient 1: the colour is the texture's, sampled bilinearly), away
+    # from the painted edges by more than the eye texels' blur. (While the MakeHuman head's
+    # eye islands were at the skin's texel density, ~1,200 texels at 1024², the pupil and
+    # iris were blurred: 21 % of the pupil pixels wrong at this distance.)
+    ball = verts[eye]
+    lo, hi = ball.min(axis=0), ball.max(axis=0)
+    for view in ("front", "three_quarter"):
+        camera = view_camera(view, (lo + hi) / 2, float((hi - lo).max()), size=(400, 400))
+        raster = rasterize(verts, head.faces, camera)
+        drawn = render(verts, head.faces, camera, uvs=head.uvs, texture=baked.texture, ambient=1.0)
+        tri = np.asarray(raster.tri_id)
+        hit = np.flatnonzero(tri.ravel() >= 0)
+        hit = hit[eye[head.faces[tri.ravel()[hit]]].all(axis=1)]
+        corners = head.faces[tri.ravel()[hit]]
+        seen = np.einsum("nk,nkc->nc", np.asarray(raster.bary).reshape(-1, 3)[hit], verts[corners])
+        centre = np.where((seen[:, :1] >= 0) == (centres[0][0] >= 0), centres[0], centres[1])
+        d = seen - centre
+        angle = np.arccos(np.clip(d[:, 2] / np.linalg.norm(d, axis=1), -1, 1))
+        got = drawn.reshape(-1, 3)[hit].astype(np.float64)
+        band = 0.06
+        for want, where in (
+            (PUPIL, angle < PUPIL_ANGLE - band),
+            (IRIS, (angle > PUPIL_ANGLE + band) & (angle < IRIS_ANGLE - band)),
+            (SCLERA, angle > IRIS_ANGLE + band),
+        ):
+            wrong = np.abs(got[where] - want).max(axis=1) > 30
+            assert where.sum() >= 20 and wrong.mean() < 0.01, (
+                view,
+                want,
+                where.sum(),
+                wrong.mean(),
+            )
 
 
 def test_face_region_edge_is_feathered(verts, head, framed_face):

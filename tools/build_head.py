@@ -44,17 +44,20 @@ What the build does, step by step:
    influence regions (:func:`make_regions`) and stores everything in one compressed ``.npz``.
 8. Repacks the UVs (:func:`repack_uvs`). HM08's UVs are a whole-body atlas, so the head alone
    would use a small corner of a texture. The UV islands (connected components of faces that
-   share an output vertex; seams are already split in step 4, so an island has one UV copy
-   per vertex) are moved, by translation only, into [0, 1]² with a skyline packer. All skin
-   islands get one common scale, the largest that still packs, so their relative texel
-   density is that of HM08 and the face island (the largest) spans the atlas's height. The
-   eye, teeth and tongue islands follow in the leftover space, at the same scale if they fit,
-   else at a smaller one. Islands keep ``UV_PAD`` between each other and the border; v stays
-   up (OpenGL convention). Only the UVs change: vertex order, faces and every other array are
-   as before this step. The face island (face, scalp and back of the head in one piece) is
+   share an output vertex; seams are already split in step 4, so an island has one UV copy per
+   vertex) are moved, by translation only, into [0, 1]² with a skyline packer. All skin islands
+   get one common scale, the largest that still packs, so their relative texel density is that
+   of HM08 and the face island (the largest) spans the atlas's height. The teeth and tongue
+   islands follow in the leftover space, at the same scale if they fit, else at a smaller one;
+   then the eyes, at up to ``EYE_DENSITY`` times the skin's scale, the largest that fits (at the
+   skin's, the two balls' fronts held ~1,200 texels of a 1024² texture, and the painted pupil
+   and iris came out blurred). Islands keep ``UV_PAD`` between each other and the border; v
+   stays up (OpenGL convention). Only the UVs change: vertex order, faces and every other array
+   are as before this step. The face island (face, scalp and back of the head in one piece) is
    about twice as tall as it is wide, so it bounds the common scale at 1.48 × HM08's: it spans
-   [0, 1] in v and half the width; the neck pieces and the ears fill the lower right corner,
-   the skin covers 46 % of the atlas (21 % before) and the upper right quarter stays free.
+   [0, 1] in v and half the width; the neck pieces and the ears fill the lower right corner, the
+   eyes lie above them, the skin covers 46 % of the atlas (21 % before) and the upper right
+   corner stays free.
 
 The blend shapes and shape targets are stored sparsely over the kept HM08 positions, in metres,
 as float16 (the sources have a 0.1 mm grid, well above float16's error).
@@ -85,6 +88,8 @@ N_SOURCE = 19158  # positions in HM08; the two pupil vertices added in step 2 fo
 # Gap between UV islands, and between an island and the atlas border: 5 texels of a 1024²
 # texture, so bilinear lookups and mip level 1-2 never blend two islands.
 UV_PAD = 5.0 / 1024.0
+# Most texel density of the eye islands, relative to the skin's (repack_uvs).
+EYE_DENSITY = 8.0
 
 PARTS = {
     "eyes": ("helper-l-eye", "helper-r-eye"),
@@ -407,11 +412,13 @@ def _pack_at(size, islands, scale, pad, skyline=None):
     return dict(zip(order, corners, strict=True)), sky
 
 
-def repack_uvs(uvs: np.ndarray, faces: np.ndarray, skin: np.ndarray, pad: float = UV_PAD):
+def repack_uvs(
+    uvs: np.ndarray, faces: np.ndarray, skin: np.ndarray, eyes: np.ndarray, pad: float = UV_PAD
+):
     """Step 8: translate and scale the UV islands to fill [0, 1]² (see the module docstring).
 
-    ``skin`` flags the skin vertices; the other islands (eyes, teeth, tongue) may shrink.
-    Returns the new UVs and each face's island id.
+    ``skin`` and ``eyes`` flag the skin and eye vertices; the other islands (teeth, tongue)
+    may shrink, the eyes grow. Returns the new UVs and each face's island id.
     """
     island = uv_islands(faces, len(uvs))
     n = island.max() + 1
@@ -423,8 +430,11 @@ def repack_uvs(uvs: np.ndarray, faces: np.ndarray, skin: np.ndarray, pad: float 
     size = hi - lo
     is_skin = np.zeros(n, bool)
     is_skin[island] = skin[faces[:, 0]]
+    is_eye = np.zeros(n, bool)
+    is_eye[island] = eyes[faces[:, 0]]
     skin_ids = [int(i) for i in np.flatnonzero(is_skin)]
-    other_ids = [int(i) for i in np.flatnonzero(~is_skin)]
+    other_ids = [int(i) for i in np.flatnonzero(~is_skin & ~is_eye)]
+    eye_ids = [int(i) for i in np.flatnonzero(is_eye)]
     # The largest common skin scale that packs: start where the biggest island just fits the
     # atlas and shrink in 0.5 % steps (packing is not monotonic in the scale, so no bisection).
     scale = (1.0 - 2.0 * pad) / size[skin_ids].max()
@@ -436,16 +446,24 @@ def repack_uvs(uvs: np.ndarray, faces: np.ndarray, skin: np.ndarray, pad: float 
     # The helper islands go above the skin's skyline, at the skin's scale or smaller.
     other_scale = scale
     while True:
-        rest, _ = _pack_at(size, other_ids, other_scale, pad, sky)
+        rest, other_sky = _pack_at(size, other_ids, other_scale, pad, sky)
         if rest is not None:
             break
         other_scale *= 0.95
+    placed.update(rest)
+    # The eyes above those, as large as fits up to EYE_DENSITY times the skin's scale.
+    eye_scale = EYE_DENSITY * scale
+    while True:
+        rest, _ = _pack_at(size, eye_ids, eye_scale, pad, other_sky)
+        if rest is not None:
+            break
+        eye_scale *= 0.95
     placed.update(rest)
     out = np.array(uvs, dtype=np.float64)
     vert_island = np.full(len(uvs), -1)
     vert_island[faces.ravel()] = np.repeat(island, 3)
     for i, corner in placed.items():
-        s = scale if is_skin[i] else other_scale
+        s = scale if is_skin[i] else eye_scale if is_eye[i] else other_scale
         sel = vert_island == i
         out[sel] = corner + (uvs[sel] - lo[i]) * s
     return out, island
@@ -1027,7 +1045,7 @@ def main(argv: list[str] | None = None) -> None:
                 print(f"warning: {name[:-6]} moves dropped vertices by up to {lost * 1e3:.1f} mm")
 
     # Step 8: repack the UV islands (after every step that reads HM08's own UVs).
-    uvs, _ = repack_uvs(mesh["uvs"], mesh["faces"], mesh["parts"]["skin"])
+    uvs, _ = repack_uvs(mesh["uvs"], mesh["faces"], mesh["parts"]["skin"], mesh["parts"]["eyes"])
     if args.uv_png is not None:
         draw_uv_layout(args.uv_png, uvs, mesh["faces"], mesh["parts"])
 

@@ -153,18 +153,24 @@ def surface_samples(v: np.ndarray, f: np.ndarray, per_edge: int = 6):
 # as (u offset, v offset, scale): the face tile gets three quarters of each side, the rest of
 # the head (mouth and eye sockets, back of the scalp, neck), each eyeball and the teeth a
 # quarter. Upstream both eyeballs share one full tile, which also overlaps the face's tile 0:
-# baked as it was, eyeball texels took the place of face texels (a speckled face).
+# baked as it was, eyeball texels took the place of face texels (a speckled face). Upstream
+# the sclera (with its cornea) and the iris behind it are two materials, each spanning that
+# tile: in one island 30% of the eye texels lay under two or three triangles, and the painted
+# eyes came out flecked (the last triangle written won), so each iris has its own quarter.
 ATLAS = {
     "face": (0.0, 0.25, 0.75),  # skin in tile 0
     "head": (0.75, 0.75, 0.25),  # skin in tile 1
     "eye_left": (0.75, 0.5, 0.25),  # eyes (tile 0), subject's left (x > 0)
     "eye_right": (0.75, 0.25, 0.25),  # eyes (tile 0), subject's right (x < 0)
     "teeth": (0.0, 0.0, 0.25),  # teeth in tile 3
+    "iris_left": (0.25, 0.0, 0.25),  # irises (tile 0), behind the sclera's cornea
+    "iris_right": (0.5, 0.0, 0.25),
 }
 
 
-def atlas_uvs(uvs, parts, positions, faces):
-    """The upstream UDIM UVs packed into one [0, 1]² atlas (``ATLAS``), islands disjoint."""
+def atlas_uvs(uvs, parts, positions, faces, iris):
+    """The upstream UDIM UVs packed into one [0, 1]² atlas (``ATLAS``), islands disjoint;
+    ``iris`` marks the irises' vertices."""
     tile = np.floor(uvs[:, 0]).astype(int)
     local = np.c_[uvs[:, 0] - tile, uvs[:, 1]]
     key = np.full(len(uvs), "", object)
@@ -172,6 +178,8 @@ def atlas_uvs(uvs, parts, positions, faces):
     key[parts["skin"] & (tile == 1)] = "head"
     key[parts["eyes"] & (tile == 0) & (positions[:, 0] > 0)] = "eye_left"
     key[parts["eyes"] & (tile == 0) & (positions[:, 0] < 0)] = "eye_right"
+    key[iris & (tile == 0) & (positions[:, 0] > 0)] = "iris_left"
+    key[iris & (tile == 0) & (positions[:, 0] < 0)] = "iris_right"
     key[parts["teeth"] & (tile == 3)] = "teeth"
     assert np.all(key != ""), "a vertex outside the expected UV tiles"
     assert np.all(key[faces] == key[faces][:, :1]), "a triangle spans two atlas islands"
@@ -452,6 +460,9 @@ def main(argv=None):
     iris_l[[first[w] for w in range(*IRIS["left"]) if w in first]] = True
     pupil = snap(p, p[iris_l].mean(0) + np.array([0, 0, 1.0]), iris_l)
     eye_centre_y = v_src[EYEBALL["left"][0] : EYEBALL["left"][1], 1].mean() * CM
+    irises = np.zeros(len(weld), bool)
+    for lo, hi in IRIS.values():
+        irises |= (weld >= lo) & (weld < hi)
 
     # Warp MakeHuman → ICT on the shared points: the iBUG crosswalk, the pupils, top of skull.
     pairs_mh, pairs_ict = [], []
@@ -567,7 +578,7 @@ def main(argv=None):
     arrays = dict(
         vertices=p.astype(np.float32),
         faces=faces.astype(np.int32),
-        uvs=atlas_uvs(m["uvs"], parts, p, faces).astype(np.float32),
+        uvs=atlas_uvs(m["uvs"], parts, p, faces, irises).astype(np.float32),
         weld=weld.astype(np.int32),
         mirror=mirror.astype(np.int32),
         part_names=np.array(list(parts)),
