@@ -470,10 +470,10 @@ def load_head(name: str | None = None) -> FaceModel:
     Parameters
     ----------
     name
-        ``"makehuman"`` (the default, :data:`DEFAULT_HEAD`, also for ``None``: MakeHuman
-        HM08, CC0, with the ICT identity modes carried over by dense correspondence; the
-        demo's actor is made of its morph targets) or ``"ict"`` (the ICT Face Model Light
-        neutral, MIT, with its own 100 identity PCA modes). See :data:`HEADS`.
+        ``"ict"`` (the default, :data:`DEFAULT_HEAD`, also for ``None``: the ICT Face Model
+        Light neutral, MIT, with its own 100 identity PCA modes) or ``"makehuman"``
+        (MakeHuman HM08, CC0, with the ICT identity modes carried over by dense
+        correspondence; the demo's actor is made of its morph targets). See :data:`HEADS`.
 
     Returns
     -------
