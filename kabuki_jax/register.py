@@ -41,6 +41,7 @@ import optimistix as optx
 from jaxtyping import Array, ArrayLike, Bool, Float, Int
 
 from ._blas import blas_limited
+from ._solvers import levenberg_marquardt
 from .camera import (
     AbstractCamera,
     Orthographic,
@@ -185,7 +186,7 @@ def default_solver(kind: str = "lm", dtype=None) -> Solver:
     dtype = jnp.result_type(float) if dtype is None else dtype
     tol = float(np.sqrt(np.finfo(dtype).eps))
     if kind == "lm":
-        return optx.LevenbergMarquardt(rtol=tol, atol=tol)
+        return levenberg_marquardt(tol, tol)
     if kind == "cg":
         return optx.NonlinearCG(rtol=tol, atol=tol)
     raise KabukiInputError(f"`kind` should be 'lm' or 'cg', not {kind!r}")

@@ -242,3 +242,24 @@ SETTINGS_ERRORS = [
 def test_settings_are_checked_when_made(make, match):
     with pytest.raises(KabukiInputError, match=match):
         make()
+
+
+def test_a_float32_fit_with_the_prior_runs_in_a_float64_session():
+    """The suite runs with x64 on, as a notebook may. A float32 fit with the identity prior
+    failed there ("Vector and operator structures do not match": optimistix's
+    Levenberg–Marquardt damping was a float64 beside float32 unknowns); now it runs in
+    float32 and meets its points."""
+    from kabuki_jax import demo
+
+    drawing = demo.draw_kabuki("front")
+    fit = fit_drawing(
+        None,
+        drawing.points,
+        head=load_head("ict"),
+        identity=kj.IdentitySettings(),
+        texture=None,
+        dtype=np.float32,
+    )
+    assert fit.ok and fit.identity is not None
+    assert np.asarray(fit.identity.z).dtype == np.float32
+    assert max(fit.point_errors_px().values()) < 1e-3

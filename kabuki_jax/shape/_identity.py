@@ -55,6 +55,7 @@ import optimistix as optx
 from jaxtyping import Array, ArrayLike, Bool, Float, Int
 
 from .._blas import blas_limited
+from .._solvers import levenberg_marquardt
 from ..camera import Pose, _project_rt, rotvec_to_matrix
 from ._head import ShapeHead
 from ._landmarks import LANDMARK_STD
@@ -128,8 +129,8 @@ class IdentitySettings(eqx.Module):
     # rotation in radians, and of the cost) left every fitted vertex within 0.5 µm of the
     # fully converged fit (1e-10, 12 rounds) on 9 cross-model views × 2 heads, in 20–45 %
     # fewer steps than 1e-6 (measured 2026-12-21).
-    solver: optx.AbstractLeastSquaresSolver = optx.LevenbergMarquardt(
-        rtol=1e-4, atol=1e-4, linear_solver=lx.Normal(lx.Cholesky())
+    solver: optx.AbstractLeastSquaresSolver = levenberg_marquardt(
+        1e-4, 1e-4, linear_solver=lx.Normal(lx.Cholesky())
     )
     max_steps: int = eqx.field(static=True, default=256)
     num_modes: int | None = eqx.field(static=True, default=None)
