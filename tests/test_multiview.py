@@ -132,6 +132,18 @@ def test_every_point_is_met_in_every_view_and_triangulated(head, truth, views, b
     assert max(both.point_errors_px().values()) < 1e-3
 
 
+def test_float32_views_that_agree_are_met_to_1e_3_px(views, images):
+    """As users get it, in float32: the bundle adjustment's last τ (float32 stops two rounds
+    short of float64) left the views' poses disagreeing on the points seen twice, by 2e-3 px on
+    the demo's drawings; the consistency solve after it takes them to the working precision."""
+    fit = kj.fit_views(images, views, texture=None, dtype=np.float32)
+    assert fit.ok and bool(fit.shape.adjusted)
+    assert np.asarray(fit.shape.targets).dtype == np.float32
+    worst = max(float(np.max(v.errors_px)) for v in fit.views)
+    print("WORST32", worst)
+    assert worst < 1e-3, worst
+
+
 def test_fit_json_records_every_view(both, tmp_path):
     paths = kj.export_fit(both, tmp_path / "out", preview_size=32)
     summary = json.loads(paths["fit.json"].read_text())

@@ -34,7 +34,11 @@ targets of the given points for one multilevel RBF deformation of one head:
    the relative yaw of a front and a profile stays near the registrations'), and the
    relative pose itself when few points are seen twice. The adjustment runs only where at
    least 12 points are seen twice (two equations per relative pose parameter); otherwise the
-   joint fit's poses and ``D⁰`` go to step 4 as they are.
+   joint fit's poses and ``D⁰`` go to step 4 as they are. Where it runs, one more solve from
+   its result makes the views consistent: the points seen twice only, each held around its
+   place by a prior at 10⁻³ of its own data's curvature, and the poses around theirs as
+   loosely (the last round's τ would leave the views disagreeing by what it still pulls:
+   2e-3 px on the demo's two float32 views, 1e-4 px after).
 4. **Exactness.** A point seen in one view gets the in-plane correction that puts it on that
    view's drawing (as in the one-view deformation); a point seen in several gets Gauss–Newton
    triangulation steps. What is left there is the views' disagreement on the point (their
@@ -54,6 +58,7 @@ import optimistix as optx
 from jaxtyping import Array, Bool, Float, Int
 
 from .._blas import blas_limited
+from .._solvers import levenberg_marquardt
 from ..camera import Pose, _project_rt, project, rotvec_to_matrix
 from ..deform import unproject_at_depth
 from ._head import ShapeHead
@@ -77,6 +82,8 @@ _M = jnp.array([-1.0, 1.0, 1.0])
 # data rows (the normal equations' condition is (s_img τ / s)²).
 _BA_ROUNDS = {4: 2, 8: 4}
 _POSE_WEIGHT = 10.0
+# The consistency solve's prior on a point seen twice, relative to its data's curvature.
+_CONSISTENT = 1e-3
 _MIN_SHARED = 12
 
 
@@ -186,7 +193,8 @@ class _BAArgs(eqx.Module):
     radius: Array
     fit_pose: Array
     noise: Array  # (n,)
-    tau: Array
+    tau: Array  # () the poses' hold
+    point_tau: Array  # (n,) each displacement's prior
     seen: Array  # (n,) seen by some view
     size: Array  # () RMS radius of the points, model units
 
@@ -203,7 +211,7 @@ def _ba_residuals(x: Array, a: _BAArgs):
     # joint fit's unless the data ask otherwise: each update (radians, log-scale, translation
     # in units of the points' image radius) weighs ten times a displacement of the same reach.
     hold = x6 * (_POSE_WEIGHT * a.size / a.tau)
-    return r, (d - a.d0) * (a.seen[:, None] / a.tau), hold
+    return r, (d - a.d0) * (a.seen / a.point_tau)[:, None], hold
 
 
 def _jacobians(poses: Pose, points: Array) -> Array:
@@ -439,15 +447,21 @@ def fit_views_shape(
     # that of the working precision (float32 rounding of the pixel rows stalls a 1e-6 test),
     # and running out of steps is no failure (non-finite numbers are, on the host).
     tol = max(1e-6, float(np.sqrt(np.finfo(dtype).eps)))
-    ba_solver = optx.LevenbergMarquardt(rtol=tol, atol=tol, linear_solver=lx.Normal(lx.Cholesky()))
+    ba_solver = levenberg_marquardt(tol, tol, linear_solver=lx.Normal(lx.Cholesky()))
 
-    def ba_round(carry, tau):
-        xb, steps = carry
-        args = _BAArgs(points, d0, y, w, fitted, radius, fit_pose, point_noise, tau, seen, size)
+    def ba_solve(xb, steps, args):
         sol = optx.least_squares(
             _ba_residuals, ba_solver, xb, args, max_steps=identity.max_steps, throw=False
         )
-        return (sol.value, steps + sol.stats["num_steps"]), None
+        return sol.value, steps + sol.stats["num_steps"]
+
+    def ba_round(carry, tau):
+        xb, steps = carry
+        tau_n = jnp.full(n, tau)
+        args = _BAArgs(
+            points, d0, y, w, fitted, radius, fit_pose, point_noise, tau, tau_n, seen, size
+        )
+        return ba_solve(xb, steps, args), None
 
     wseen = seen.astype(dtype)
     middle = wseen @ points / jnp.maximum(jnp.sum(wseen), 1.0)
@@ -455,15 +469,38 @@ def fit_views_shape(
     taus = stereo.prior_std.astype(dtype) * 10.0 ** jnp.arange(1, rounds + 1, dtype=dtype)
     xb0 = jnp.concatenate([jnp.zeros(6 * nv, dtype), d0.reshape(-1)])
     (xb, steps), _ = jax.lax.scan(ba_round, (xb0, steps), taus)
+    # The views made consistent. The last round still holds the poses toward the joint fit's
+    # and each point seen twice toward its stereo displacement, and the views disagree on a
+    # point by what those pulls leave (2e-3 px on the demo's two float32 views; float32
+    # cannot widen τ further, see _BA_ROUNDS). One more solve from where the rounds stand, on
+    # the points seen twice only: each point held around its place at _CONSISTENT times its
+    # own data's curvature (a bounded condition per point in any precision; a direction the
+    # views leave open, and with the points the similarity the views share, stays put) and
+    # the poses around theirs as loosely.
+    shared = jnp.sum(mask, axis=0) >= 2
+    x6_ba, d_ba = xb[: 6 * nv].reshape(nv, 6), xb[6 * nv :].reshape(n, 3)
+    to_poses = jax.vmap(lambda xv, pv, rv: _to_pose(xv, pv, rv, fit_pose))
+    ba_poses = to_poses(x6_ba, fitted, radius)
+    jac = _jacobians(ba_poses, points + d_ba)
+    curvature = jnp.einsum("vnki,vnki,vn->n", jac, jac, w) / point_noise**2
+    tau_n = 1.0 / jnp.sqrt(_CONSISTENT * jnp.maximum(curvature, jnp.finfo(dtype).tiny))
+    args = _BAArgs(
+        points, d_ba, y, w * shared, ba_poses, radius, fit_pose, point_noise,
+        taus[-1] / _CONSISTENT, tau_n, shared, size,
+    )  # fmt: skip
+    xc, steps = ba_solve(jnp.concatenate([jnp.zeros(6 * nv, dtype), d_ba.reshape(-1)]), steps, args)
     # Each point seen twice adds one equation on the relative poses (four observations, three
     # unknowns); with few of them the adjustment fits the noise with the poses (measured on
     # the 19-point benchmark: 3 points seen twice, 1.5–3× the 3D error), so it is used only
     # from _MIN_SHARED of them (two equations per relative pose parameter).
-    adjust = jnp.sum(jnp.sum(mask, axis=0) >= 2) >= _MIN_SHARED
-    xb = jnp.where(adjust, xb, xb0)
-    xb6 = xb[: 6 * nv].reshape(nv, 6)
-    final = jax.vmap(lambda xv, pv, rv: _to_pose(xv, pv, rv, fit_pose))(xb6, fitted, radius)
-    d = xb[6 * nv :].reshape(n, 3)
+    adjust = jnp.sum(shared) >= _MIN_SHARED
+    adjusted = to_poses(xc[: 6 * nv].reshape(nv, 6), ba_poses, radius)
+    final = jax.tree.map(
+        lambda a, b: jnp.where(adjust, a, b),
+        adjusted,
+        to_poses(xb0[: 6 * nv].reshape(nv, 6), fitted, radius),
+    )
+    d = jnp.where(adjust, xc[6 * nv :], xb0[6 * nv :]).reshape(n, 3)
 
     # Step 4: exactness.
     targets = _exact(final, points + d, y, mask)
