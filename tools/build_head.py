@@ -412,6 +412,16 @@ def _pack_at(size, islands, scale, pad, skyline=None):
     return dict(zip(order, corners, strict=True)), sky
 
 
+def _pack_shrinking(size, islands, scale, factor, pad, skyline=None):
+    """:func:`_pack_at` from ``scale`` down by ``factor`` a try until the islands fit: their
+    corners, the skyline after them and the scale they took."""
+    while True:
+        placed, sky = _pack_at(size, islands, scale, pad, skyline)
+        if placed is not None:
+            return placed, sky, scale
+        scale *= factor
+
+
 def repack_uvs(
     uvs: np.ndarray, faces: np.ndarray, skin: np.ndarray, eyes: np.ndarray, pad: float = UV_PAD
 ):
@@ -438,26 +448,12 @@ def repack_uvs(
     # The largest common skin scale that packs: start where the biggest island just fits the
     # atlas and shrink in 0.5 % steps (packing is not monotonic in the scale, so no bisection).
     scale = (1.0 - 2.0 * pad) / size[skin_ids].max()
-    while True:
-        placed, sky = _pack_at(size, skin_ids, scale, pad)
-        if placed is not None:
-            break
-        scale *= 0.995
+    placed, sky, scale = _pack_shrinking(size, skin_ids, scale, 0.995, pad)
     # The helper islands go above the skin's skyline, at the skin's scale or smaller.
-    other_scale = scale
-    while True:
-        rest, other_sky = _pack_at(size, other_ids, other_scale, pad, sky)
-        if rest is not None:
-            break
-        other_scale *= 0.95
+    rest, sky, other_scale = _pack_shrinking(size, other_ids, scale, 0.95, pad, sky)
     placed.update(rest)
     # The eyes above those, as large as fits up to EYE_DENSITY times the skin's scale.
-    eye_scale = EYE_DENSITY * scale
-    while True:
-        rest, _ = _pack_at(size, eye_ids, eye_scale, pad, other_sky)
-        if rest is not None:
-            break
-        eye_scale *= 0.95
+    rest, _, eye_scale = _pack_shrinking(size, eye_ids, EYE_DENSITY * scale, 0.95, pad, sky)
     placed.update(rest)
     out = np.array(uvs, dtype=np.float64)
     vert_island = np.full(len(uvs), -1)
