@@ -214,8 +214,8 @@ def build_parser() -> argparse.ArgumentParser:
     # The demo's actor is made of the MakeHuman head's shape targets: fitted with that head,
     # its errors are the method's, not the two heads' disagreement; and without the identity
     # prior: the RBF alone meets the head's own morphs, and with the prior the 3D error is
-    # about the same while the front pose tilts 0.9° and the two views as one head are met
-    # to 1.2e-3 px, not 1.2e-4 px (measured; benchmarks/RESULTS_fidelity.md). --prior shows it.
+    # about the same while the front pose tilts 0.9° (measured; benchmarks/RESULTS_fidelity.md).
+    # --prior shows it.
     _add_fit_options(demo, head="makehuman", prior=False)
     from .animate import _cli as animate_cli
 

@@ -36,7 +36,7 @@ targets of the given points for one multilevel RBF deformation of one head:
    least 12 points are seen twice (two equations per relative pose parameter); otherwise the
    joint fit's poses and ``D⁰`` go to step 4 as they are. Where it runs, one more solve from
    its result makes the views consistent: the points seen twice only, each held around its
-   place by a prior at 10⁻³ of its own data's curvature, and the poses around theirs as
+   place by a prior at 10⁻⁴ of its own data's curvature, and the poses around theirs as
    loosely (the last round's τ would leave the views disagreeing by what it still pulls:
    2e-3 px on the demo's two float32 views, 1e-4 px after).
 4. **Exactness.** A point seen in one view gets the in-plane correction that puts it on that
@@ -83,7 +83,7 @@ _M = jnp.array([-1.0, 1.0, 1.0])
 _BA_ROUNDS = {4: 2, 8: 4}
 _POSE_WEIGHT = 10.0
 # The consistency solve's prior on a point seen twice, relative to its data's curvature.
-_CONSISTENT = 1e-3
+_CONSISTENT = 1e-4
 _MIN_SHARED = 12
 
 
