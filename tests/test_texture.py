@@ -1253,7 +1253,7 @@ def test_painted_eyes_have_a_pupil_and_no_streaks(any_head):
     # Rendered unshaded (ambient 1: the colour is the texture's, sampled bilinearly), away
     # from the painted edges by more than the eye texels' blur. (While the MakeHuman head's
     # eye islands were at the skin's texel density, ~1,200 texels at 1024², the pupil and
-    # iris were blurred: 21 % of the pupil pixels wrong at this distance.)
+    # iris were blurred: 12 % of the pupil pixels wrong at this distance.)
     ball = verts[eye]
     lo, hi = ball.min(axis=0), ball.max(axis=0)
     for view in ("front", "three_quarter"):

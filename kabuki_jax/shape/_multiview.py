@@ -194,7 +194,7 @@ class _BAArgs(eqx.Module):
     fit_pose: Array
     noise: Array  # (n,)
     tau: Array  # () the poses' hold
-    point_tau: Array  # (n,) each displacement's prior
+    point_tau: Array  # (n,) each displacement's prior, or () one for all
     seen: Array  # (n,) seen by some view
     size: Array  # () RMS radius of the points, model units
 
@@ -457,9 +457,8 @@ def fit_views_shape(
 
     def ba_round(carry, tau):
         xb, steps = carry
-        tau_n = jnp.full(n, tau)
         args = _BAArgs(
-            points, d0, y, w, fitted, radius, fit_pose, point_noise, tau, tau_n, seen, size
+            points, d0, y, w, fitted, radius, fit_pose, point_noise, tau, tau, seen, size
         )
         return ba_solve(xb, steps, args), None
 
@@ -495,12 +494,8 @@ def fit_views_shape(
     # from _MIN_SHARED of them (two equations per relative pose parameter).
     adjust = jnp.sum(shared) >= _MIN_SHARED
     adjusted = to_poses(xc[: 6 * nv].reshape(nv, 6), ba_poses, radius)
-    final = jax.tree.map(
-        lambda a, b: jnp.where(adjust, a, b),
-        adjusted,
-        to_poses(xb0[: 6 * nv].reshape(nv, 6), fitted, radius),
-    )
-    d = jnp.where(adjust, xc[6 * nv :], xb0[6 * nv :]).reshape(n, 3)
+    final = jax.tree.map(lambda a, b: jnp.where(adjust, a, b), adjusted, fitted)
+    d = jnp.where(adjust, xc[6 * nv :].reshape(n, 3), d0)
 
     # Step 4: exactness.
     targets = _exact(final, points + d, y, mask)
